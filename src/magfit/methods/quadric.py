@@ -1,0 +1,102 @@
+r"""Algebraic quadric fit — the paper's Method A (``ALGORITHMS.md`` §3.1).
+
+Model
+    General quadric ``a x² + b y² + c z² + d xy + e xz + f yz + g x + h y + k z + j = 0``
+    with Rosin's normalisation ``j = 1`` (9 unknowns), solved by linear least squares
+    (eq. A2) with QR; then the paper's eigendecomposition (eqs. 9–12, §3.1.3) gives the
+    offset and the SPD correction ``W = P G Pᵀ`` [confirmed].
+Validity
+    The fitted quadric is a real ellipsoid exactly when all three ``λᵢ/q > 0`` (§3.1.4;
+    ``λᵢ < 0`` and ``q < 0`` together is the normal case on raw data). A hyperboloid or an
+    imaginary ellipsoid gives ``success=False`` with a message, never a matrix.
+Pre-conditioning
+    ``quadric`` centres and scales the samples first (§2.2, [proposed]); this removes the
+    failure of ``j = 1`` when the origin lies near the ellipsoid surface. The alias ``A``
+    is the paper's exact procedure on raw data (``precondition=False``).
+Minimum data
+    9 samples, not on one plane (planar data leave the out-of-plane parameters
+    undetermined; near-planar data make them arbitrary — §3.1.4).
+Frame
+    ``"spd"``: the rotation part of the distortion is not recovered (§2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..model import Calibration
+from ..registry import FitProblem, add_alias, register
+from ._linear import lstsq_rows, precondition as _precondition, quadric_to_ellipsoid
+
+__all__ = ["fit_quadric", "quadric_rows"]
+
+
+def quadric_rows(u: np.ndarray) -> np.ndarray:
+    """Augmented design block ``[x², y², z², xy, xz, yz, x, y, z | −1]``; shape (n, 10)."""
+    out = np.empty((len(u), 10))
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    np.multiply(u, u, out=out[:, 0:3])
+    np.multiply(x, y, out=out[:, 3])
+    np.multiply(x, z, out=out[:, 4])
+    np.multiply(y, z, out=out[:, 5])
+    out[:, 6:9] = u
+    out[:, 9] = -1.0
+    return out
+
+
+@register(
+    "quadric",
+    summary="paper Method A: algebraic quadric LS + eigendecomposition (pre-conditioned)",
+    defaults={"precondition": True},
+    min_samples=9,
+    paper="A",
+)
+def fit_quadric(problem: FitProblem, precondition: bool = True) -> Calibration:
+    r"""Closed-form quadric (ellipsoid) fit.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 9).
+    precondition : bool
+        Centre and scale before solving (default ``True``); ``False`` is the paper's
+        raw-data form (alias ``A``).
+
+    Returns
+    -------
+    Calibration
+        Frame ``"spd"``. ``diagnostics``: ``condition_number`` of the design matrix,
+        ``lambda_over_q`` (the validity ratios), ``iterations`` = 0.
+    """
+    mag = problem.mag
+    if precondition:
+        mu, scale = _precondition(mag)
+    else:
+        mu, scale = np.zeros(3), 1.0
+    u = (mag - mu) / scale if precondition else mag
+    theta, _, cond = lstsq_rows(u, quadric_rows, 9)
+    a, b, c, d, e, f, g, h, k = theta
+    a_q = np.array([[a, d / 2, e / 2], [d / 2, b, f / 2], [e / 2, f / 2, c]])
+    offset_u, w_u, ratios, message = quadric_to_ellipsoid(a_q, np.array([g, h, k]), 1.0)
+    diagnostics = {
+        "condition_number": cond,
+        "lambda_over_q": ratios.tolist(),
+        "iterations": 0,
+    }
+    return Calibration(
+        hard_iron_offset=mu + scale * offset_u,
+        soft_iron_matrix=w_u * (problem.field_strength / scale),
+        field_strength=problem.field_strength,
+        frame="spd",
+        success=not message,
+        message=message,
+        diagnostics=diagnostics,
+    )
+
+
+add_alias(
+    "A",
+    "quadric",
+    {"precondition": False},
+    "paper Method A exactly: raw data, constant term 1, eigendecomposition (eqs. 9-12)",
+)

@@ -1,0 +1,90 @@
+r"""Sphere fit: hard iron only (NXP/Freescale "4-element"), ``ALGORITHMS.md`` §4.1.
+
+Model
+    ``W = (F/B)·I``: unknown offset ``o`` (3) and radius ``B`` (1).
+Equation (S1)
+    ``|y_k|² = 2 oᵀy_k + (B² − |o|²)``, linear in ``β = [2o, B² − |o|²]``; solved by QR
+    on pre-conditioned samples ``u = (y − μ)/s`` (§2.2), then mapped back.
+Minimum data
+    4 samples not on one plane.
+Limits
+    Biased when soft iron is present (anisotropic ellipsoid): use ``quadric``. Needs far
+    less coverage than a 9-parameter fit, which makes it the fallback for poor coverage.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..model import Calibration
+from ..registry import FitProblem, register
+from ._linear import lstsq_rows
+from ._linear import precondition as _precondition
+
+__all__ = ["fit_sphere"]
+
+
+def _rows(u: np.ndarray) -> np.ndarray:
+    out = np.empty((len(u), 5))
+    out[:, :3] = u
+    out[:, 3] = 1.0
+    out[:, 4] = np.einsum("ij,ij->i", u, u)
+    return out
+
+
+@register(
+    "sphere",
+    summary="hard iron only: offset and one radius (NXP 4-element)",
+    defaults={"precondition": True},
+    min_samples=4,
+    full_matrix=False,
+    recovers="sphere",
+)
+def fit_sphere(problem: FitProblem, precondition: bool = True) -> Calibration:
+    r"""Closed-form sphere fit.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 4).
+    precondition : bool
+        Centre and scale before solving (default ``True``).
+
+    Returns
+    -------
+    Calibration
+        Frame ``"spd"``; ``diagnostics`` has ``radius`` (raw units), ``condition_number``
+        and NXP's ``fit_error_percent``.
+    """
+    mag = problem.mag
+    if precondition:
+        mu, scale = _precondition(mag)
+    else:
+        mu, scale = np.zeros(3), 1.0
+    u = (mag - mu) / scale
+    beta, resid, cond = lstsq_rows(u, _rows, 4)
+    centre = 0.5 * beta[:3]
+    radius_sq = beta[3] + centre @ centre
+    diagnostics = {"condition_number": cond, "iterations": 0}
+    if not radius_sq > 0:
+        return Calibration(
+            hard_iron_offset=mu + scale * centre,
+            soft_iron_matrix=np.full((3, 3), np.nan),
+            field_strength=problem.field_strength,
+            success=False,
+            message="sphere fit gave a non-positive squared radius",
+            diagnostics=diagnostics,
+        )
+    radius = float(np.sqrt(radius_sq))
+    diagnostics["radius"] = radius * scale
+    diagnostics["fit_error_percent"] = float(
+        100.0 * np.sqrt(resid * resid / len(u)) / (2.0 * radius_sq)
+    )
+    return Calibration(
+        hard_iron_offset=mu + scale * centre,
+        soft_iron_matrix=np.eye(3) * (problem.field_strength / (radius * scale)),
+        field_strength=problem.field_strength,
+        frame="spd",
+        diagnostics=diagnostics,
+    )
+
