@@ -15,7 +15,10 @@ def _data_dir() -> Path | None:
     env = os.environ.get("MAGFIT_DATA")
     candidates = [Path(env)] if env else []
     here = Path(__file__).resolve()
-    candidates += [here.parents[1].parent / "shared" / "data", Path.cwd().parent / "shared" / "data"]
+    candidates += [
+        here.parents[1].parent / "shared" / "data",
+        Path.cwd().parent / "shared" / "data",
+    ]
     for c in candidates:
         if c.is_dir():
             return c

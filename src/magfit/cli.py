@@ -120,8 +120,7 @@ def _summary(cal) -> str:
         f"success         {'yes' if cal.success else 'NO'}"
         + (f" - {cal.message}" if cal.message else ""),
         f"samples         {cal.n_samples}",
-        f"offset          {_fmt_vec(cal.hard_iron_offset)}"
-        + (f" {cal.unit}" if cal.unit else ""),
+        f"offset          {_fmt_vec(cal.hard_iron_offset)}" + (f" {cal.unit}" if cal.unit else ""),
         f"matrix ({cal.frame})",
     ]
     lines += ["                " + _fmt_vec(row) for row in cal.soft_iron_matrix]
@@ -173,11 +172,205 @@ def _run_apply(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------------- evaluate
+def _add_world_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", choices=("enu", "ned"), default="enu", help="reference world frame")
+    p.add_argument("--forward", choices=("x", "y", "z"), default="x", help="body forward axis")
+
+
+def _add_evaluate(sub) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="heading/azimuth RMSE of a calibration on test recordings",
+        description="Heading (tilt from the accelerometer) and azimuth (tilt from the "
+        "reference quaternion) RMSE after removing the circular-mean offset. Give 'none' "
+        "as CAL.json to evaluate the raw data.",
+    )
+    p.add_argument("calibration", metavar="CAL.json", help="calibration JSON, or 'none'")
+    p.add_argument("tests", nargs="+", metavar="TEST", help="CSV files with a reference")
+    _add_world_args(p)
+    p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
+    p.add_argument("--static-only", action="store_true", help="quasi-static rows only")
+    p.add_argument(
+        "--gravity-sign",
+        action="store_const",
+        const=-1.0,
+        default=1.0,
+        help="the accelerometer reports gravity (+g on the down axis), not specific force",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate_files
+
+    cal = None if args.calibration.lower() == "none" else args.calibration
+    doc = evaluate_files(
+        cal,
+        args.tests,
+        world=args.world,
+        forward=args.forward,
+        time_range=args.time_range,
+        static_only=args.static_only,
+        gravity_sign=args.gravity_sign,
+    )
+    if args.json:
+        _print_json(doc)
+        return EXIT_OK
+
+    def deg(x):
+        return "   n/a" if x is None else f"{x:6.2f}"
+
+    print(f"{'file':<40} {'samples':>8} {'heading':>8} {'azimuth':>8} {'offset':>8}")
+    for f in doc["files"]:
+        print(
+            f"{f['path'][-40:]:<40} {f['n_samples']:>8d}   {deg(f['heading_rmse_deg'])}"
+            f"   {deg(f['azimuth_rmse_deg'])}   {deg(f['heading_offset_deg'])}"
+        )
+    print("RMSE and offset in degrees; offset = circular mean removed (heading metric)")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- compare
+def _add_compare(sub) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="fit several methods on one recording, compare heading errors on others",
+        description="Fit every method on CALIB and report heading and azimuth RMSE on "
+        "each TEST (needs qw,qx,qy,qz), with rows for the raw data ('before') and, with "
+        "--baseline-offset-columns, the device's own offsets ('device'). Default methods: "
+        "all registered keys except 'de', plus the paper aliases with their own options.",
+    )
+    p.add_argument("calib", metavar="CALIB", help="calibration recording (CSV or .gz)")
+    p.add_argument("tests", nargs="+", metavar="TEST", help="test recordings with a reference")
+    p.add_argument("--methods", metavar="M1,M2,...", help="method keys or aliases")
+    _add_world_args(p)
+    p.add_argument("--fit-range", metavar="A:B", help="seconds of t in CALIB to fit on")
+    p.add_argument("--test-range", metavar="A:B", help="seconds of t in each TEST to evaluate")
+    p.add_argument("--static-only", action="store_true", help="evaluate quasi-static rows only")
+    p.add_argument(
+        "--gravity-sign",
+        action="store_const",
+        const=-1.0,
+        default=1.0,
+        help="the accelerometer reports gravity (+g on the down axis), not specific force",
+    )
+    p.add_argument(
+        "--baseline-offset-columns",
+        metavar="X,Y,Z",
+        help="per-row offset columns of the device's own calibration in the TEST files",
+    )
+    p.add_argument("--unit", help="unit label of the magnetometer data (uT, mG, G, nT, LSB)")
+    p.add_argument(
+        "--metric",
+        choices=("both", "heading", "azimuth"),
+        default="both",
+        help="columns of the table (default both)",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from .compare import compare
+
+    result = compare(
+        args.calib,
+        args.tests,
+        methods=args.methods,
+        world=args.world,
+        forward=args.forward,
+        fit_range=args.fit_range,
+        test_range=args.test_range,
+        static_only=args.static_only,
+        gravity_sign=args.gravity_sign,
+        baseline_offset_columns=args.baseline_offset_columns,
+        unit=args.unit,
+    )
+    if args.json:
+        _print_json(result.to_dict())
+    else:
+        print(result.table(metric=args.metric))
+    fitted = [r for r in result.results if r.key is not None]
+    return EXIT_FAILED if fitted and not any(r.success for r in fitted) else EXIT_OK
+
+
+# ---------------------------------------------------------------------- simulate
+def _add_simulate(sub) -> None:
+    from .simulate import SCENARIOS
+
+    names = ", ".join(SCENARIOS)
+    p = sub.add_parser(
+        "simulate",
+        help="write a simulated scenario (CSV files and a truth JSON)",
+        description=f"Scenarios: {names}. Writes PREFIX_<part>.csv and PREFIX_truth.json.",
+    )
+    p.add_argument("scenario", choices=tuple(SCENARIOS), metavar="SCENARIO", help=names)
+    p.add_argument("-o", "--output", required=True, metavar="PREFIX", help="output prefix")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from .simulate import write_scenario
+
+    for path in write_scenario(args.scenario, args.output, seed=args.seed):
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- reproduce
+def _add_reproduce(sub) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="re-run the paper's Table 2 and planar experiment on simulation",
+    )
+    p.add_argument("--quick", action="store_true", help="few runs, for a quick look (< 30 s)")
+    p.add_argument("--runs", type=int, help="Monte-Carlo runs (default 20, --quick 3)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--methods", metavar="M1,M2,...", help="extra methods beyond A..Dp")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _run_reproduce(args: argparse.Namespace) -> int:
+    from .experiments import format_report, reproduce
+
+    bar = None
+    if not args.json and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=1, unit="fit", file=sys.stderr, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        result = reproduce(
+            quick=args.quick,
+            runs=args.runs,
+            seed=args.seed,
+            methods=args.methods,
+            progress=progress if bar is not None else None,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        _print_json(result)
+    else:
+        print(format_report(result))
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------------- main
 _COMMANDS = {
     "methods": (_add_methods, _run_methods),
     "fit": (_add_fit, _run_fit),
     "apply": (_add_apply, _run_apply),
+    "evaluate": (_add_evaluate, _run_evaluate),
+    "simulate": (_add_simulate, _run_simulate),
+    "reproduce": (_add_reproduce, _run_reproduce),
+    "compare": (_add_compare, _run_compare),
 }
 
 

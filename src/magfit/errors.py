@@ -8,12 +8,12 @@ The command line turns any :class:`MagfitError` into a one-line message and exit
 from __future__ import annotations
 
 __all__ = [
-    "MagfitError",
-    "InputError",
     "DegenerateDataError",
-    "UnitMismatchError",
     "FormatVersionError",
+    "InputError",
+    "MagfitError",
     "MagfitWarning",
+    "UnitMismatchError",
 ]
 
 

@@ -24,13 +24,14 @@ from .errors import InputError, MagfitWarning
 from .recording import Recording
 
 __all__ = [
+    "DEFAULT_COLUMNS",
+    "apply_to_csv",
+    "parse_columns",
+    "read_any",
     "read_csv",
     "read_table",
     "recording_from_frame",
     "write_csv",
-    "apply_to_csv",
-    "DEFAULT_COLUMNS",
-    "parse_columns",
 ]
 
 DEFAULT_COLUMNS = {
@@ -43,7 +44,9 @@ DEFAULT_COLUMNS = {
 }
 
 
-def parse_columns(text: str | Sequence[str] | None, count: int, what: str) -> tuple[str, ...] | None:
+def parse_columns(
+    text: str | Sequence[str] | None, count: int, what: str
+) -> tuple[str, ...] | None:
     """Parse ``"X,Y,Z"`` (or a sequence) into ``count`` column names."""
     if text is None:
         return None
@@ -308,10 +311,10 @@ def write_csv(recording: Recording, path: str | os.PathLike, *, precision: int =
         cols["t"] = recording.t
     for name, arr in (("mag", recording.mag), ("acc", recording.acc), ("gyr", recording.gyr)):
         if arr is not None:
-            for c, values in zip(DEFAULT_COLUMNS[name], arr.T):
+            for c, values in zip(DEFAULT_COLUMNS[name], arr.T, strict=False):
                 cols[c] = values
     if recording.quat is not None:
-        for c, values in zip(DEFAULT_COLUMNS["quat"], recording.quat.T):
+        for c, values in zip(DEFAULT_COLUMNS["quat"], recording.quat.T, strict=False):
             cols[c] = values
     if recording.ref_valid is not None:
         cols["ref_valid"] = recording.ref_valid.astype(int)
@@ -347,3 +350,68 @@ def apply_to_csv(
         frame[c] = [f"{v:.9g}" for v in calibrated[:, i]]
     atomic_write_bytes(dst, _frame_to_bytes(frame, dst))
     return len(frame)
+
+
+def read_any(
+    path: str | os.PathLike,
+    *,
+    mag_columns: Sequence[str] | str | None = None,
+    acc_columns: Sequence[str] | str | None = None,
+    gyr_columns: Sequence[str] | str | None = None,
+    quat_columns: Sequence[str] | str | None = None,
+    time_column: str | None = None,
+    unit: str | None = None,
+    time_range: str | tuple | None = None,
+    mag_topic: str | None = None,
+    imu_topic: str | None = None,
+    instance: int = 0,
+) -> Recording:
+    r"""Read a recording from any supported file, chosen by its name.
+
+    ``.bag`` (ROS 1), a ROS 2 bag folder (with ``metadata.yaml``), ``.db3`` or ``.mcap``
+    → :func:`magfit.io_ros.read_rosbag` (µT); ``.ulg`` → :func:`magfit.io_ulog.read_ulog`
+    (gauss); anything else → :func:`read_csv`. The column options apply to CSV only, the
+    topic options to bags and ``instance`` (the ``sensor_mag`` instance) to ULog.
+
+    Parameters
+    ----------
+    unit : str, optional
+        CSV: the unit label. Bags and ULog carry their own unit; a different label is an
+        error.
+    time_range : "A:B" or (A, B), optional
+        Seconds of ``t`` (for bags and ULog: from the first magnetometer sample).
+
+    Raises
+    ------
+    InputError
+        As the chosen reader; also a ``unit`` that contradicts a bag's or log's unit.
+    """
+    from .io_ros import is_rosbag
+
+    p = Path(path)
+    is_ulog = p.suffix.lower() == ".ulg"
+    if is_ulog or is_rosbag(p):
+        if is_ulog:
+            from .io_ulog import read_ulog
+
+            rec = read_ulog(p, instance=instance)
+        else:
+            from .io_ros import read_rosbag
+
+            rec = read_rosbag(p, mag_topic=mag_topic, imu_topic=imu_topic)
+        if unit is not None and unit != rec.unit:
+            raise InputError(
+                f"{p}: the log's magnetometer data are in {rec.unit!r} (converted from the "
+                f"message's own unit); --unit {unit} does not apply"
+            )
+        return rec.time_slice(time_range)
+    return read_csv(
+        path,
+        mag_columns=mag_columns,
+        acc_columns=acc_columns,
+        gyr_columns=gyr_columns,
+        quat_columns=quat_columns,
+        time_column=time_column,
+        unit=unit,
+        time_range=time_range,
+    )

@@ -37,7 +37,7 @@ import numpy as np
 from ._files import atomic_write_text
 from .errors import FormatVersionError, InputError, UnitMismatchError
 
-__all__ = ["Calibration", "FORMAT_VERSION", "FRAMES", "spd_part", "lower_triangular_part"]
+__all__ = ["FORMAT_VERSION", "FRAMES", "Calibration", "lower_triangular_part", "spd_part"]
 
 FORMAT_VERSION = 1
 FRAMES = ("spd", "sensor", "full", "aligned")
@@ -333,5 +333,7 @@ class Calibration:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise InputError(f"calibration file is not valid JSON: {exc.msg} (line {exc.lineno})")
+            raise InputError(
+                f"calibration file is not valid JSON: {exc.msg} (line {exc.lineno})"
+            ) from None
         return cls.from_dict(data)

@@ -29,7 +29,7 @@ def as_mag_array(mag: object, name: str = "mag") -> np.ndarray:
         raise InputError(f"Expected `{name}` to be numeric with shape (N, 3).") from None
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(f"Expected `{name}` to have shape (N, 3), got {arr.shape}.")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = int(np.count_nonzero(~np.all(np.isfinite(arr), axis=1)))
         raise InputError(f"`{name}` has {bad} row(s) with NaN or infinite values.")
     return arr

@@ -20,22 +20,23 @@ from typing import Any
 
 import numpy as np
 
+from ._numeric import calibrated_norms, centre_and_scatter
 from .errors import DegenerateDataError, InputError, MagfitWarning
 from .model import Calibration
 from .recording import Recording, as_mag_array
 
 __all__ = [
+    "PLANAR_EXACT",
+    "PLANAR_WARN",
     "FitProblem",
     "MethodSpec",
-    "register",
     "add_alias",
-    "resolve",
     "available",
     "describe",
     "fit",
     "planarity_index",
-    "PLANAR_EXACT",
-    "PLANAR_WARN",
+    "register",
+    "resolve",
 ]
 
 #: Planarity index below which data count as exactly planar (rounding-level thickness).
@@ -78,9 +79,27 @@ class FitProblem:
     inclination: float | None = None
     reference_magnitude: np.ndarray | None = None
 
+    _stats: tuple | None = field(default=None, repr=False)
+
     @property
     def n(self) -> int:
         return len(self.mag)
+
+    def stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sample mean (3,) and scatter matrix (3, 3) of ``mag``, computed once."""
+        if self._stats is None:
+            self._stats = centre_and_scatter(self.mag, keep_centred=True)
+        return self._stats[0], self._stats[1]
+
+    def centred_t(self) -> np.ndarray | None:
+        """``(y − μ)ᵀ``, shape (3, N), when N is small enough to keep it; else ``None``."""
+        self.stats()
+        return self._stats[2]
+
+    def precondition(self) -> tuple[np.ndarray, float]:
+        r"""Centre ``μ`` and scale ``s`` (RMS of ``|y − μ|``) of §2.2, computed once."""
+        mu, scatter = self.stats()
+        return mu, float(np.sqrt(max(np.trace(scatter), 0.0) / self.n))
 
 
 @dataclass(frozen=True)
@@ -240,9 +259,7 @@ def _check_options(spec: MethodSpec, options: dict) -> dict:
     for name, value in options.items():
         if name not in spec.defaults:
             valid = ", ".join(sorted(spec.defaults)) or "none"
-            raise InputError(
-                f"method {spec.key!r} has no option {name!r}; valid options: {valid}"
-            )
+            raise InputError(f"method {spec.key!r} has no option {name!r}; valid options: {valid}")
         default = spec.defaults[name]
         if isinstance(default, bool):
             if not isinstance(value, (bool, np.bool_)):
@@ -258,13 +275,15 @@ def _check_options(spec: MethodSpec, options: dict) -> dict:
     return merged
 
 
-def planarity_index(mag: np.ndarray) -> float:
+def planarity_index(mag: np.ndarray, scatter: np.ndarray | None = None) -> float:
     r"""``sqrt(λ_min/λ_max)`` of the sample covariance (``ALGORITHMS.md`` §2.4).
 
     ≈ 1 for full-sphere coverage, → 0 for samples on one plane; 0 for identical samples.
+    ``scatter`` (3, 3) may be passed when already known.
     """
-    centred = mag - mag.mean(axis=0)
-    eig = np.linalg.eigvalsh(centred.T @ centred)
+    if scatter is None:
+        scatter = centre_and_scatter(np.asarray(mag, dtype=float))[1]
+    eig = np.linalg.eigvalsh(scatter)
     if eig[-1] <= 0:
         return 0.0
     return float(math.sqrt(max(eig[0], 0.0) / eig[-1]))
@@ -280,7 +299,9 @@ def _problem_from(data: Any, field_strength: float, unit: str | None, extras: di
     else:
         rec = Recording(mag=as_mag_array(data))
     mag = as_mag_array(rec.mag)
-    if not (isinstance(field_strength, (int, float, np.number)) and not isinstance(field_strength, bool)):
+    if not (
+        isinstance(field_strength, (int, float, np.number)) and not isinstance(field_strength, bool)
+    ):
         raise InputError(f"`field_strength` must be a positive number, got {field_strength!r}")
     if not (math.isfinite(float(field_strength)) and float(field_strength) > 0):
         raise InputError(f"`field_strength` must be a positive number, got {field_strength!r}")
@@ -319,6 +340,7 @@ def fit(
     gyr: Any = None,
     inclination: float | None = None,
     reference_magnitude: Any = None,
+    align: bool | str = False,
     **options: Any,
 ) -> Calibration:
     r"""Fit a calibration ``m = W (y − o)`` to raw magnetometer samples.
@@ -340,6 +362,11 @@ def fit(
         Known magnetic inclination in radians (positive down).
     reference_magnitude : array_like, shape (N,), optional
         Per-sample reference magnitude for methods that accept it (``twostep``).
+    align : bool or {"auto", "acc", "gyro"}
+        After the fit, rotate ``W`` into the accelerometer/gyro frame when the inertial
+        data determine the rotation well (:func:`magfit.align.align_calibration`; frame
+        ``"aligned"``); otherwise the frame is kept and ``message`` says why. ``True``
+        means ``"auto"``. Default ``False``.
     **options
         Method options; unknown names raise :class:`~magfit.errors.InputError`.
 
@@ -387,8 +414,16 @@ def fit(
         raise InputError(
             f"method {spec.key!r} needs at least {spec.min_samples} samples, got {problem.n}"
         )
-    kappa = planarity_index(problem.mag)
-    if kappa == 0.0 or np.ptp(problem.mag, axis=0).max() == 0.0:
+    peak = float(np.abs(problem.mag).max())
+    if peak > 1e100 or 0 < peak < 1e-100:
+        raise InputError(
+            f"magnetometer values reach {peak:.3g}: outside the range magfit can fit "
+            "(1e-100 to 1e100); rescale the data, e.g. record them in another unit"
+        )
+    mu, scatter = problem.stats()
+    kappa = planarity_index(problem.mag, scatter)
+    spread = math.sqrt(max(float(np.trace(scatter)), 0.0) / problem.n)
+    if spread <= 1e-12 * (float(np.abs(mu).max()) + 1e-300):
         raise DegenerateDataError("all samples are identical: nothing to fit")
     if not spec.allow_planar and kappa < PLANAR_EXACT:
         raise DegenerateDataError(
@@ -403,8 +438,23 @@ def fit(
             MagfitWarning,
             stacklevel=2,
         )
+    if align not in (False, True, "auto", "acc", "gyro"):
+        raise InputError(f"`align` must be true, false, 'auto', 'acc' or 'gyro', got {align!r}")
     cal = spec.func(problem, **merged)
-    return _finish(cal, spec, merged, problem, kappa, method)
+    cal = _finish(cal, spec, merged, problem, kappa, method)
+    if align is not False and cal.success and cal.frame != "aligned":
+        from .align import align_calibration
+
+        cal = align_calibration(
+            cal,
+            problem.mag,
+            acc=problem.acc,
+            gyr=problem.gyr,
+            t=problem.t,
+            inclination=problem.inclination,
+            source="auto" if align is True else align,
+        )
+    return cal
 
 
 def _finish(
@@ -423,9 +473,7 @@ def _finish(
     cal.diagnostics.setdefault("planarity_index", kappa)
     if requested != spec.key:
         cal.diagnostics.setdefault("alias", requested)
-    finite = np.all(np.isfinite(cal.soft_iron_matrix)) and np.all(
-        np.isfinite(cal.hard_iron_offset)
-    )
+    finite = np.all(np.isfinite(cal.soft_iron_matrix)) and np.all(np.isfinite(cal.hard_iron_offset))
     if not finite:
         cal.success = False
         cal.message = cal.message or "solver returned non-finite parameters"
@@ -439,6 +487,7 @@ def _finish(
             "order of the magnetometer columns"
         )
     if math.isnan(cal.residual_rms):
-        res = np.linalg.norm(cal.apply(problem.mag), axis=1) - cal.field_strength
+        res = calibrated_norms(problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix)
+        res -= cal.field_strength
         cal.residual_rms = float(np.sqrt(np.mean(res * res)))
     return cal

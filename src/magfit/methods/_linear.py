@@ -15,10 +15,17 @@ from collections.abc import Callable
 import numpy as np
 from scipy.linalg import solve_triangular
 
-__all__ = ["precondition", "lstsq_rows", "quadric_to_ellipsoid", "CHUNK"]
+from .._numeric import CHUNK, centre_and_scatter, row_norms
 
-#: Rows per chunk when building design matrices.
-CHUNK = 65536
+__all__ = [
+    "CHUNK",
+    "centre_and_scatter",
+    "gram_lstsq",
+    "lstsq_rows",
+    "precondition",
+    "quadric_to_ellipsoid",
+    "row_norms",
+]
 
 
 def precondition(mag: np.ndarray) -> tuple[np.ndarray, float]:
@@ -34,10 +41,8 @@ def precondition(mag: np.ndarray) -> tuple[np.ndarray, float]:
     s : float
         Positive; ``u = (y − μ)/s`` has unit RMS radius.
     """
-    mu = mag.mean(axis=0)
-    d = mag - mu
-    s = float(np.sqrt(np.einsum("ij,ij->", d, d) / len(mag)))
-    return mu, s
+    mu, scatter = centre_and_scatter(mag)
+    return mu, float(np.sqrt(np.trace(scatter) / len(mag)))
 
 
 def lstsq_rows(
@@ -80,6 +85,53 @@ def lstsq_rows(
     return theta, resid, condition
 
 
+def gram_lstsq(
+    mag: np.ndarray,
+    mu: np.ndarray,
+    scale: float,
+    build_t: Callable[[np.ndarray, np.ndarray], None],
+    ncols: int,
+    qr_build: Callable[[np.ndarray], np.ndarray] | None = None,
+    centred_t: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
+    r"""Least squares through the Gram matrix of the augmented design, with a QR fallback.
+
+    The design is built column-major (``build_t(uT, out)`` fills ``out``, shape
+    ``(ncols + 1, n)``, from ``uT = (y − μ)ᵀ/s``, shape (3, n)) and reduced chunk by chunk
+    to the ``(ncols + 1)²`` Gram matrix — the sufficient statistic a streaming fit keeps
+    (``ALGORITHMS.md`` §4.7). When the design is ill-conditioned (condition number above
+    1e5, where squaring it in the normal equations would cost accuracy) the solve is
+    redone by stacked QR through ``qr_build`` (row-major builder for :func:`lstsq_rows`).
+    ``centred_t`` — ``(y − μ)ᵀ`` when already computed (one chunk only) — saves a pass.
+
+    Returns
+    -------
+    theta : ndarray, shape (ncols,)
+    condition : float
+        2-norm condition number of the design matrix.
+    """
+    gram = np.zeros((ncols + 1, ncols + 1))
+    block = np.empty((ncols + 1, min(CHUNK, len(mag))))
+    for start in range(0, len(mag), CHUNK):
+        chunk = mag[start : start + CHUNK]
+        if centred_t is not None and len(mag) <= CHUNK:
+            ut = centred_t / scale
+        else:
+            ut = (chunk.T - mu[:, None]) / scale
+        out = block[:, : len(chunk)]
+        build_t(ut, out)
+        gram += out @ out.T
+    ata = gram[:ncols, :ncols]
+    eig = np.linalg.eigvalsh(ata)
+    condition = float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")
+    if condition < 1e5:
+        return np.linalg.solve(ata, gram[:ncols, ncols]), condition
+    if qr_build is None:
+        return np.linalg.lstsq(ata, gram[:ncols, ncols], rcond=None)[0], condition
+    theta, _, condition = lstsq_rows((mag - mu) / scale, qr_build, ncols)
+    return theta, condition
+
+
 def quadric_to_ellipsoid(
     a_q: np.ndarray, s: np.ndarray, j: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
@@ -111,10 +163,16 @@ def quadric_to_ellipsoid(
     """
     lam, p = np.linalg.eigh(0.5 * (a_q + a_q.T))
     sp = s @ p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = float(np.sum(sp * sp / (4.0 * lam)) - j)
-        ratios = lam / q
-    if not np.all(np.isfinite(ratios)) or np.any(lam == 0):
+    if not (np.isfinite(lam).all() and lam.all()):
+        return (
+            np.full(3, np.nan),
+            np.full((3, 3), np.nan),
+            np.full(3, np.nan),
+            "degenerate quadric (a zero eigenvalue): not an ellipsoid",
+        )
+    q = float(np.sum(sp * sp / (4.0 * lam)) - j)
+    ratios = lam / q if q != 0 else np.full(3, np.nan)
+    if not np.isfinite(ratios).all():
         return (
             np.full(3, np.nan),
             np.full((3, 3), np.nan),
@@ -123,10 +181,10 @@ def quadric_to_ellipsoid(
         )
     b_a = sp / (2.0 * lam)
     offset = -p @ b_a
-    if np.all(ratios > 0):
+    if ratios.min() > 0:
         matrix = (p * np.sqrt(ratios)) @ p.T
         return offset, 0.5 * (matrix + matrix.T), ratios, ""
-    kind = "an imaginary ellipsoid" if np.all(ratios < 0) else "a hyperboloid"
+    kind = "an imaginary ellipsoid" if ratios.max() < 0 else "a hyperboloid"
     return (
         offset,
         np.full((3, 3), np.nan),

@@ -26,9 +26,9 @@ import numpy as np
 
 from ..model import Calibration
 from ..registry import FitProblem, add_alias, register
-from ._linear import lstsq_rows, precondition as _precondition, quadric_to_ellipsoid
+from ._linear import gram_lstsq, quadric_to_ellipsoid
 
-__all__ = ["fit_quadric", "quadric_rows"]
+__all__ = ["fit_quadric", "quadric_columns", "quadric_rows"]
 
 
 def quadric_rows(u: np.ndarray) -> np.ndarray:
@@ -42,6 +42,16 @@ def quadric_rows(u: np.ndarray) -> np.ndarray:
     out[:, 6:9] = u
     out[:, 9] = -1.0
     return out
+
+
+def quadric_columns(ut: np.ndarray, out: np.ndarray) -> None:
+    """Column-major design block: fills ``out`` (10, n) from ``ut`` (3, n)."""
+    np.multiply(ut, ut, out=out[0:3])
+    np.multiply(ut[0], ut[1], out=out[3])
+    np.multiply(ut[0], ut[2], out=out[4])
+    np.multiply(ut[1], ut[2], out=out[5])
+    out[6:9] = ut
+    out[9] = -1.0
 
 
 @register(
@@ -68,13 +78,16 @@ def fit_quadric(problem: FitProblem, precondition: bool = True) -> Calibration:
         Frame ``"spd"``. ``diagnostics``: ``condition_number`` of the design matrix,
         ``lambda_over_q`` (the validity ratios), ``iterations`` = 0.
     """
-    mag = problem.mag
-    if precondition:
-        mu, scale = _precondition(mag)
-    else:
-        mu, scale = np.zeros(3), 1.0
-    u = (mag - mu) / scale if precondition else mag
-    theta, _, cond = lstsq_rows(u, quadric_rows, 9)
+    mu, scale = problem.precondition() if precondition else (np.zeros(3), 1.0)
+    theta, cond = gram_lstsq(
+        problem.mag,
+        mu,
+        scale,
+        quadric_columns,
+        9,
+        quadric_rows,
+        problem.centred_t() if precondition else None,
+    )
     a, b, c, d, e, f, g, h, k = theta
     a_q = np.array([[a, d / 2, e / 2], [d / 2, b, f / 2], [e / 2, f / 2, c]])
     offset_u, w_u, ratios, message = quadric_to_ellipsoid(a_q, np.array([g, h, k]), 1.0)

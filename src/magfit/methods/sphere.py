@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._numeric import calibrated_norms
 from ..model import Calibration
 from ..registry import FitProblem, register
-from ._linear import lstsq_rows
-from ._linear import precondition as _precondition
+from ._linear import gram_lstsq
 
 __all__ = ["fit_sphere"]
 
@@ -30,6 +30,12 @@ def _rows(u: np.ndarray) -> np.ndarray:
     out[:, 3] = 1.0
     out[:, 4] = np.einsum("ij,ij->i", u, u)
     return out
+
+
+def _columns(ut: np.ndarray, out: np.ndarray) -> None:
+    out[:3] = ut
+    out[3] = 1.0
+    out[4] = np.einsum("ij,ij->j", ut, ut)
 
 
 @register(
@@ -57,12 +63,10 @@ def fit_sphere(problem: FitProblem, precondition: bool = True) -> Calibration:
         and NXP's ``fit_error_percent``.
     """
     mag = problem.mag
-    if precondition:
-        mu, scale = _precondition(mag)
-    else:
-        mu, scale = np.zeros(3), 1.0
-    u = (mag - mu) / scale
-    beta, resid, cond = lstsq_rows(u, _rows, 4)
+    mu, scale = problem.precondition() if precondition else (np.zeros(3), 1.0)
+    beta, cond = gram_lstsq(
+        mag, mu, scale, _columns, 4, _rows, problem.centred_t() if precondition else None
+    )
     centre = 0.5 * beta[:3]
     radius_sq = beta[3] + centre @ centre
     diagnostics = {"condition_number": cond, "iterations": 0}
@@ -77,9 +81,10 @@ def fit_sphere(problem: FitProblem, precondition: bool = True) -> Calibration:
         )
     radius = float(np.sqrt(radius_sq))
     diagnostics["radius"] = radius * scale
-    diagnostics["fit_error_percent"] = float(
-        100.0 * np.sqrt(resid * resid / len(u)) / (2.0 * radius_sq)
-    )
+    # NXP's fit error: 100·sqrt(E/N)/(2B²) with E the residual of |u|² = 2oᵀu + (B² − |o|²)
+    dist = calibrated_norms(mag, mu + scale * centre, np.eye(3) / scale)
+    e = np.sum((dist * dist - radius_sq) ** 2)
+    diagnostics["fit_error_percent"] = float(100.0 * np.sqrt(e / len(mag)) / (2.0 * radius_sq))
     return Calibration(
         hard_iron_offset=mu + scale * centre,
         soft_iron_matrix=np.eye(3) * (problem.field_strength / (radius * scale)),
@@ -87,4 +92,3 @@ def fit_sphere(problem: FitProblem, precondition: bool = True) -> Calibration:
         frame="spd",
         diagnostics=diagnostics,
     )
-
