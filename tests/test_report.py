@@ -1,0 +1,111 @@
+"""HTML report: self-contained, valid figures, and renders in headless Chromium cleanly."""
+
+from __future__ import annotations
+
+import base64
+import io
+import re
+import shutil
+import subprocess
+import tempfile
+
+import pytest
+
+import magfit
+from magfit.cli import main
+
+pytest.importorskip("matplotlib")
+Image = pytest.importorskip("PIL.Image")
+
+
+@pytest.fixture(scope="module")
+def report_path(tmp_path_factory):
+    d = tmp_path_factory.mktemp("report")
+    assert main(["simulate", "paper-cb", "-o", str(d / "s"), "--seed", "2"]) == 0
+    assert main(["fit", str(d / "s_calib.csv"), "--unit", "mG", "-o", str(d / "c.json")]) == 0
+    out = d / "r.html"
+    code = main(
+        [
+            "report",
+            str(d / "c.json"),
+            str(d / "s_calib.csv"),
+            str(d / "s_test1.csv"),
+            str(d / "s_test2.csv"),
+            "--unit",
+            "mG",
+            "-o",
+            str(out),
+        ]
+    )
+    assert code == 0
+    return out
+
+
+def test_self_contained_with_valid_images(report_path):
+    text = report_path.read_text()
+    assert text.startswith("<!DOCTYPE html>")
+    assert not re.search(r"""(src|href)=["']?(https?:|//)""", text)  # nothing external
+    images = re.findall(r'src="data:image/png;base64,([^"]+)"', text)
+    assert len(images) == 4  # clouds, residuals, coverage, heading errors
+    for data in images:
+        Image.open(io.BytesIO(base64.b64decode(data))).load()
+    assert "Verdict" in text and "Heading accuracy on the test recordings" in text
+    assert "s_test1.csv" in text and "s_test2.csv" in text
+
+
+def test_numbers_match_evaluate(report_path):
+    from magfit.evaluate import evaluate
+
+    d = report_path.parent
+    cal = magfit.Calibration.from_json(d / "c.json")
+    ev = evaluate(cal, magfit.read_csv(d / "s_test1.csv", unit="mG"))
+    assert f"<td>{ev.heading_rmse_deg:.3g}</td>" in report_path.read_text()
+
+
+def test_unwritable_report(tmp_path, report_path):
+    d = report_path.parent
+    target = tmp_path / "missing" / "r.html"
+    assert main(["report", str(d / "c.json"), str(d / "s_calib.csv"), "-o", str(target)]) == 2
+    assert not target.parent.exists()
+
+
+def _browser() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def test_renders_in_headless_chromium(report_path):
+    browser = _browser()
+    if browser is None:
+        pytest.skip("no Chromium installed (Debian package `chromium`); .ci/run installs it")
+    shot = report_path.parent / "shot.png"
+    cmd = [
+        browser,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tempfile.mkdtemp()}",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--window-size=1200,2000",
+        f"--screenshot={shot}",
+        report_path.as_uri(),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    console = [line for line in proc.stderr.splitlines() if ":CONSOLE" in line]
+    assert console == [], console
+    img = Image.open(shot)
+    img.load()
+    assert img.size == (1200, 2000)
+    import numpy as np
+
+    assert len(np.unique(np.asarray(img.convert("L")))) > 20  # something was drawn
