@@ -20,9 +20,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from helpers import ellipsoid_data  # noqa: E402
-
-import magfit  # noqa: E402
+import magfit
+from helpers import ellipsoid_data
 
 
 def textbook_quadric(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -74,6 +74,7 @@ def test_nonfinite_rows_dropped_with_count(tmp_path):
         ("mx,my,mz\n1,2,x3\n", r"non-numeric value 'x3' in column 'mz' \(data row 1\)"),
         ("mx,my,mz\nnan,nan,nan\n", "no rows with finite"),
         ('mx,my,mz\n1,2,"3\n', "not a valid CSV"),
+        ("mx,my,mz,mx \n1,2,3,4\n", "duplicate column name"),
     ],
 )
 def test_bad_files(tmp_path, content, match):

@@ -64,15 +64,61 @@ def _add_column_args(p: argparse.ArgumentParser, *, acc: bool = True) -> None:
 
 
 def _read(path: str, args: argparse.Namespace, time_range: str | None = None):
-    from .io import read_csv
+    from .io import read_any
 
-    return read_csv(
+    return read_any(
         path,
         mag_columns=getattr(args, "mag_columns", None),
         acc_columns=getattr(args, "acc_columns", None),
         unit=getattr(args, "unit", None),
         time_range=time_range,
+        mag_topic=getattr(args, "mag_topic", None),
+        imu_topic=getattr(args, "imu_topic", None),
+        instance=getattr(args, "mag_instance", 0),
     )
+
+
+def _add_log_args(p: argparse.ArgumentParser) -> None:
+    """Options for ROS bags and PX4 ULog inputs (read through ``magfit.io.read_any``)."""
+    g = p.add_argument_group("ROS bags and PX4 ULog")
+    g.add_argument("--mag-topic", help="sensor_msgs/MagneticField topic (default: the only one)")
+    g.add_argument("--imu-topic", help="sensor_msgs/Imu topic (default: the only one, if any)")
+    g.add_argument(
+        "--mag-instance", type=int, default=0, metavar="N", help="ULog sensor_mag instance"
+    )
+
+
+def _add_field_args(p: argparse.ArgumentParser, *, true_north: bool = False) -> None:
+    """``--lat/--lon/--alt/--date`` (World Magnetic Model), optionally ``--true-north``."""
+    g = p.add_argument_group("local field from the World Magnetic Model (needs magfit[wmm])")
+    g.add_argument("--lat", type=float, metavar="DEG", help="geodetic latitude, degrees north")
+    g.add_argument("--lon", type=float, metavar="DEG", help="longitude, degrees east")
+    g.add_argument("--alt", type=float, metavar="KM", help="height above WGS-84, km (default 0)")
+    g.add_argument("--date", metavar="YYYY-MM-DD", help="date of the recording (default today)")
+    if true_north:
+        g.add_argument(
+            "--true-north",
+            action="store_true",
+            help="add the model's declination: headings relative to true north",
+        )
+
+
+def _field_choice(args: argparse.Namespace, unit: str | None, field_strength=None):
+    """The field strength/inclination from explicit options and the WMM; note on stderr."""
+    from .field import choose_field
+
+    choice = choose_field(
+        lat=getattr(args, "lat", None),
+        lon=getattr(args, "lon", None),
+        alt_km=getattr(args, "alt", None),
+        date=getattr(args, "date", None),
+        unit=unit,
+        field_strength=field_strength,
+        inclination_deg=getattr(args, "inclination", None),
+    )
+    if choice.note:
+        print(f"magfit: {choice.note}", file=sys.stderr)
+    return choice
 
 
 def _fmt_vec(v: np.ndarray) -> str:
@@ -102,15 +148,26 @@ def _run_methods(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- fit
 def _add_fit(sub) -> None:
     p = sub.add_parser("fit", help="fit a calibration to a recording")
-    p.add_argument("data", help="CSV file (plain or .gz)")
+    p.add_argument("data", help="CSV (plain or .gz), ROS bag (.bag, folder, .db3, .mcap), .ulg")
     p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
     p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
-    p.add_argument("--field-strength", type=float, default=1.0, help="target |m| (default 1)")
+    p.add_argument(
+        "--field-strength",
+        type=float,
+        help="target |m| in the data's unit (default 1, or the WMM's with --lat/--lon)",
+    )
     p.add_argument("--inclination", type=float, help="magnetic inclination, degrees")
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
     p.add_argument("-o", "--output", metavar="CAL.json", help="write the calibration JSON")
     p.add_argument("--json", action="store_true", help="print the calibration JSON")
+    p.add_argument(
+        "--progress",
+        action="store_true",
+        help="online methods (ekf, rls): print the running offset and residual to stderr",
+    )
     _add_column_args(p)
+    _add_field_args(p)
+    _add_log_args(p)
 
 
 def _summary(cal) -> str:
@@ -129,24 +186,56 @@ def _summary(cal) -> str:
     return "\n".join(lines)
 
 
+def _print_progress(p) -> None:
+    unit = f" {p.unit}" if p.unit else ""
+    print(
+        f"magfit: {p.method} {p.n_seen:>{len(str(p.n_total))}}/{p.n_total}  offset "
+        f"{_fmt_vec(p.hard_iron_offset)}{unit}  residual {p.residual_rms:.4g}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _progress_reporting(enabled: bool):
+    """``--progress``: the online methods call :func:`_print_progress` (stderr only)."""
+    import contextlib
+
+    if not enabled:
+        return contextlib.nullcontext()
+    from .online import reporting
+
+    return reporting(_print_progress)
+
+
 def _run_fit(args: argparse.Namespace) -> int:
     from .registry import fit
 
     rec = _read(args.data, args, args.time_range)
-    inclination = None if args.inclination is None else np.deg2rad(args.inclination)
-    cal = fit(
-        rec,
-        args.method,
-        field_strength=args.field_strength,
-        inclination=inclination,
-        **_options(args.option),
-    )
+    choice = _field_choice(args, rec.unit, args.field_strength)
+    with _progress_reporting(args.progress):
+        cal = fit(
+            rec,
+            args.method,
+            field_strength=choice.field_strength,
+            inclination=choice.inclination,
+            **_options(args.option),
+        )
+    from .diagnostics import assess
+
+    quality = assess(cal, rec, inclination=choice.inclination)
+    cal.diagnostics["quality"] = quality.to_dict()
     if args.output:
         cal.to_json(args.output)
     if args.json:
         sys.stdout.write(cal.to_json())
     else:
         print(_summary(cal))
+        print(
+            f"quality         {quality.verdict}"
+            + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
+        )
+        for tip in quality.advice:
+            print(f"advice          {tip}")
         if args.output:
             print(f"wrote {args.output}")
     return EXIT_OK if cal.success else EXIT_FAILED
@@ -198,6 +287,7 @@ def _add_evaluate(sub) -> None:
         default=1.0,
         help="the accelerometer reports gravity (+g on the down axis), not specific force",
     )
+    _add_field_args(p, true_north=True)
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -205,6 +295,12 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_files
 
     cal = None if args.calibration.lower() == "none" else args.calibration
+    declination = None
+    if args.true_north:
+        choice = _field_choice(args, None)
+        if choice.declination_deg is None:
+            raise MagfitError("--true-north needs --lat and --lon (for the declination)")
+        declination = np.deg2rad(choice.declination_deg)
     doc = evaluate_files(
         cal,
         args.tests,
@@ -213,6 +309,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         time_range=args.time_range,
         static_only=args.static_only,
         gravity_sign=args.gravity_sign,
+        declination=declination,
     )
     if args.json:
         _print_json(doc)
@@ -239,7 +336,8 @@ def _add_compare(sub) -> None:
         description="Fit every method on CALIB and report heading and azimuth RMSE on "
         "each TEST (needs qw,qx,qy,qz), with rows for the raw data ('before') and, with "
         "--baseline-offset-columns, the device's own offsets ('device'). Default methods: "
-        "all registered keys except 'de', plus the paper aliases with their own options.",
+        "all registered keys except 'de', plus the paper aliases with their own options. "
+        "Failed fits are listed with their messages; exit code 1 only when every fit failed.",
     )
     p.add_argument("calib", metavar="CALIB", help="calibration recording (CSV or .gz)")
     p.add_argument("tests", nargs="+", metavar="TEST", help="test recordings with a reference")
@@ -268,11 +366,13 @@ def _add_compare(sub) -> None:
         help="columns of the table (default both)",
     )
     p.add_argument("--json", action="store_true", help="print JSON")
+    _add_field_args(p)
 
 
 def _run_compare(args: argparse.Namespace) -> int:
     from .compare import compare
 
+    choice = _field_choice(args, args.unit)
     result = compare(
         args.calib,
         args.tests,
@@ -285,6 +385,8 @@ def _run_compare(args: argparse.Namespace) -> int:
         gravity_sign=args.gravity_sign,
         baseline_offset_columns=args.baseline_offset_columns,
         unit=args.unit,
+        field_strength=choice.field_strength,
+        show_progress=False if args.json else None,
     )
     if args.json:
         _print_json(result.to_dict())
@@ -304,7 +406,9 @@ def _add_simulate(sub) -> None:
         help="write a simulated scenario (CSV files and a truth JSON)",
         description=f"Scenarios: {names}. Writes PREFIX_<part>.csv and PREFIX_truth.json.",
     )
-    p.add_argument("scenario", choices=tuple(SCENARIOS), metavar="SCENARIO", help=names)
+    p.add_argument(
+        "scenario", choices=tuple(SCENARIOS), metavar="SCENARIO", help="one of the names above"
+    )
     p.add_argument("-o", "--output", required=True, metavar="PREFIX", help="output prefix")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
@@ -324,7 +428,7 @@ def _add_reproduce(sub) -> None:
         help="re-run the paper's Table 2 and planar experiment on simulation",
     )
     p.add_argument("--quick", action="store_true", help="few runs, for a quick look (< 30 s)")
-    p.add_argument("--runs", type=int, help="Monte-Carlo runs (default 20, --quick 3)")
+    p.add_argument("--runs", type=int, help="Monte-Carlo runs (default 10, --quick 3)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--methods", metavar="M1,M2,...", help="extra methods beyond A..Dp")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -337,7 +441,7 @@ def _run_reproduce(args: argparse.Namespace) -> int:
     if not args.json and sys.stderr.isatty():
         from tqdm import tqdm
 
-        bar = tqdm(total=1, unit="fit", file=sys.stderr, leave=False)
+        bar = tqdm(total=1, unit="run", file=sys.stderr, leave=False, desc="reproduce")
 
     def progress(done: int, total: int) -> None:
         bar.total = total
@@ -362,6 +466,127 @@ def _run_reproduce(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------------- export
+def _add_export(sub) -> None:
+    from .export import FORMATS
+
+    p = sub.add_parser(
+        "export",
+        help="write a calibration for firmware or another tool",
+        description="Formats: json (magfit's own), c-header (C99 header with an apply "
+        "function), fusion (x-io Fusion softIronMatrix/hardIronOffset), ardupilot "
+        "(.parm COMPASS_OFS/DIA/ODI/SCALE, milligauss), px4 (.params CAL_MAGn_*, gauss), "
+        "matlab (magcal A, b: C = (D - b) A), ros (ROS 2 parameter YAML, tesla).",
+    )
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("--format", required=True, choices=FORMATS, help="target format")
+    p.add_argument("-o", "--output", metavar="FILE", help="write here (default stdout)")
+    p.add_argument(
+        "--approximate",
+        action="store_true",
+        help="ardupilot/px4: export the symmetric part of a rotated ('aligned') matrix",
+    )
+    p.add_argument(
+        "--field-strength",
+        type=float,
+        help="ardupilot/px4: local field in the calibration's unit (scales the output)",
+    )
+    p.add_argument("--name", default="magfit_cal", help="c-header: C identifier prefix")
+    p.add_argument(
+        "--instance", type=int, default=0, help="ardupilot/px4: compass index (default 0)"
+    )
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from .export import write_export
+    from .model import Calibration
+
+    text = write_export(
+        Calibration.from_json(args.calibration),
+        args.format,
+        args.output,
+        approximate=args.approximate,
+        field_strength=args.field_strength,
+        name=args.name,
+        instance=args.instance,
+    )
+    if args.output:
+        print(f"wrote {args.output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- field
+def _add_field(sub) -> None:
+    p = sub.add_parser("field", help="the local geomagnetic field (World Magnetic Model)")
+    p.add_argument("--lat", type=float, required=True, help="geodetic latitude, degrees north")
+    p.add_argument("--lon", type=float, required=True, help="longitude, degrees east")
+    p.add_argument("--alt", type=float, default=0.0, metavar="KM", help="height, km (WGS-84)")
+    p.add_argument("--date", metavar="YYYY-MM-DD", help="date (default today, UTC)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _run_field(args: argparse.Namespace) -> int:
+    from .field import earth_field
+
+    e = earth_field(args.lat, args.lon, args.alt, args.date)
+    if args.json:
+        _print_json(e.to_dict())
+        return EXIT_OK
+    print(f"model           {e.model} ({e.decimal_year:.3f})")
+    print(f"location        {e.latitude_deg:g}, {e.longitude_deg:g}, {e.altitude_km:g} km")
+    print(
+        f"field strength  {e.field_strength_nT:.1f} nT = {e.field_strength_nT / 1000:.3f} uT "
+        f"= {e.field_strength_nT / 100:.1f} mG"
+    )
+    print(f"horizontal      {e.horizontal_nT:.1f} nT")
+    print(f"inclination     {e.inclination_deg:.2f} deg (positive down)")
+    print(f"declination     {e.declination_deg:.2f} deg (positive east)")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- report
+def _add_report(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="write a self-contained HTML report (figures, diagnostics, verdict, tests)",
+    )
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("data", help="the recording the calibration was fitted on")
+    p.add_argument("tests", nargs="*", metavar="TEST", help="test recordings with a reference")
+    p.add_argument("-o", "--output", required=True, metavar="REPORT.html")
+    _add_world_args(p)
+    p.add_argument(
+        "--gravity-sign",
+        action="store_const",
+        const=-1.0,
+        default=1.0,
+        help="the accelerometer reports gravity (+g on the down axis), not specific force",
+    )
+    _add_column_args(p)
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from .model import Calibration
+    from .report import write_report
+
+    cal = Calibration.from_json(args.calibration)
+    data = _read(args.data, args)
+    tests = [_read(path, args) for path in args.tests]
+    write_report(
+        cal,
+        data,
+        args.output,
+        tests,
+        world=args.world,
+        forward=args.forward,
+        gravity_sign=args.gravity_sign,
+    )
+    print(f"wrote {args.output}", file=sys.stderr)
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------------- main
 _COMMANDS = {
     "methods": (_add_methods, _run_methods),
@@ -371,6 +596,9 @@ _COMMANDS = {
     "simulate": (_add_simulate, _run_simulate),
     "reproduce": (_add_reproduce, _run_reproduce),
     "compare": (_add_compare, _run_compare),
+    "export": (_add_export, _run_export),
+    "field": (_add_field, _run_field),
+    "report": (_add_report, _run_report),
 }
 
 

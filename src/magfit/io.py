@@ -91,6 +91,9 @@ def read_table(path: str | os.PathLike, *, as_text: bool = False):
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{p}: not a valid CSV file ({first})") from None
     frame.columns = [str(c).strip() for c in frame.columns]
+    duplicated = sorted({c for c in frame.columns if list(frame.columns).count(c) > 1})
+    if duplicated:
+        raise InputError(f"{p}: duplicate column name(s) {', '.join(duplicated)}")
     if _looks_headerless(frame.columns):
         raise InputError(
             f"{p} has no header row (first line is {', '.join(frame.columns[:4])}...); "

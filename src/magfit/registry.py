@@ -442,7 +442,7 @@ def fit(
         raise InputError(f"`align` must be true, false, 'auto', 'acc' or 'gyro', got {align!r}")
     cal = spec.func(problem, **merged)
     cal = _finish(cal, spec, merged, problem, kappa, method)
-    if align is not False and cal.success and cal.frame != "aligned":
+    if align is not False and cal.success and "alignment" not in cal.diagnostics:
         from .align import align_calibration
 
         cal = align_calibration(

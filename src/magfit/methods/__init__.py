@@ -4,4 +4,20 @@ One module per method family. Each opens with its model, parameters, minimum dat
 the equations of ``ALGORITHMS.md`` it implements.
 """
 
-from . import quadric, sphere  # noqa: F401
+from . import (  # noqa: F401
+    aligned,
+    auto,
+    de,
+    ekf,
+    ligriffiths,
+    magical,
+    minmax,
+    ml,
+    nls,
+    nxp,
+    quadric,
+    rls,
+    robust,
+    sphere,
+    twostep,
+)

@@ -1,0 +1,260 @@
+/**
+ * @file magfit_accumulate.c
+ * @brief Moment accumulator (ALGORITHMS.md §4.7 rules 1–3).
+ */
+#include "magfit_accumulate.h"
+
+/* Unroll the short fixed loops (vectorised, no loop overhead) and inline the per-sample
+ * body into both entry points; both skipped under -Os (code size first). */
+#if defined(__GNUC__) && !defined(__OPTIMIZE_SIZE__)
+#define MAGFIT_UNROLL _Pragma("GCC unroll 9")
+#define MAGFIT_HOT_INLINE static inline __attribute__((always_inline))
+#else
+#define MAGFIT_UNROLL
+#define MAGFIT_HOT_INLINE static
+#endif
+
+const magfit_settings magfit_settings_default = {
+    MAGFIT_R(1.0), /* field_nominal */
+    MAGFIT_R(1.0), /* field_strength */
+    MAGFIT_R(1.0), /* forgetting */
+    32u            /* recentre_after */
+};
+
+static int settings_valid(const magfit_settings *s)
+{
+    /* Written so that NaN fails every comparison. */
+    if (!(s->field_nominal > MAGFIT_R(0.0) && s->field_nominal < MAGFIT_REAL_MAX)) {
+        return 0;
+    }
+    if (!(s->field_strength > MAGFIT_R(0.0) && s->field_strength < MAGFIT_REAL_MAX)) {
+        return 0;
+    }
+    if (!(s->forgetting > MAGFIT_R(0.0) && s->forgetting <= MAGFIT_R(1.0))) {
+        return 0;
+    }
+    return 1;
+}
+
+magfit_status magfit_acc_init(magfit_accumulator *acc, const magfit_settings *settings)
+{
+    const magfit_settings *s = settings ? settings : &magfit_settings_default;
+    if (acc == NULL || !settings_valid(s)) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    acc->inv_nominal = MAGFIT_R(1.0) / s->field_nominal;
+    acc->field_strength = s->field_strength;
+    acc->forgetting = s->forgetting;
+    acc->recentre_after = s->recentre_after;
+    return magfit_acc_reset(acc);
+}
+
+magfit_status magfit_acc_reset(magfit_accumulator *acc)
+{
+    int i;
+    if (acc == NULL) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
+        acc->moment[i] = MAGFIT_R(0.0);
+    }
+    acc->reference[0] = acc->reference[1] = acc->reference[2] = MAGFIT_R(0.0);
+    acc->count = 0u;
+    return MAGFIT_OK;
+}
+
+/* Graded order: degree d starts at d(d+1)(d+2)/6; inside it, a descending, then b. */
+static inline int moment_index(int a, int b, int c)
+{
+    static const signed char start[5] = {0, 1, 4, 10, 20};
+    const int e = b + c;
+    return start[a + e] + e * (e + 1) / 2 + c;
+}
+
+int magfit_moment_index(int a, int b, int c)
+{
+    return moment_index(a, b, c);
+}
+
+/* One sample, arguments already checked (shared by the single and batch entry points). */
+MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *acc, const magfit_real y[3])
+{
+    magfit_real x, yy, z, p[MAGFIT_MOMENT_STORAGE];
+    magfit_real *m;
+    int i;
+    if (acc->count == 0u) {
+        /* (v − v) is 0 for finite v and NaN otherwise. */
+        if (!((y[0] - y[0]) + (y[1] - y[1]) + (y[2] - y[2]) == MAGFIT_R(0.0))) {
+            return MAGFIT_ERR_NOT_FINITE;
+        }
+        acc->reference[0] = y[0];
+        acc->reference[1] = y[1];
+        acc->reference[2] = y[2];
+    }
+    x = (y[0] - acc->reference[0]) * acc->inv_nominal;
+    yy = (y[1] - acc->reference[1]) * acc->inv_nominal;
+    z = (y[2] - acc->reference[2]) * acc->inv_nominal;
+    /* All monomials of degree ≤ 4, graded order (see magfit_moment_index), written as
+     * scalar × contiguous block so that compilers vectorise them (SLP). */
+    p[0] = MAGFIT_R(1.0);
+    p[1] = x;
+    p[2] = yy;
+    p[3] = z;
+    MAGFIT_UNROLL
+    for (i = 0; i < 3; i++) {
+        p[4 + i] = x * p[1 + i]; /* xx xy xz */
+    }
+    p[7] = yy * yy;
+    p[8] = yy * z;
+    p[9] = z * z;
+    MAGFIT_UNROLL
+    for (i = 0; i < 6; i++) {
+        p[10 + i] = x * p[4 + i]; /* xxx xxy xxz xyy xyz xzz */
+    }
+    MAGFIT_UNROLL
+    for (i = 0; i < 3; i++) {
+        p[16 + i] = yy * p[7 + i]; /* yyy yyz yzz */
+    }
+    p[19] = z * p[9];
+    MAGFIT_UNROLL
+    for (i = 0; i < 10; i++) {
+        p[20 + i] = x * p[10 + i]; /* x · (all cubes) */
+    }
+    MAGFIT_UNROLL
+    for (i = 0; i < 4; i++) {
+        p[30 + i] = yy * p[16 + i]; /* yyyy yyyz yyzz yzzz */
+    }
+    p[34] = z * p[19];
+    p[35] = MAGFIT_R(0.0);
+    {
+        /* x⁴ + y⁴ + z⁴ is NaN or inf exactly when a coordinate is NaN/inf or a moment
+         * would overflow; reject before touching the state. */
+        const magfit_real q = p[20] + p[30] + p[34];
+        if (!(q - q == MAGFIT_R(0.0))) {
+            return MAGFIT_ERR_NOT_FINITE;
+        }
+    }
+    m = acc->moment;
+    if (acc->forgetting < MAGFIT_R(1.0)) {
+        const magfit_real lam = acc->forgetting;
+        MAGFIT_UNROLL
+        for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
+            m[i] = lam * m[i] + p[i];
+        }
+    } else {
+        MAGFIT_UNROLL
+        for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
+            m[i] += p[i];
+        }
+    }
+    acc->count += (acc->count != UINT32_MAX); /* saturate: never wraps back to "first sample" */
+    if (acc->count == acc->recentre_after) {
+        magfit_real mean[3];
+        const magfit_real inv_w = MAGFIT_R(1.0) / m[0];
+        mean[0] = acc->reference[0] + m[1] * inv_w / acc->inv_nominal;
+        mean[1] = acc->reference[1] + m[2] * inv_w / acc->inv_nominal;
+        mean[2] = acc->reference[2] + m[3] * inv_w / acc->inv_nominal;
+        return magfit_acc_recentre(acc, mean);
+    }
+    return MAGFIT_OK;
+}
+
+magfit_status magfit_acc_update(magfit_accumulator *acc, const magfit_real y[3])
+{
+    if (acc == NULL || y == NULL) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    return accumulate(acc, y);
+}
+
+magfit_status magfit_acc_update_n(magfit_accumulator *acc, const magfit_real *y, size_t n)
+{
+    size_t k;
+    if (acc == NULL || (y == NULL && n > 0u)) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    for (k = 0; k < n; k++) {
+        const magfit_status st = accumulate(acc, y + 3u * k);
+        if (st != MAGFIT_OK) {
+            return st;
+        }
+    }
+    return MAGFIT_OK;
+}
+
+void magfit_moments_transform(const magfit_real in[MAGFIT_N_MOMENTS], const magfit_real c[3],
+                              magfit_real scale, magfit_real out[MAGFIT_N_MOMENTS])
+{
+    /* Shift one axis at a time. Along axis i, for fixed exponents of the other two axes,
+     * the moments m_j = Σ u_i^j · rest (j < L) become Σ (u_i − c_i)^j · rest by the Taylor
+     * shift (Pascal's triangle): for k = 1..L−1, for j = L−1 down to k: m_j −= c_i m_(j−1). */
+    int axis, p, q, i, j, k;
+    for (i = 0; i < MAGFIT_N_MOMENTS; i++) {
+        out[i] = in[i];
+    }
+    for (axis = 0; axis < 3; axis++) {
+        const magfit_real ci = c[axis];
+        if (ci == MAGFIT_R(0.0)) {
+            continue;
+        }
+        for (p = 0; p <= 4; p++) {
+            for (q = 0; p + q <= 3; q++) {
+                const int len = 5 - p - q;
+                int idx[5];
+                for (j = 0; j < len; j++) {
+                    int e[3];
+                    e[axis] = j;
+                    e[(axis + 1) % 3] = p;
+                    e[(axis + 2) % 3] = q;
+                    idx[j] = moment_index(e[0], e[1], e[2]);
+                }
+                for (k = 1; k < len; k++) {
+                    for (j = len - 1; j >= k; j--) {
+                        out[idx[j]] -= ci * out[idx[j - 1]];
+                    }
+                }
+            }
+        }
+    }
+    magfit_moments_scale(out, scale, MAGFIT_R(1.0));
+}
+
+void magfit_moments_scale(magfit_real m[MAGFIT_N_MOMENTS], magfit_real scale, magfit_real factor)
+{
+    magfit_real sp = factor;
+    int d, i;
+    for (d = 0; d <= 4; d++) {
+        for (i = d * (d + 1) * (d + 2) / 6; i < (d + 1) * (d + 2) * (d + 3) / 6; i++) {
+            m[i] *= sp;
+        }
+        sp *= scale;
+    }
+}
+
+magfit_status magfit_acc_recentre(magfit_accumulator *acc, const magfit_real reference[3])
+{
+    magfit_real c[3], tmp[MAGFIT_N_MOMENTS];
+    int i;
+    if (acc == NULL || reference == NULL) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    if (!((reference[0] - reference[0]) + (reference[1] - reference[1]) +
+              (reference[2] - reference[2]) ==
+          MAGFIT_R(0.0))) {
+        return MAGFIT_ERR_NOT_FINITE;
+    }
+    if (acc->count == 0u) {
+        return MAGFIT_OK; /* the first sample will set the reference */
+    }
+    for (i = 0; i < 3; i++) {
+        c[i] = (reference[i] - acc->reference[i]) * acc->inv_nominal;
+    }
+    magfit_moments_transform(acc->moment, c, MAGFIT_R(1.0), tmp);
+    for (i = 0; i < MAGFIT_N_MOMENTS; i++) {
+        acc->moment[i] = tmp[i];
+    }
+    for (i = 0; i < 3; i++) {
+        acc->reference[i] = reference[i];
+    }
+    return MAGFIT_OK;
+}

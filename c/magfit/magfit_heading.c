@@ -1,0 +1,59 @@
+/**
+ * @file magfit_heading.c
+ * @brief Eq. (H1) of ALGORITHMS.md §5.1.
+ */
+#include "magfit_heading.h"
+
+#include <stddef.h>
+
+static void cross(const magfit_real a[3], const magfit_real b[3], magfit_real out[3])
+{
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static magfit_real dot(const magfit_real a[3], const magfit_real b[3])
+{
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+magfit_status magfit_heading(const magfit_real acc[3], const magfit_real m[3],
+                             const magfit_real forward[3], magfit_real *heading)
+{
+    magfit_real d[3], e[3], n[3], na, ne, fe, fn, ff;
+    int i;
+    if (acc == NULL || m == NULL || forward == NULL || heading == NULL) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    if (!((acc[0] - acc[0]) + (acc[1] - acc[1]) + (acc[2] - acc[2]) + (m[0] - m[0]) +
+              (m[1] - m[1]) + (m[2] - m[2]) + (forward[0] - forward[0]) +
+              (forward[1] - forward[1]) + (forward[2] - forward[2]) ==
+          MAGFIT_R(0.0))) {
+        return MAGFIT_ERR_NOT_FINITE;
+    }
+    na = MAGFIT_SQRT(dot(acc, acc));
+    if (!(na > MAGFIT_R(0.0))) {
+        return MAGFIT_ERR_DEGENERATE;
+    }
+    for (i = 0; i < 3; i++) {
+        d[i] = -acc[i] / na;
+    }
+    cross(d, m, e);
+    ne = MAGFIT_SQRT(dot(e, e));
+    if (!(ne > MAGFIT_R(1e-6) * MAGFIT_SQRT(dot(m, m)))) {
+        return MAGFIT_ERR_DEGENERATE;
+    }
+    for (i = 0; i < 3; i++) {
+        e[i] /= ne;
+    }
+    cross(e, d, n);
+    fe = dot(forward, e);
+    fn = dot(forward, n);
+    ff = dot(forward, forward);
+    if (!(fe * fe + fn * fn > MAGFIT_R(1e-6) * ff)) {
+        return MAGFIT_ERR_DEGENERATE;
+    }
+    *heading = MAGFIT_ATAN2(fe, fn);
+    return MAGFIT_OK;
+}

@@ -1,0 +1,262 @@
+r"""Differential evolution: global search without an initial value (``ALGORITHMS.md`` §10.2).
+
+The paper names differential evolution (its ref. 16) as a studied alternative to the
+ellipsoid fits; its argument for Method A is that A needs no initial value. This method
+buys the same property with a global search, at 10²–10³ times the evaluations of LM.
+
+Model and cost
+    Method B's model ``h = D (y − b)`` (§3.2.1) with Method B's cost ``Σ r_k²``:
+    ``r_k = |D(y_k − b)| − |H_k|`` (``residual="distance"``, default, near-ML) or
+    ``|D(y_k − b)|² − |H_k|²`` (``residual="squared"``, eq. B1).
+Search box (data-derived, §10.2)
+    In pre-conditioned coordinates ``u = (y − μ)/s`` (§2.2; ``μ`` mean, ``s`` RMS radius,
+    targets normalised to 1): offset ``b`` inside the bounding box of the samples and
+    ``D = s_u (I + X)`` with ``s_u = 1/rms|u − ū| = 1`` and ``|X_ij| ≤ 0.5``. ``X`` is
+    taken symmetric (6 numbers): the rotation gauge of ``D`` (§2) is invisible to the
+    cost, so searching it would only slow the search. 9 parameters in all [proposed].
+Solver
+    :func:`scipy.optimize.differential_evolution` (``best1bin``, Latin-hypercube start,
+    ``popsize`` × 9 members, at most ``maxiter`` generations, vectorised over the
+    population, seeded by ``seed`` — deterministic for a seed), on at most
+    :data:`MAX_SEARCH_SAMPLES` evenly strided samples; then the best member is polished
+    by :func:`scipy.optimize.least_squares` (Levenberg–Marquardt, analytic Jacobian of
+    :func:`magfit.methods.nls.full_jacobian`) on the 12-parameter full-matrix problem
+    with all samples, and the result is projected onto the SPD frame (polar
+    decomposition, §3.2.5). ``polish=False`` returns the best DE member as is.
+Minimum data
+    12 samples with 3-D coverage (planar data are refused by the registry).
+Diagnostics
+    ``de_evaluations`` (cost evaluations of single parameter vectors),
+    ``de_generations``, ``de_time_s``, ``polish_nfev``, ``nfev`` (total),
+    ``time_s`` (wall time of the whole fit), ``de_cost`` and ``cost`` (in normalised
+    units), ``seed``.
+
+Status: the specification is magfit's [proposed, §10.2]; the paper gives no details of
+its DE reference.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+
+import numpy as np
+from scipy.optimize import differential_evolution, least_squares
+
+from ..errors import InputError
+from ..model import Calibration, spd_part
+from ..registry import FitProblem, register
+from .nls import full_jacobian, full_residual, normalise
+
+__all__ = ["MAX_SEARCH_SAMPLES", "fit_de"]
+
+#: The global search evaluates its cost on at most this many (evenly strided) samples;
+#: the polish always uses all of them.
+MAX_SEARCH_SAMPLES = 4000
+#: Half-width of the box of the matrix entries ``X_ij`` (§10.2).
+BOX_HALF_WIDTH = 0.5
+#: Samples per block of the vectorised cost: small products stay on one BLAS thread,
+#: which on a busy 2-core machine made the search 4× faster than one large product
+#: (median 1.9 s → 0.35 s for the 2300-sample paper-cb calibration set).
+_BLOCK = 512
+
+#: Polish tolerances at machine precision: whichever member the (chaotic) search ends
+#: on, the polished result is then the same to ~1e-14 (with 1e-12 two seeds differed by
+#: 2e-12 relative), so the fit stays reproducible and order invariant.
+_POLISH_TOL = float(np.finfo(float).eps)
+_SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+_RESIDUALS = ("distance", "squared")
+_HAS_RNG = "rng" in inspect.signature(differential_evolution).parameters
+
+
+def _members_to_matrices(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter columns ``x`` (9, S) → matrices ``D = I + X`` (S, 3, 3), offsets (S, 3)."""
+    s = x.shape[1]
+    d = np.zeros((s, 3, 3))
+    for k, (i, j) in enumerate(_SYM):
+        d[:, i, j] = x[3 + k]
+        d[:, j, i] = x[3 + k]
+    d += np.eye(3)
+    return d, x[:3].T
+
+
+class _Cost:
+    """Vectorised sum of squared residuals over DE members; counts evaluations.
+
+    ``|D(u − b)|² = (u − b)ᵀ M (u − b)`` with ``M = DᵀD`` is linear in the monomials
+    ``[x², y², z², xy, xz, yz, x, y, z, 1]`` of ``u``, so one ``(S, 10) @ (10, n)`` product
+    gives every member's squared magnitudes (the polish uses the exact residual).
+    """
+
+    def __init__(self, u: np.ndarray, ref: float | np.ndarray, squared: bool) -> None:
+        x, y, z = u.T
+        self.monomials = np.array(
+            [x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones(len(u))]
+        )
+        self.ref = ref
+        self.squared = squared
+        self.evaluations = 0
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            x = x[:, None]
+        d, b = _members_to_matrices(x)
+        m = np.einsum("sji,sjk->sik", d, d)
+        mb = np.einsum("sij,sj->si", m, b)
+        coef = np.empty((len(d), 10))
+        coef[:, 0:3] = m[:, [0, 1, 2], [0, 1, 2]]
+        coef[:, 3:6] = 2.0 * m[:, [0, 0, 1], [1, 2, 2]]
+        coef[:, 6:9] = -2.0 * mb
+        coef[:, 9] = np.einsum("si,si->s", b, mb)
+        n = self.monomials.shape[1]
+        step = _BLOCK
+        cost = np.zeros(len(d))
+        for start in range(0, n, step):
+            sq = coef @ self.monomials[:, start : start + step]
+            ref = self.ref if np.ndim(self.ref) == 0 else self.ref[start : start + step]
+            if self.squared:
+                r = sq - ref * ref
+            else:
+                r = np.sqrt(np.maximum(sq, 0.0)) - ref
+            cost += np.einsum("sn,sn->s", r, r)
+        self.evaluations += len(d)
+        return cost
+
+
+def _check_int(name: str, value: object, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise InputError(f"option `{name}` must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+@register(
+    "de",
+    summary="differential evolution over a data-derived box, polished by least_squares "
+    "(no initial value)",
+    defaults={
+        "seed": 0,
+        "popsize": 10,
+        "maxiter": 100,
+        "residual": "distance",
+        "polish": True,
+    },
+    min_samples=12,
+)
+def fit_de(
+    problem: FitProblem,
+    seed: int = 0,
+    popsize: int = 10,
+    maxiter: int = 100,
+    residual: str = "distance",
+    polish: bool = True,
+) -> Calibration:
+    r"""Global ellipsoid search by differential evolution, then a least-squares polish.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 12).
+    seed : int
+        Seed of the search (default 0); the same seed gives the same result.
+    popsize : int
+        Population = ``popsize`` × 9 members (default 10).
+    maxiter : int
+        Maximum number of generations (default 100); the search also stops when the
+        population's costs agree to 1 % (scipy's ``tol``).
+    residual : {"distance", "squared"}
+        ``|D(y − b)| − |H|`` (default) or ``|D(y − b)|² − |H|²`` (eq. B1).
+    polish : bool
+        Polish the best member by Levenberg–Marquardt on all samples (default ``True``).
+
+    Returns
+    -------
+    Calibration
+        Frame ``"spd"``; diagnostics as in the module docstring.
+
+    Raises
+    ------
+    InputError
+        A negative ``seed``, ``popsize`` < 2, ``maxiter`` < 1, an unknown ``residual``.
+    """
+    seed = _check_int("seed", seed, 0)
+    popsize = _check_int("popsize", popsize, 2)
+    maxiter = _check_int("maxiter", maxiter, 1)
+    if residual not in _RESIDUALS:
+        raise InputError(f"option `residual` must be 'distance' or 'squared', got {residual!r}")
+    squared = residual == "squared"
+    start = time.perf_counter()
+    norm = normalise(problem)
+    u = norm.u
+    stride = max(1, math.ceil(len(u) / MAX_SEARCH_SAMPLES))
+    ref = norm.ref
+    search_ref = ref if np.ndim(ref) == 0 else ref[::stride]
+    cost = _Cost(u[::stride], search_ref, squared)
+    low, high = u.min(axis=0), u.max(axis=0)
+    bounds = [(float(lo), float(hi)) for lo, hi in zip(low, high, strict=True)]
+    bounds += [(-BOX_HALF_WIDTH, BOX_HALF_WIDTH)] * 6
+    rng = np.random.default_rng(seed)
+    seeding = {"rng": rng} if _HAS_RNG else {"seed": rng}
+    result = differential_evolution(
+        cost,
+        bounds,
+        popsize=popsize,
+        maxiter=maxiter,
+        polish=False,
+        init="latinhypercube",
+        updating="deferred",
+        vectorized=True,
+        **seeding,
+    )
+    de_time = time.perf_counter() - start
+    d, b = _members_to_matrices(np.asarray(result.x, dtype=float)[:, None])
+    p = np.concatenate((d[0].ravel(), b[0]))
+    diagnostics: dict = {
+        "de_evaluations": cost.evaluations,
+        "de_generations": int(result.nit),
+        "de_time_s": de_time,
+        "de_cost": float(result.fun),
+        "de_search_samples": int(cost.monomials.shape[1]),
+        "seed": seed,
+    }
+    polish_nfev = 0
+    message = ""
+    success = True
+    if polish:
+        ls = least_squares(
+            full_residual,
+            p,
+            jac=full_jacobian,
+            args=(u, ref, squared),
+            method="lm",
+            x_scale="jac",
+            ftol=_POLISH_TOL,
+            xtol=_POLISH_TOL,
+            gtol=_POLISH_TOL,
+        )
+        polish_nfev = int(ls.nfev)
+        if ls.status > 0 and np.all(np.isfinite(ls.x)):
+            p = ls.x
+        else:
+            success = False
+            message = f"least-squares polish failed: {ls.message}"
+    matrix_u = spd_part(p[:9].reshape(3, 3))  # same magnitudes, SPD frame (§3.2.5)
+    final = full_residual(np.concatenate((matrix_u.ravel(), p[9:])), u, ref, squared)
+    offset, matrix = norm.physical(p[9:], matrix_u)
+    diagnostics.update(
+        polish_nfev=polish_nfev,
+        nfev=cost.evaluations + polish_nfev,
+        iterations=int(result.nit),
+        cost=float(0.5 * final @ final),
+        time_s=time.perf_counter() - start,
+    )
+    return Calibration(
+        hard_iron_offset=offset,
+        soft_iron_matrix=matrix,
+        field_strength=norm.field,
+        frame="spd",
+        success=success,
+        message=message,
+        diagnostics=diagnostics,
+    )

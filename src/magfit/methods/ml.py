@@ -1,0 +1,327 @@
+r"""Maximum-likelihood ellipsoid fit (Sampson / ML2 form), ``ALGORITHMS.md`` §4.4 and §6.2.
+
+Model
+    ``y_k = T h_k + o + ε_k``, ``|h_k| = F``, ``ε_k ~ N(0, σ² I)`` (eq. 0.1). The unknown
+    directions are eliminated to first order (Sampson reduction, eq. ML2):
+
+    .. math:: \min_{W = Wᵀ,\,o} \sum_k ρ(r_k²),\quad r_k = \frac{|W (y_k − o)| − F}
+              {σ\,|W ĥ_k|},\quad ĥ_k = \frac{W (y_k − o)}{|W (y_k − o)|}
+
+    with ρ the identity (``loss="linear"``: Gaussian ML) or a robust loss of
+    :func:`scipy.optimize.least_squares` (``"huber"``, ``"soft_l1"``, ``"cauchy"``) whose
+    ``f_scale`` is in units of σ. [proposed; the ML2 estimator is close to the Cramér–Rao
+    bound of eq. F2: 150 Monte Carlo runs (N = 2300, σ = 2 mG, level test) gave a
+    calibration-induced heading RMSE 5.7 % above it; 30 runs are checked in
+    ``tests/test_methods_ml.py``.]
+Parameters
+    9: offset ``o`` (3) and symmetric ``W`` (6); ``F`` = ``field_strength`` fixed.
+Solver
+    ``scipy.optimize.least_squares`` (Levenberg–Marquardt for ``loss="linear"``,
+    trust-region reflective for robust losses) with the analytic Jacobian
+    of ``r_k`` (derivative of the weight ``|W ĥ_k|`` included), on pre-conditioned samples
+    (§2.2), initialised from ``quadric`` (falling back to ``li-griffiths``).
+Noise
+    ``noise`` = σ in raw units; 0 (default) estimates it from the residuals (robust MAD
+    scale for robust losses, re-estimated once after a first fit).
+Diagnostics
+    ``covariance`` (9×9, order :data:`magfit.uncertainty.PARAM_NAMES`, from F2 at the
+    solution with σ), ``offset_std`` (3), ``matrix_std`` (3×3), ``noise_sigma``,
+    ``predicted_heading_error_deg`` (``{"level", "random"}``, calibration-induced heading
+    RMSE ``sqrt(mean gᵀF⁻¹g)`` over 36 level headings and 500 uniform random attitudes, see
+    :func:`magfit.uncertainty.predicted_heading_error`) with ``inclination_deg`` used
+    (the problem's inclination if known, else 53.70°), iterations, and for robust losses
+    ``n_downweighted`` / ``downweighted_indices`` (samples whose weight ``ρ'(r_k²/f_scale²)``
+    is below 0.1: ``|r_k| > 3 f_scale`` for Cauchy, ``> 10 f_scale`` for Huber, ``> 9.95
+    f_scale`` for soft-L1). The covariance of a robust fit is computed on the other samples.
+Minimum data
+    9 samples with full 3-D coverage (the covariance is infinite on planar data).
+Frame
+    ``"spd"``. ML1 (exact ML over the nuisance directions) is not implemented.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .. import uncertainty
+from ..errors import InputError
+from ..model import Calibration
+from ..registry import FitProblem, register
+from ._linear import precondition as _precondition
+
+__all__ = ["LOSSES", "fit_ml", "ml_jacobian", "ml_residuals"]
+
+LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_BASIS = np.zeros((6, 3, 3))
+for _i, (_a, _b) in enumerate(_PAIRS):
+    _BASIS[_i, _a, _b] = 1.0
+    _BASIS[_i, _b, _a] = 1.0
+#: Cap on the number of down-weighted indices stored in the diagnostics.
+MAX_INDICES = 10000
+#: A sample counts as down-weighted when its IRLS-equivalent weight ρ'(z²) is below this.
+DOWNWEIGHT_THRESHOLD = 0.1
+
+
+def _loss_weight(z: np.ndarray, loss: str) -> np.ndarray:
+    """Weight ρ'(z²) of a ``least_squares`` loss at scaled residuals ``z = r/f_scale``."""
+    s = z * z
+    if loss == "huber":
+        return np.minimum(1.0, 1.0 / np.sqrt(np.maximum(s, 1e-300)))
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + s)
+    if loss == "cauchy":
+        return 1.0 / (1.0 + s)
+    return np.ones_like(s)
+
+
+def _unpack(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    o = theta[:3]
+    w = np.einsum("i,ijk->jk", theta[3:], _BASIS)
+    return o, w
+
+
+def _pack(o: np.ndarray, w: np.ndarray) -> np.ndarray:
+    return np.r_[o, [w[a, b] for a, b in _PAIRS]]
+
+
+def ml_residuals(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -> np.ndarray:
+    r"""Normalised ML2 residuals ``r_k`` (dimensionless), shape (N,).
+
+    Parameters
+    ----------
+    theta : ndarray, shape (9,)
+        ``[o (3), W_xx, W_xy, W_xz, W_yy, W_yz, W_zz]``.
+    u : ndarray, shape (N, 3)
+        Samples.
+    field : float
+        Target magnitude ``F``.
+    sigma : float
+        Noise σ in the units of ``u``.
+    """
+    o, w = _unpack(theta)
+    v = (u - o) @ w
+    n = np.linalg.norm(v, axis=1)
+    h = v / n[:, None]
+    s = np.linalg.norm(h @ w, axis=1)
+    return (n - field) / (sigma * s)
+
+
+def ml_jacobian(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -> np.ndarray:
+    r"""Analytic Jacobian ``∂r_k/∂θ`` of :func:`ml_residuals`, shape (N, 9).
+
+    With ``v = W (u − o)``, ``n = |v|``, ``ĥ = v/n``, ``g = W ĥ``, ``s = |g|``:
+    ``dn = ĥ·dv``, ``dĥ = (I − ĥĥᵀ) dv / n``, ``dg = dW ĥ + W dĥ``, ``ds = g·dg / s`` and
+    ``dr = (dn − (n − F) ds / s) / (σ s)``; ``dv = −W e_i`` for ``o_i`` and ``E_ab (u − o)``
+    for ``W_ab``.
+    """
+    o, w = _unpack(theta)
+    d = u - o
+    v = d @ w
+    n = np.linalg.norm(v, axis=1)
+    h = v / n[:, None]
+    g = h @ w
+    s = np.linalg.norm(g, axis=1)
+    dv = np.empty((len(u), 9, 3))
+    dv[:, 0:3, :] = -w.T[None, :, :]  # row i: −W e_i (W symmetric)
+    dv[:, 3:, :] = np.einsum("pab,kb->kpa", _BASIS, d)
+    dn = np.einsum("kpa,ka->kp", dv, h)
+    dh = (dv - h[:, None, :] * dn[:, :, None]) / n[:, None, None]
+    dg = dh @ w  # W dĥ (W symmetric)
+    dg[:, 3:, :] += np.einsum("pab,kb->kpa", _BASIS, h)
+    ds = np.einsum("kpa,ka->kp", dg, g) / s[:, None]
+    return (dn - ((n - field) / s)[:, None] * ds) / (sigma * s)[:, None]
+
+
+def _initial(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    """Initial (o, W) in pre-conditioned units from quadric, else Li–Griffiths, else sphere."""
+    from .ligriffiths import fit_li_griffiths
+    from .quadric import fit_quadric
+    from .sphere import fit_sphere
+
+    sub = FitProblem(mag=u, field_strength=1.0)
+    for name, func in (("quadric", fit_quadric), ("li-griffiths", fit_li_griffiths)):
+        cal = func(sub)
+        if cal.success and np.all(np.isfinite(cal.soft_iron_matrix)):
+            return cal.hard_iron_offset, cal.soft_iron_matrix, name
+    cal = fit_sphere(sub)
+    return cal.hard_iron_offset, cal.soft_iron_matrix, "sphere"
+
+
+def _robust_sigma(theta: np.ndarray, u: np.ndarray) -> float:
+    """1.4826·median |geometric residual| (first-order distance), units of ``u``."""
+    r = ml_residuals(theta, u, 1.0, 1.0)
+    return float(1.4826 * np.median(np.abs(r)))
+
+
+def _rms_sigma(theta: np.ndarray, u: np.ndarray) -> float:
+    r = ml_residuals(theta, u, 1.0, 1.0)
+    dof = max(len(u) - 9, 1)
+    return float(np.sqrt(np.dot(r, r) / dof))
+
+
+@register(
+    "ml",
+    summary="maximum likelihood (Sampson ML2) with covariance, predicted heading error, "
+    "optional robust loss",
+    defaults={
+        "noise": 0.0,
+        "loss": "linear",
+        "f_scale": 2.0,
+        "max_nfev": 200,
+        "tol": 1e-12,
+    },
+    min_samples=9,
+)
+def fit_ml(
+    problem: FitProblem,
+    noise: float = 0.0,
+    loss: str = "linear",
+    f_scale: float = 2.0,
+    max_nfev: int = 200,
+    tol: float = 1e-12,
+) -> Calibration:
+    r"""Maximum-likelihood (ML2) fit of ``o`` and symmetric ``W``.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 9); ``problem.inclination`` (radians) is used for the
+        predicted heading error when known.
+    noise : float
+        Per-axis raw noise σ (raw units); 0 = estimate from the residuals.
+    loss : {"linear", "huber", "soft_l1", "cauchy"}
+        Loss of :func:`scipy.optimize.least_squares`; non-linear losses down-weight
+        outliers (magnetic disturbances).
+    f_scale : float
+        Soft inlier threshold of the robust loss, in units of σ (default 2).
+    max_nfev : int
+        Maximum function evaluations of the solver.
+    tol : float
+        ``ftol``, ``xtol`` and ``gtol`` of the solver.
+
+    Returns
+    -------
+    Calibration
+        Frame ``"spd"``; diagnostics as in the module docstring.
+    """
+    if loss not in LOSSES:
+        raise InputError(f"option 'loss' must be one of {', '.join(LOSSES)}, got {loss!r}")
+    if not (math.isfinite(noise) and noise >= 0):
+        raise InputError(f"option 'noise' must be >= 0 (0 = estimate), got {noise!r}")
+    if not (math.isfinite(f_scale) and f_scale > 0):
+        raise InputError(f"option 'f_scale' must be positive, got {f_scale!r}")
+    if max_nfev < 1:
+        raise InputError(f"option 'max_nfev' must be positive, got {max_nfev!r}")
+    if not (math.isfinite(tol) and tol > 0):
+        raise InputError(f"option 'tol' must be positive, got {tol!r}")
+
+    mag = problem.mag
+    mu, scale = _precondition(mag)
+    u = (mag - mu) / scale
+    o0, w0, init = _initial(u)
+    theta = _pack(o0, 0.5 * (w0 + w0.T))
+    robust = loss != "linear"
+    if noise > 0:
+        sigma_u = noise / scale
+    else:
+        sigma_u = _robust_sigma(theta, u) if robust else _rms_sigma(theta, u)
+    sigma_u = max(sigma_u, 1e-12)
+
+    nfev = 0
+    passes = 2 if (robust and noise == 0) else 1
+    for k in range(passes):
+        sol = least_squares(
+            ml_residuals,
+            theta,
+            jac=ml_jacobian,
+            args=(u, 1.0, sigma_u),
+            loss=loss,
+            f_scale=f_scale,
+            max_nfev=max_nfev,
+            ftol=tol,
+            xtol=tol,
+            gtol=tol,
+            x_scale="jac",
+            method="trf" if robust else "lm",
+        )
+        theta = sol.x
+        nfev += sol.nfev
+        if k + 1 < passes:
+            sigma_u = max(_robust_sigma(theta, u), 1e-12)
+    if noise == 0 and not robust:
+        sigma_u = _rms_sigma(theta, u)
+
+    o_u, w_u = _unpack(theta)
+    eig = np.linalg.eigvalsh(w_u)
+    success = bool(sol.status > 0 and np.all(np.isfinite(theta)) and eig[0] > 0)
+    message = (
+        ""
+        if success
+        else (
+            f"least_squares did not converge: {sol.message}"
+            if sol.status <= 0
+            else "the solution is not positive definite"
+        )
+    )
+    cal = Calibration(
+        hard_iron_offset=mu + scale * o_u,
+        soft_iron_matrix=w_u * (problem.field_strength / scale),
+        field_strength=problem.field_strength,
+        frame="spd",
+        success=success,
+        message=message,
+    )
+    r_final = ml_residuals(theta, u, 1.0, sigma_u)
+    diagnostics: dict = {
+        "iterations": int(nfev),
+        "initial_guess": init,
+        "cost": float(sol.cost),
+        "solver_status": int(sol.status),
+        "noise_sigma": float(sigma_u * scale),
+        "noise_estimated": noise == 0,
+        "loss": loss,
+    }
+    if robust:
+        down = np.flatnonzero(_loss_weight(r_final / f_scale, loss) < DOWNWEIGHT_THRESHOLD)
+        diagnostics["n_downweighted"] = len(down)
+        diagnostics["downweighted_indices"] = down[:MAX_INDICES].tolist()
+        diagnostics["downweighted_truncated"] = bool(len(down) > MAX_INDICES)
+        inliers = np.ones(len(u), dtype=bool)
+        inliers[down] = False
+    else:
+        inliers = np.ones(len(u), dtype=bool)
+    if success:
+        _add_uncertainty(cal, mag[inliers], sigma_u * scale, problem.inclination, diagnostics)
+    cal.diagnostics = diagnostics
+    return cal
+
+
+def _add_uncertainty(
+    cal: Calibration,
+    mag: np.ndarray,
+    sigma: float,
+    inclination: float | None,
+    diagnostics: dict,
+) -> None:
+    """Covariance, standard deviations and predicted heading errors (§6.2, eq. F3)."""
+    if sigma <= 0 or len(mag) <= 9:
+        return
+    cov = uncertainty.parameter_covariance(cal, mag, sigma)
+    offset_std, matrix_std = uncertainty.parameter_std(cal, mag, covariance=cov)
+    diagnostics["covariance"] = cov.tolist()
+    diagnostics["parameter_names"] = list(uncertainty.PARAM_NAMES)
+    diagnostics["offset_std"] = offset_std.tolist()
+    diagnostics["matrix_std"] = matrix_std.tolist()
+    inc = uncertainty.DEFAULT_INCLINATION if inclination is None else float(inclination)
+    diagnostics["inclination_deg"] = math.degrees(inc)
+    diagnostics["inclination_source"] = "default" if inclination is None else "given"
+    diagnostics["predicted_heading_error_deg"] = {
+        kind: uncertainty.predicted_heading_error(
+            cal, covariance=cov, inclination=inc, attitudes=kind
+        )
+        for kind in ("level", "random")
+    }

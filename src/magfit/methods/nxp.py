@@ -1,0 +1,244 @@
+r"""NXP/Freescale 7- and 10-element calibrations (eigenvector / total-LS form), §4.2.
+
+Model
+    ``nxp7``: axis-aligned soft iron, ``W`` diagonal (offset 3 + three gains, eq. N7);
+    ``nxp10``: full symmetric ``W`` (offset 3 + 6, eq. N10). The NXP 4-element model is
+    :mod:`magfit.methods.sphere`.
+Equations [confirmed from Freescale ``magcal.c`` / AN4246, re-derived]
+    Rows ``φ_k = [x², y², z², x, y, z, 1]`` (7) or ``[x², 2xy, 2xz, y², 2yz, z², x, y, z, 1]``
+    (10) on pre-conditioned samples ``u = (y − μ)/s`` (§2.2; NXP subtracts the first sample
+    and divides by 50 µT — magfit uses the mean and the RMS radius so that the result does
+    not depend on sample order). ``v`` = eigenvector of the smallest eigenvalue of
+    ``S = Σ φ φᵀ`` (unit-norm total LS), from ``eigh(S)`` when the design is well
+    conditioned, else the last right singular vector of its stacked-QR triangular factor.
+    The eigenvector sign is fixed by ``v0 v1 v2 > 0`` (7) or ``det A > 0`` (10). Then
+    ``o = −½ A⁻¹ v_lin``, ``B² = oᵀA o − v_const``; the ellipsoid is
+    ``(u − o)ᵀ (A/B²) (u − o) = 1``, which must be SPD (``A`` positive definite,
+    ``B² > 0``), otherwise ``success=False``.
+Output
+    ``W = F·sqrtm(A/B²)/s`` (frame ``"spd"``; diagonal for ``nxp7``). NXP's normalised
+    radius ``B·det(A)^{−1/6}`` (raw units, the field estimate that keeps the sensor's mean
+    gain) is ``diagnostics["radius"]``; NXP's fit error ``50·sqrt(λ_min/N)/B²`` (λ_min the
+    smallest eigenvalue of ``S``, B normalised, in pre-conditioned units) is
+    ``diagnostics["fit_error_percent"]``.
+Minimum data
+    7 / 10 samples, not on one plane. ``nxp7`` is exact only for axis-aligned ellipsoids
+    and biased with cross-axis soft iron (use ``nxp10``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..model import Calibration
+from ..registry import FitProblem, register
+from ._linear import CHUNK
+from ._linear import precondition as _precondition
+
+__all__ = [
+    "design_gram",
+    "design_r_factor",
+    "fit_nxp7",
+    "fit_nxp10",
+    "smallest_right_vector",
+    "smallest_vector",
+]
+
+
+def design_r_factor(u: np.ndarray, build: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    r"""Triangular factor ``R`` (``RᵀR = ΦᵀΦ``) of the design ``Φ = build(u)``, chunked QR.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 3)
+    build : callable
+        Maps a chunk of ``u`` to its design rows, shape (n, p).
+
+    Returns
+    -------
+    ndarray, shape (min(N, p), p)
+    """
+    r = None
+    for start in range(0, len(u), CHUNK):
+        block = build(u[start : start + CHUNK])
+        if r is not None:
+            block = np.vstack((r, block))
+        r = np.linalg.qr(block, mode="r")
+    return r
+
+
+def smallest_right_vector(r: np.ndarray, p: int) -> tuple[np.ndarray, float, float]:
+    """Unit ``v`` minimising ``|R v|``, the smallest eigenvalue ``|R v|²`` and cond(R)."""
+    if r.shape[0] < p:
+        r = np.vstack((r, np.zeros((p - r.shape[0], p))))
+    _, sv, vt = np.linalg.svd(r)
+    cond = float(sv[0] / sv[-2]) if sv[-2] > 0 else float("inf")
+    return vt[-1], float(sv[-1] ** 2), cond
+
+
+def design_gram(u: np.ndarray, build: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Scatter matrix ``S = ΦᵀΦ`` of the design ``Φ = build(u)``, accumulated by chunks."""
+    gram = None
+    for start in range(0, len(u), CHUNK):
+        block = build(u[start : start + CHUNK])
+        part = block.T @ block
+        gram = part if gram is None else gram + part
+    return 0.5 * (gram + gram.T)
+
+
+#: Design condition number (``sqrt`` of the eigenvalue ratio of ``S`` without its null
+#: direction) below which the eigenvector is taken from ``S``; above it, stacked QR.
+GRAM_CONDITION_LIMIT = 1e5
+
+
+def smallest_vector(
+    u: np.ndarray, build: Callable[[np.ndarray], np.ndarray], p: int
+) -> tuple[np.ndarray, float, float]:
+    r"""Unit eigenvector of the smallest eigenvalue of ``S = ΦᵀΦ`` (total least squares).
+
+    Uses ``eigh`` of the scatter matrix when the design is well conditioned (the
+    eigenvector error is then about ``ε·cond²`` ≪ 1e-9), the SVD of the stacked-QR
+    triangular factor otherwise.
+
+    Returns
+    -------
+    v : ndarray, shape (p,)
+    lam_min : float
+        Smallest eigenvalue of ``S`` (``|Φ v|²``).
+    condition : float
+        ``σ_max/σ_{p−1}`` of the design (the condition of the remaining directions).
+    """
+    lam, vec = np.linalg.eigh(design_gram(u, build))
+    cond = float(np.sqrt(lam[-1] / lam[1])) if lam[1] > 0 else float("inf")
+    if cond < GRAM_CONDITION_LIMIT:
+        return vec[:, 0], max(float(lam[0]), 0.0), cond
+    return smallest_right_vector(design_r_factor(u, build), p)
+
+
+def _rows7(u: np.ndarray) -> np.ndarray:
+    out = np.empty((len(u), 7))
+    np.multiply(u, u, out=out[:, 0:3])
+    out[:, 3:6] = u
+    out[:, 6] = 1.0
+    return out
+
+
+def _rows10(u: np.ndarray) -> np.ndarray:
+    out = np.empty((len(u), 10))
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    out[:, 0] = x * x
+    out[:, 1] = 2 * x * y
+    out[:, 2] = 2 * x * z
+    out[:, 3] = y * y
+    out[:, 4] = 2 * y * z
+    out[:, 5] = z * z
+    out[:, 6:9] = u
+    out[:, 9] = 1.0
+    return out
+
+
+def _finish(
+    problem: FitProblem,
+    mu: np.ndarray,
+    scale: float,
+    a: np.ndarray,
+    lin: np.ndarray,
+    const: float,
+    lam_min: float,
+    cond: float,
+) -> Calibration:
+    diagnostics: dict = {"condition_number": cond, "iterations": 0}
+    eig_a = np.linalg.eigvalsh(a)
+    failed = None
+    if not eig_a[0] > 0:
+        failed = "the fitted quadric is not an ellipsoid (A not positive definite)"
+        offset_u = np.full(3, np.nan)
+    else:
+        offset_u = -0.5 * np.linalg.solve(a, lin)
+        b2 = float(offset_u @ a @ offset_u - const)
+        if not b2 > 0:
+            failed = "the fitted quadric is an imaginary ellipsoid (B² <= 0)"
+    if failed:
+        return Calibration(
+            hard_iron_offset=mu + scale * offset_u,
+            soft_iron_matrix=np.full((3, 3), np.nan),
+            field_strength=problem.field_strength,
+            frame="spd",
+            success=False,
+            message=failed,
+            diagnostics=diagnostics,
+        )
+    det_a = float(np.prod(eig_a))
+    b_norm = float(np.sqrt(b2) * det_a ** (-1.0 / 6.0))
+    diagnostics["radius"] = b_norm * scale
+    diagnostics["fit_error_percent"] = float(
+        50.0 * np.sqrt(lam_min / problem.n) / (b_norm * b_norm)
+    )
+    lam, vec = np.linalg.eigh(a / b2)
+    w_u = (vec * np.sqrt(lam)) @ vec.T
+    return Calibration(
+        hard_iron_offset=mu + scale * offset_u,
+        soft_iron_matrix=0.5 * (w_u + w_u.T) * (problem.field_strength / scale),
+        field_strength=problem.field_strength,
+        frame="spd",
+        diagnostics=diagnostics,
+    )
+
+
+@register(
+    "nxp7",
+    summary="NXP 7-element: offset + axis-aligned (diagonal) soft iron, eigenvector form",
+    min_samples=7,
+    recovers="diagonal",
+)
+def fit_nxp7(problem: FitProblem) -> Calibration:
+    r"""NXP 7-element eigenvector calibration (eq. N7).
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 7).
+
+    Returns
+    -------
+    Calibration
+        Diagonal ``W``, frame ``"spd"``; diagnostics ``radius``, ``fit_error_percent``,
+        ``condition_number``.
+    """
+    mu, scale = _precondition(problem.mag)
+    u = (problem.mag - mu) / scale
+    v, lam_min, cond = smallest_vector(u, _rows7, 7)
+    if v[0] * v[1] * v[2] < 0:
+        v = -v
+    return _finish(problem, mu, scale, np.diag(v[0:3]), v[3:6], v[6], lam_min, cond)
+
+
+@register(
+    "nxp10",
+    summary="NXP 10-element: offset + symmetric soft iron, eigenvector (total-LS) form",
+    min_samples=10,
+)
+def fit_nxp10(problem: FitProblem) -> Calibration:
+    r"""NXP 10-element eigenvector calibration (eq. N10).
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 10).
+
+    Returns
+    -------
+    Calibration
+        Symmetric positive definite ``W``, frame ``"spd"``; diagnostics ``radius``,
+        ``fit_error_percent``, ``condition_number``.
+    """
+    mu, scale = _precondition(problem.mag)
+    u = (problem.mag - mu) / scale
+    v, lam_min, cond = smallest_vector(u, _rows10, 10)
+    a = np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
+    if np.linalg.det(a) < 0:
+        v = -v
+        a = -a
+    return _finish(problem, mu, scale, a, v[6:9], v[9], lam_min, cond)

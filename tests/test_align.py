@@ -1,0 +1,271 @@
+"""Inertial alignment (magfit.align, method ``aligned``, ``fit(align=...)``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import magfit
+from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, inertial_data
+from magfit.align import (
+    _integrate,
+    align_calibration,
+    dot_product_alignment,
+    down_vectors,
+    gyro_alignment,
+    gyro_calibration,
+    static_mask,
+)
+from magfit.errors import InputError
+from magfit.model import spd_part
+
+INC = math.radians(INCLINATION_DEG)
+
+
+def _true_rotation(t_matrix: np.ndarray) -> np.ndarray:
+    """Rotation R0 of the polar decomposition T⁻¹ = R0 P0 (what SPD fits leave out)."""
+    w = np.linalg.inv(t_matrix)
+    return w @ np.linalg.inv(spd_part(w))
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(Rotation.from_matrix(a @ b.T).magnitude())
+
+
+def test_dp_noise_free_exact():
+    d = inertial_data(300)
+    m_hat = (d["mag"] - O_GEN) @ np.linalg.inv(T_GEN).T  # true body-frame field
+    r_inj = Rotation.from_rotvec([0.02, -0.03, 0.01]).as_matrix()
+    al = dot_product_alignment(m_hat @ r_inj.T, down_vectors(d["acc"]))
+    assert _angle_deg(al.rotation @ r_inj, np.eye(3)) < 1e-8
+    assert al.kappa == pytest.approx(math.sin(INC), abs=1e-12)
+    assert al.inclination_deg == pytest.approx(INCLINATION_DEG, abs=1e-9)
+
+
+def test_dp_recovers_misalignment_sigma_2mg():
+    # §8.8: < 0.05° with σ = 2 mG, N = 2300; the truth also includes a 2° accelerometer tilt.
+    d = inertial_data(2300, noise=2.0, seed=1)
+    r_acc = Rotation.from_rotvec(np.radians([1.5, -1.0, 0.8])).as_matrix()
+    acc = d["acc"] @ r_acc.T  # accelerometer frame = r_acc · body frame
+    cal = magfit.fit(d["mag"], "quadric", field_strength=F_MG)
+    al = dot_product_alignment(cal.apply(d["mag"]), down_vectors(acc))
+    truth = r_acc @ _true_rotation(T_GEN)
+    assert _angle_deg(al.rotation, truth) < 0.05
+    assert np.all(al.rotation_std_deg < 0.05)
+    assert abs(al.inclination_deg - INCLINATION_DEG) < 0.1
+
+
+def test_align_calibration_applies_and_improves_rotation():
+    d = inertial_data(2300, noise=2.0, seed=2)
+    cal = magfit.fit(d["mag"], "quadric", acc=d["acc"], inclination=INC, align=True)
+    assert cal.frame == "aligned"
+    info = cal.diagnostics["alignment"]
+    assert info["applied"] and info["source"] == "acc"
+    w_true = np.linalg.inv(T_GEN) / 1.0
+    r_left = cal.rotation_to(magfit.Calibration(O_GEN, w_true))
+    assert math.degrees(Rotation.from_matrix(r_left).magnitude()) < 0.05
+    spd = magfit.fit(d["mag"], "quadric")
+    r_spd = spd.rotation_to(magfit.Calibration(O_GEN, w_true))
+    assert math.degrees(Rotation.from_matrix(r_spd).magnitude()) > 3.0
+
+
+def _level_only(n=1500, seed=0):
+    rng = np.random.default_rng(seed)
+    rot = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi, n)[:, None])
+    m_n = F_MG * np.array([math.cos(INC), 0.0, math.sin(INC)])
+    y = rot.inv().apply(m_n) @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
+    return y, rot.inv().apply([0.0, 0.0, -9.81])
+
+
+def test_refused_on_level_only_data():
+    y, acc = _level_only()
+    cal = magfit.fit(inertial_data(2300)["mag"], "quadric", field_strength=F_MG)
+    out = align_calibration(cal, y, acc=acc)
+    assert out.frame == cal.frame == "spd"
+    np.testing.assert_array_equal(out.soft_iron_matrix, cal.soft_iron_matrix)
+    assert "diversity" in out.message and "two axes" in out.message
+    assert out.diagnostics["alignment"]["applied"] is False
+
+
+def test_refused_on_dynamic_data():
+    d = inertial_data(2300, noise=2.0, seed=3)
+    rng = np.random.default_rng(5)
+    t = np.arange(2300) / 100.0
+    acc = d["acc"] + rng.normal(scale=3.0, size=(2300, 3))  # strong hand accelerations
+    cal = magfit.fit(d["mag"], "quadric")
+    out = align_calibration(cal, d["mag"], acc=acc, t=t)
+    assert out.frame == "spd"
+    assert "static samples" in out.message
+
+
+def test_refused_on_inclination_mismatch():
+    d = inertial_data(2300, noise=2.0, seed=4)
+    cal = magfit.fit(d["mag"], "quadric")
+    out = align_calibration(cal, d["mag"], acc=d["acc"], inclination=math.radians(60.0))
+    assert out.frame == "spd" and "inclination" in out.message
+
+
+def test_static_detector_on_holds():
+    # 4 holds of 2 s at 100 Hz separated by 1-s rotations with 2 m/s² accelerations.
+    rng = np.random.default_rng(0)
+    segs, truth = [], []
+    att = Rotation.identity()
+    for _ in range(4):
+        segs.append(np.tile(att.inv().apply([0, 0, 9.81]), (200, 1)))
+        truth.append(np.ones(200, bool))
+        rate = rng.normal(size=3)
+        rate *= 1.5 / np.linalg.norm(rate)
+        steps = Rotation.from_rotvec(np.outer(np.arange(1, 101) * 0.01, rate))
+        moving = (att * steps).inv().apply([0, 0, 9.81]) + rng.normal(scale=2.0, size=(100, 3))
+        segs.append(moving)
+        truth.append(np.zeros(100, bool))
+        att = att * steps[-1]
+    acc = np.vstack(segs) + rng.normal(scale=0.03, size=(1200, 3))
+    truth = np.concatenate(truth)
+    gyr = np.where(truth[:, None], 0.0, 1.5) + rng.normal(scale=0.01, size=(1200, 3))
+    t = np.arange(1200) / 100.0
+    mask = static_mask(acc, gyr, t)
+    assert mask[truth].mean() > 0.95
+    assert mask[~truth].mean() < 0.02
+    perm = rng.permutation(1200)  # row order does not matter when `t` is given
+    np.testing.assert_array_equal(static_mask(acc[perm], gyr[perm], t[perm]), mask[perm])
+    # without a gyro the quiet-window test does the work
+    mask2 = static_mask(acc, None, t)
+    interior = truth & np.roll(truth, 10) & np.roll(truth, -10)
+    assert mask2[interior].mean() > 0.9 and mask2[~truth].mean() < 0.05
+
+
+def _smooth_trajectory(seed=3, duration=60.0):
+    rng = np.random.default_rng(seed)
+    tf = np.arange(0, duration, 0.001)
+    freqs = rng.uniform(0.05, 0.3, (3, 3))
+    amps = rng.uniform(0.5, 1.5, (3, 3))
+    ph = rng.uniform(0, 2 * np.pi, (3, 3))
+    w = np.stack(
+        [
+            sum(amps[i, j] * np.sin(2 * np.pi * freqs[i, j] * tf + ph[i, j]) for j in range(3))
+            for i in range(3)
+        ],
+        1,
+    )
+    rot = _integrate(w, tf)  # 1 kHz truth, sampled at 100 Hz below
+    sub = slice(0, None, 10)
+    m_n = F_MG * np.array([math.cos(INC), 0.0, math.sin(INC)])
+    h = rot[sub].inv().apply(m_n)
+    y = h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=h.shape)
+    return y, w[sub], tf[sub]
+
+
+def test_gyro_form_recovers_rotation():
+    y, gyr, t = _smooth_trajectory()
+    o, w, n = gyro_calibration(y, gyr, t, field_strength=F_MG)
+    assert n > 5000
+    assert np.max(np.abs(o - O_GEN)) < 0.5
+    np.testing.assert_allclose(np.linalg.svd(w @ T_GEN, compute_uv=False), 1.0, atol=1e-3)
+    cal = magfit.fit(y, "quadric", field_strength=F_MG)
+    al = gyro_alignment(cal, y, gyr, t)
+    assert _angle_deg(al.rotation, _true_rotation(T_GEN)) < 0.05
+    out = magfit.fit(y, "aligned", gyr=gyr, field_strength=F_MG)  # no t → cannot use gyro
+    assert out.frame == "spd"
+    rec = magfit.Recording(mag=y, gyr=gyr, t=t)
+    out = magfit.fit(rec, "aligned", field_strength=F_MG)
+    assert out.frame == "aligned" and out.diagnostics["alignment"]["source"] == "gyro"
+
+
+def test_aligned_without_inertial_data_falls_back():
+    y = inertial_data(500)["mag"]
+    cal = magfit.fit(y, "aligned")
+    assert cal.success and cal.frame == "spd" and "no accelerometer or gyro" in cal.message
+    np.testing.assert_allclose(cal.soft_iron_matrix, magfit.fit(y, "quadric").soft_iron_matrix)
+
+
+def test_aligned_order_invariant_with_time():
+    d = inertial_data(1500, noise=2.0, seed=7)
+    gyr = np.random.default_rng(2).normal(scale=0.01, size=(1500, 3))  # held still
+    rec = magfit.Recording(mag=d["mag"], acc=d["acc"], gyr=gyr, t=np.arange(1500) / 100.0)
+    perm = np.random.default_rng(1).permutation(1500)
+    a = magfit.fit(rec, "aligned")
+    b = magfit.fit(rec.select(perm), "aligned")
+    assert a.frame == b.frame == "aligned"
+    np.testing.assert_allclose(a.soft_iron_matrix, b.soft_iron_matrix, rtol=1e-9, atol=1e-12)
+
+
+def test_aligned_json_round_trip():
+    d = inertial_data(800, noise=1.0)
+    cal = magfit.fit(d["mag"], "aligned", acc=d["acc"])
+    back = magfit.Calibration.from_json(cal.to_json())
+    assert back.frame == "aligned"
+    np.testing.assert_allclose(back.soft_iron_matrix, cal.soft_iron_matrix)
+
+
+def test_errors():
+    d = inertial_data(100)
+    cal = magfit.fit(d["mag"], "quadric")
+    with pytest.raises(InputError, match="`source`"):
+        align_calibration(cal, d["mag"], acc=d["acc"], source="mocap")
+    with pytest.raises(InputError, match="needs `acc`"):
+        align_calibration(cal, d["mag"], source="acc")
+    with pytest.raises(InputError, match="needs `gyr` and `t`"):
+        align_calibration(cal, d["mag"], gyr=d["acc"], source="gyro")
+    with pytest.raises(InputError, match="`down` has"):
+        dot_product_alignment(d["mag"], d["acc"][:50])
+    with pytest.raises(InputError, match="at least 4"):
+        dot_product_alignment(d["mag"][:3], d["acc"][:3])
+    t = np.arange(100) / 100.0
+    with pytest.raises(InputError, match="strictly increasing"):
+        gyro_calibration(d["mag"], d["acc"], t[::-1])
+    with pytest.raises(InputError, match="`lag_s`"):
+        gyro_calibration(d["mag"], d["acc"], t, lag_s=0.0)
+    with pytest.raises(InputError, match="5 sample pairs"):
+        gyro_calibration(d["mag"], d["acc"], t, lag_s=5.0)
+    with pytest.raises(InputError, match="same number of rows"):
+        gyro_calibration(d["mag"], d["acc"][:10], t)
+    with pytest.raises(InputError, match="`acc_tol`"):
+        static_mask(d["acc"], acc_tol=0.0)
+    with pytest.raises(InputError, match="`gravity`"):
+        static_mask(d["acc"], gravity=-1.0)
+    with pytest.raises(InputError, match="`gyr` has"):
+        static_mask(d["acc"], d["acc"][:5])
+    with pytest.raises(InputError, match="`t` to have shape"):
+        static_mask(d["acc"], t=np.arange(5.0))
+    with pytest.raises(InputError, match="`align`"):
+        magfit.fit(d["mag"], "quadric", align="yes")
+    with pytest.raises(InputError, match="option 'base'"):
+        magfit.fit(d["mag"], "aligned", base="auto")
+    with pytest.raises(InputError, match="option 'source'"):
+        magfit.fit(d["mag"], "aligned", source="mocap")
+    with pytest.raises(InputError, match="unknown method"):
+        magfit.fit(d["mag"], "aligned", base="nope")
+
+
+def test_tyrex_hand_tumbling_not_worse(data_dir):
+    from magfit.evaluate import evaluate
+
+    calib = magfit.read_csv(data_dir / "tyrex/calib_mag_Nexus5_d1.csv.gz")
+    test = magfit.read_csv(data_dir / "tyrex/Thibaud_Nexus5_NoDist_AR.csv.gz")
+    quad = magfit.fit(calib, "quadric")
+    al = magfit.fit(calib, "aligned")
+    e_q = evaluate(quad, test, world="enu", forward="y")
+    e_a = evaluate(al, test, world="enu", forward="y")
+    assert e_a.azimuth_rmse_deg <= e_q.azimuth_rmse_deg + 1e-9
+    assert e_a.heading_rmse_deg <= e_q.heading_rmse_deg + 1e-9
+    # a naive DP on every (dynamic) sample is worse: the gates are what protect the user
+    naive = dot_product_alignment(quad.apply(calib.mag), down_vectors(calib.acc))
+    worse = quad._replace(soft_iron_matrix=naive.rotation @ quad.soft_iron_matrix)
+    assert evaluate(worse, test, world="enu", forward="y").azimuth_rmse_deg > e_q.azimuth_rmse_deg
+
+
+def test_integrate_matches_scipy_sequential_product():
+    rng = np.random.default_rng(0)
+    gyr = rng.normal(size=(700, 3))
+    t = np.cumsum(rng.uniform(0.005, 0.015, 700))
+    steps = Rotation.from_rotvec(0.5 * (gyr[:-1] + gyr[1:]) * np.diff(t)[:, None])
+    cur, ref = Rotation.identity(), [Rotation.identity()]
+    for k in range(699):
+        cur = cur * steps[k]
+        ref.append(cur)
+    err = (Rotation.concatenate(ref).inv() * _integrate(gyr, t)).magnitude()
+    assert np.degrees(err).max() < 1e-9

@@ -1,0 +1,172 @@
+"""PX4 ULog reading, on small files written here from the ULog format specification.
+
+The writer below follows PX4's "ULog File Format" documentation (docs.px4.io, "ULog
+File Format"): a 16-byte header (magic ``ULog\\x01\\x12\\x35``, version, start time in
+µs), then messages ``uint16 msg_size, uint8 msg_type, payload``: ``B`` flag bits,
+``F`` formats (``name:type field;...``), ``A`` add-logged-message
+(``uint8 multi_id, uint16 msg_id, name``) and ``D`` data (``uint16 msg_id, fields``,
+little endian, packed, trailing ``_padding`` fields not written). It is independent of
+pyulog's own reader and writer.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+import magfit
+from helpers import F_MG, ellipsoid_data
+from magfit.errors import InputError, MagfitWarning
+
+pytest.importorskip("pyulog")
+
+from magfit.io_ulog import read_ulog
+
+MAG_FMT = (
+    "sensor_mag:uint64_t timestamp;uint64_t timestamp_sample;uint32_t device_id;"
+    "float x;float y;float z;float temperature;uint32_t error_count;bool is_external;"
+    "uint8_t[7] _padding0;"
+)
+IMU_FMT = (
+    "{name}:uint64_t timestamp;uint64_t timestamp_sample;uint32_t device_id;"
+    "float x;float y;float z;float temperature;uint32_t error_count;"
+)
+RAW_G = ellipsoid_data(300, seed=5) * 1e-3  # mG -> gauss
+
+
+def _msg(kind: str, payload: bytes) -> bytes:
+    return struct.pack("<HB", len(payload), ord(kind)) + payload
+
+
+def _write_ulog(path, *, mags, accel=None, gyro=None, start_us=1_000_000) -> None:
+    """``mags`` = {multi_id: (t_us, xyz)}; ``accel``/``gyro`` = (t_us, xyz) or None."""
+    out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", start_us))
+    out += _msg("B", bytes(8) + bytes(8) + bytes(24))  # no flags, no appended data
+    out += _msg("F", MAG_FMT.encode())
+    topics = [("sensor_accel", accel), ("sensor_gyro", gyro)]
+    for name, series in topics:
+        if series is not None:
+            out += _msg("F", IMU_FMT.format(name=name).encode())
+    subs = []
+    for msg_id, (multi_id, series) in enumerate(sorted(mags.items())):
+        subs.append((msg_id, "sensor_mag", multi_id, series))
+    for name, series in topics:
+        if series is not None:
+            subs.append((len(subs), name, 0, series))
+    for msg_id, name, multi_id, _ in subs:
+        out += _msg("A", struct.pack("<BH", multi_id, msg_id) + name.encode())
+    rows = []
+    for msg_id, name, _, (t_us, xyz) in subs:
+        for t, (x, y, z) in zip(t_us, xyz, strict=True):
+            body = struct.pack("<QQIffff", t, t - 50, 0x10000 + msg_id, x, y, z, 25.0)
+            body += struct.pack("<I", 0)
+            if name == "sensor_mag":
+                body += struct.pack("<B", 1)  # trailing _padding0 is not logged (as PX4)
+            rows.append((t, _msg("D", struct.pack("<H", msg_id) + body)))
+    for _, data in sorted(rows, key=lambda r: r[0]):
+        out += data
+    path.write_bytes(bytes(out))
+
+
+def _accel_line(t_s: np.ndarray) -> np.ndarray:
+    """Linear in time, so linear interpolation is exact."""
+    return np.column_stack([0.1 + 0.5 * t_s, -0.2 * t_s, -9.81 + 0.01 * t_s])
+
+
+@pytest.fixture
+def ulog_file(tmp_path):
+    n = len(RAW_G)
+    t_mag = 2_000_000 + np.arange(n, dtype=np.int64) * 20_000  # 50 Hz
+    t_imu = 1_990_000 + np.arange(4 * n + 8, dtype=np.int64) * 5_000  # 200 Hz, wider span
+    acc = _accel_line((t_imu - 50) * 1e-6)
+    gyr = np.column_stack([np.sin(t_imu * 1e-6), 0 * t_imu, 0.01 + 0 * t_imu])
+    path = tmp_path / "log.ulg"
+    _write_ulog(
+        path,
+        mags={0: (t_mag, RAW_G), 1: (t_mag[:10], RAW_G[:10] * 2)},
+        accel=(t_imu, acc),
+        gyro=(t_imu, gyr),
+    )
+    return path, t_mag
+
+
+def test_read_ulog_values_units_and_time(ulog_file):
+    path, t_mag = ulog_file
+    rec = read_ulog(path)
+    assert rec.unit == "G" and len(rec) == len(RAW_G)
+    np.testing.assert_allclose(rec.mag, RAW_G.astype(np.float32), rtol=0, atol=0)
+    # timestamp_sample (t - 50 µs) is used, relative to the first sample
+    np.testing.assert_allclose(rec.t, (t_mag - t_mag[0]) * 1e-6, atol=1e-12)
+    t_abs = (t_mag - 50) * 1e-6
+    np.testing.assert_allclose(rec.acc, _accel_line(t_abs), atol=2e-6)
+    assert rec.gyr.shape == (len(RAW_G), 3)
+    second = read_ulog(path, instance=1, use_imu=False)
+    assert len(second) == 10 and second.acc is None
+    np.testing.assert_allclose(second.mag, (RAW_G[:10] * 2).astype(np.float32))
+
+
+def test_ulog_fit_recovers_the_field_in_gauss(ulog_file):
+    path, _ = ulog_file
+    cal = magfit.fit(magfit.io.read_any(path), "quadric", field_strength=F_MG * 1e-3)
+    assert cal.unit == "G"
+    norms = np.linalg.norm(cal.apply(RAW_G), axis=1)
+    np.testing.assert_allclose(norms, F_MG * 1e-3, rtol=1e-5)  # float32 storage
+
+
+def test_samples_outside_imu_span_are_dropped(tmp_path):
+    t_mag = 1_000_000 + np.arange(20, dtype=np.int64) * 20_000
+    t_imu = t_mag[5:15]
+    path = tmp_path / "short_imu.ulg"
+    _write_ulog(path, mags={0: (t_mag, RAW_G[:20])}, accel=(t_imu, np.zeros((10, 3))))
+    with pytest.warns(MagfitWarning, match="dropped 10 of 20 sensor_mag samples"):
+        rec = read_ulog(path)
+    assert len(rec) == 10 and rec.gyr is None
+
+
+def test_errors(tmp_path, ulog_file):
+    path, _ = ulog_file
+    with pytest.raises(InputError, match="no sensor_mag instance 3; instances: 0, 1"):
+        read_ulog(path, instance=3)
+    with pytest.raises(InputError, match="`instance` must be a non-negative integer"):
+        read_ulog(path, instance=-1)
+    with pytest.raises(InputError, match="`imu_instance` must be a non-negative integer"):
+        read_ulog(path, imu_instance=True)
+    with pytest.raises(InputError, match="ULog file not found"):
+        read_ulog(tmp_path / "missing.ulg")
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(b"not a ulog file at all")
+    with pytest.raises(InputError, match="not a valid ULog file"):
+        read_ulog(bad)
+    no_mag = tmp_path / "no_mag.ulg"
+    _write_ulog(no_mag, mags={}, accel=(np.array([1000, 2000]), np.zeros((2, 3))))
+    with pytest.raises(InputError, match="no sensor_mag topic"):
+        read_ulog(no_mag)
+    apart = tmp_path / "apart.ulg"
+    _write_ulog(
+        apart,
+        mags={0: (np.array([1000, 2000]), RAW_G[:2])},
+        accel=(np.array([10_000, 20_000]), np.zeros((2, 3))),
+    )
+    with pytest.raises(InputError, match="does not overlap"):
+        read_ulog(apart)
+
+
+def test_cli_fit_reads_ulog(ulog_file, capsys):
+    from magfit.cli import main
+
+    path, _ = ulog_file
+    assert main(["fit", str(path), "--json", "--time-range", "0:3"]) == 0
+    doc = __import__("json").loads(capsys.readouterr().out)
+    assert doc["unit"] == "G" and doc["n_samples"] == 150
+
+
+def test_missing_pyulog_is_one_clear_error(monkeypatch, tmp_path):
+    import sys
+
+    from magfit.errors import MagfitError
+
+    monkeypatch.setitem(sys.modules, "pyulog", None)
+    with pytest.raises(MagfitError, match=r"pip install 'magfit\[ulog\]'"):
+        read_ulog(tmp_path / "x.ulg")
