@@ -121,3 +121,16 @@ def test_cli_fit_prints_verdict_and_stores_quality(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert doc["diagnostics"]["quality"]["verdict"] == "good"
     assert doc["diagnostics"]["quality"]["coverage_fraction"] > 0.5
+
+
+def test_rotation_advice_names_an_axis_only_when_one_is_missing():
+    from magfit.diagnostics import _rotation_advice
+
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(2000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    tip, _ = _rotation_advice(u)
+    assert tip.startswith("fill the gaps")
+    flat = u * [1.0, 1.0, 0.05]
+    tip, normal = _rotation_advice(flat / np.linalg.norm(flat, axis=1, keepdims=True))
+    assert "sensor z axis" in tip and "x and y axes" in tip and abs(normal[2]) > 0.9

@@ -47,3 +47,20 @@ def test_test_command_is_the_ci_command():
 @pytest.mark.parametrize("key", magfit.available_methods())
 def test_every_method_in_readme_table(key):
     assert f"`{key}`" in TEXT
+
+
+def test_reproduce_excerpt_is_real_output():
+    # the README quotes `magfit reproduce --quick`; the quote must be what the code prints
+    section = TEXT.split("## Reproducing the paper", 1)[1].split("## Beyond the paper", 1)[0]
+    quoted = [
+        line
+        for block in re.findall(r"```text\n(.*?)```", section, flags=re.S)
+        for line in block.splitlines()
+        if line.strip()
+    ]
+    assert len(quoted) > 10
+    proc = subprocess.run(["magfit", "reproduce", "--quick"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    printed = set(proc.stdout.splitlines())
+    missing = [line for line in quoted if line not in printed]
+    assert missing == [], missing

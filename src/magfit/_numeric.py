@@ -25,7 +25,8 @@ def centre_and_scatter(
     scatter = np.zeros((3, 3))
     d = None
     for start in range(0, n, CHUNK):
-        d = mag[start : start + CHUNK].T - mu[:, None]
+        d = np.ascontiguousarray(mag[start : start + CHUNK].T)  # transposed copy: fast rows
+        d -= mu[:, None]
         scatter += d @ d.T
     if keep_centred:
         return mu, scatter, d if n <= CHUNK else None
@@ -41,6 +42,8 @@ def calibrated_norms(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) ->
     """``|W (y_k − o)|`` for every row of ``mag`` (shape (N, 3)); shape (N,)."""
     out = np.empty(len(mag))
     for start in range(0, len(mag), CHUNK):
-        m = matrix @ (mag[start : start + CHUNK].T - offset[:, None])
+        d = np.ascontiguousarray(mag[start : start + CHUNK].T)
+        d -= offset[:, None]
+        m = matrix @ d
         out[start : start + CHUNK] = np.sqrt(np.einsum("ij,ij->j", m, m))
     return out

@@ -255,8 +255,15 @@ THRESHOLDS = {
 
 def _rotation_advice(directions: np.ndarray) -> tuple[str, np.ndarray]:
     c = np.cov(directions.T)
-    _, v = np.linalg.eigh(c)
+    lam, v = np.linalg.eigh(c)
     normal = v[:, 0]
+    if lam[0] > 0.5 * lam[-1]:
+        # directions vary about every axis: no axis to name, only gaps to fill
+        return (
+            "fill the gaps: turn the device through the orientations it has not visited "
+            "(the coverage map of `magfit report` shows them)",
+            normal,
+        )
     names = np.array(["x", "y", "z"])
     axes = names[np.abs(normal) < 0.6]
     if len(axes) == 0:

@@ -414,13 +414,15 @@ def fit(
         raise InputError(
             f"method {spec.key!r} needs at least {spec.min_samples} samples, got {problem.n}"
         )
-    peak = float(np.abs(problem.mag).max())
-    if peak > 1e100 or 0 < peak < 1e-100:
+    with np.errstate(over="ignore", invalid="ignore"):
+        mu, scatter = problem.stats()
+    peak = float(np.abs(mu).max()) + math.sqrt(abs(float(np.trace(scatter))) / problem.n)
+    if not (np.isfinite(scatter).all() and peak < 1e100) or 0 < peak < 1e-100:
         raise InputError(
-            f"magnetometer values reach {peak:.3g}: outside the range magfit can fit "
-            "(1e-100 to 1e100); rescale the data, e.g. record them in another unit"
+            f"magnetometer values reach {float(np.abs(problem.mag).max()):.3g}: outside the "
+            "range magfit can fit (1e-100 to 1e100); rescale the data, e.g. record them in "
+            "another unit"
         )
-    mu, scatter = problem.stats()
     kappa = planarity_index(problem.mag, scatter)
     spread = math.sqrt(max(float(np.trace(scatter)), 0.0) / problem.n)
     if spread <= 1e-12 * (float(np.abs(mu).max()) + 1e-300):

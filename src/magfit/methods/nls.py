@@ -695,7 +695,7 @@ def fit_full_normalised(
             "stopped at the evaluation limit without converging (like fsolve's exit flag 0); "
             "the result is the last iterate"
         )
-        warnings.warn(f"nls-full: {message}", MagfitWarning, stacklevel=4)
+        warnings.warn(f"full-matrix LM: {message}", MagfitWarning, stacklevel=4)
     return Calibration(
         hard_iron_offset=offset,
         soft_iron_matrix=matrix,

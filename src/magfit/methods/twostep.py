@@ -444,6 +444,7 @@ add_alias("C", "twostep", {}, "paper Method C: TWOSTEP (Alonso & Shuster), symme
         "tol": 1e-12,
         "max_nfev": 200,
         "gauge": "pin",
+        "on_limit": "fail",
     },
     min_samples=12,
     paper="C'",
@@ -457,6 +458,7 @@ def fit_twostep_full(
     tol: float = 1e-12,
     max_nfev: int = 200,
     gauge: str = "pin",
+    on_limit: str = "fail",
 ) -> Calibration:
     r"""Method C′ (§3.5): TWOSTEP ``(Q, b)`` as the start of Method B's LM.
 
@@ -470,9 +472,9 @@ def fit_twostep_full(
         As for :func:`fit_twostep`.
     residual : {"squared", "distance"}
         B's residual (B1, default) or the distance form.
-    tol, max_nfev, gauge
+    tol, max_nfev, gauge, on_limit
         As for :func:`magfit.methods.nls.fit_nls_full` (the pinned gauge keeps TWOSTEP's
-        SPD rotation).
+        SPD rotation; the paper aliases accept the iteration limit as fsolve does).
 
     Returns
     -------
@@ -488,6 +490,7 @@ def fit_twostep_full(
     check_positive("tol", tol)
     check_positive("max_nfev", max_nfev, integer=True)
     check_choice("gauge", gauge, GAUGES)
+    check_choice("on_limit", on_limit, ("fail", "accept"))
     norm = normalise(problem)
     sigma = None if noise_std is None else float(noise_std) / norm.scale
     offset_u, q_u, ok, message, stage = twostep_normalised(norm, init=twostep_init, noise_std=sigma)
@@ -513,8 +516,10 @@ def fit_twostep_full(
         max_nfev=int(max_nfev),
         diagnostics=diagnostics,
         gauge=gauge,
+        on_limit=on_limit,
     )
 
 
-add_alias("Cp", "twostep-full", {}, "paper Method C': TWOSTEP, then Method B's LM (B1)")
-add_alias("C'", "twostep-full", {}, "paper Method C': TWOSTEP, then Method B's LM (B1)")
+_CP_PRESET = {"on_limit": "accept"}
+add_alias("Cp", "twostep-full", _CP_PRESET, "paper Method C': TWOSTEP, then Method B's LM (B1)")
+add_alias("C'", "twostep-full", _CP_PRESET, "paper Method C': TWOSTEP, then Method B's LM (B1)")
