@@ -120,3 +120,16 @@ def test_tilt_aided_estimates_inclination_when_unknown():
     cal = tilt_aided_fit(y, acc, F_MG, None, initial=plane_ellipse_fit(y, F_MG))
     assert cal.success and cal.diagnostics["inclination_estimated"]
     assert abs(cal.diagnostics["inclination_deg"] - 53.7) < 1.0
+
+
+def test_partial_coverage_falls_back_to_hard_iron_and_says_so(data_dir):
+    # x-io's recording never turned upside down: quadric makes a hyperboloid there
+    rec = magfit.read_csv(data_dir / "xio" / "sensor_data.csv.gz", unit="uT")
+    assert not magfit.fit(rec, "quadric").success
+    cal = magfit.fit(rec, "auto")
+    assert cal.success
+    auto = cal.diagnostics["auto"]
+    assert auto["choice"]["model"] == "sphere"
+    assert any("coverage" in r for r in auto["reasons"])
+    quality = magfit.assess(cal, rec)
+    assert quality.verdict == "insufficient"

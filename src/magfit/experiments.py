@@ -182,14 +182,20 @@ _QUICK_RUNS, _DEFAULT_RUNS = 3, 10
 
 
 # ====================================================================== one run
-def _fit_and_test(method: str, calib, tests: dict) -> tuple[dict, str]:
-    """Heading RMSE of ``method`` fitted on ``calib`` for each test; NaN when it failed."""
+def _fit_and_test(
+    method: str, calib, tests: dict, inclination: float | None = None
+) -> tuple[dict, str]:
+    """Heading RMSE of ``method`` fitted on ``calib`` for each test; NaN when it failed.
+
+    ``inclination`` (radians) is the lab's, as a user who gives ``--lat/--lon`` (the World
+    Magnetic Model) would supply it; only methods that use it (``auto``, ``aligned``) do.
+    """
     from .registry import fit
 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            cal = fit(calib, method)
+            cal = fit(calib, method, inclination=inclination)
     except Exception as exc:  # any failure of a method counts as a failed fit
         return {k: math.nan for k in tests}, f"{type(exc).__name__}: {exc}"
     if not cal.success:
@@ -207,6 +213,7 @@ def _one_run(task: tuple) -> dict:
     seed_seq, methods, taus = task
     streams = [np.random.default_rng(s) for s in seed_seq.spawn(6 + 2 * len(taus))]
     sensor = SensorModel()
+    inclination = math.radians(sensor.inclination_deg)
     native = {
         "calib": record(hand_trajectory(streams[0]), sensor, streams[3]),
         "test1": record(yaw_steps_trajectory(streams[1]), sensor, streams[4]),
@@ -228,7 +235,7 @@ def _one_run(task: tuple) -> dict:
             cells["before"][key] = evaluate(None, rec).heading_rmse_deg
             cells["oracle"][key] = evaluate(oracle, rec).heading_rmse_deg
         for method in methods:
-            cells[method], why = _fit_and_test(method, recs["calib"], tests)
+            cells[method], why = _fit_and_test(method, recs["calib"], tests, inclination)
             if why:
                 failures[(distortion, method)] = why
         table[distortion] = cells
@@ -241,7 +248,7 @@ def _one_run(task: tuple) -> dict:
         )
         cells = {"kappa": planarity_index(calib.mag)}
         for method in methods:
-            cells[method], why = _fit_and_test(method, calib, tests_b)
+            cells[method], why = _fit_and_test(method, calib, tests_b, inclination)
             if why:
                 failures[(f"planar-{tau:g}", method)] = why
         planar[tau] = cells

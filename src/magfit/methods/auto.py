@@ -1,7 +1,10 @@
 r"""``auto``: pick the model the data can support, and say why (§2.4, §4.6, §5.4).
 
 Decision ladder [proposed]
-    1. **Coverage.** Planarity index ``κ_p`` (§2.4 item 1) of the raw samples.
+    1. **Coverage.** Planarity index ``κ_p`` (§2.4 item 1) of the raw samples, and the
+       share of occupied direction cells (§2.4 item 2) about a sphere-fit centre: below
+       25 % only the hard iron is fitted (``sphere``), and a full fit that fails (e.g. a
+       hyperboloid on partial coverage) falls back to ``li-griffiths``, then ``sphere``.
        ``κ_p ≥ 0.1`` (:data:`~magfit.registry.PLANAR_WARN`): a 9-parameter ellipsoid
        (``quadric``) is determined. Below it the out-of-plane parameters are not, and
        ``auto`` never returns an unconstrained full fit:
@@ -44,6 +47,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from ..align import align_calibration, down_vectors, static_mask
+from ..diagnostics import _directions, coverage_fraction
 from ..errors import MagfitWarning
 from ..model import Calibration
 from ..registry import PLANAR_WARN, FitProblem, _check_options, planarity_index, register, resolve
@@ -52,6 +56,9 @@ __all__ = ["fit_auto", "plane_ellipse_fit", "tilt_aided_fit"]
 
 OUTLIER_SCALES = 4.0
 OUTLIER_SHARE = 0.005
+#: Below this share of occupied direction cells (12×24, §2.4 item 2) only the hard iron is
+#: fitted: a 9-parameter ellipsoid on a small cap of the sphere is arbitrary.
+COVERAGE_FOR_ELLIPSOID = 0.25
 
 
 def _run(problem: FitProblem, key: str, mask: np.ndarray | None = None) -> Calibration:
@@ -268,9 +275,26 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
     info: dict = {"planarity_index": kp}
     choice = {"model": "", "robust": False, "aligned": False}
     if kp >= PLANAR_WARN:
-        choice["model"] = "quadric"
-        reasons.append(f"planarity index {kp:.3f} >= {PLANAR_WARN}: full ellipsoid (quadric)")
-        cal = _run(problem, "quadric")
+        key = "quadric"
+        sphere = _run(problem, "sphere")
+        cover = coverage_fraction(_directions(sphere, mag)) if sphere.success else 1.0
+        info["coverage_fraction"] = cover
+        if cover < COVERAGE_FOR_ELLIPSOID:
+            key = "sphere"
+            reasons.append(
+                f"direction coverage {100 * cover:.0f} % < {100 * COVERAGE_FOR_ELLIPSOID:.0f} %:"
+                " only the hard iron is determined (sphere)"
+            )
+            cal = sphere
+        else:
+            reasons.append(f"planarity index {kp:.3f} >= {PLANAR_WARN}: full ellipsoid (quadric)")
+            cal = _run(problem, key)
+            for fallback in ("li-griffiths", "sphere"):
+                if cal.success:
+                    break
+                reasons.append(f"{key} failed ({cal.message}): {fallback} instead")
+                key, cal = fallback, _run(problem, fallback)
+        choice["model"] = key
         mask = None
         if robust and cal.success:
             for _ in range(2):
@@ -285,7 +309,7 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
                     " refit without them"
                 )
                 mask = ~out
-                refit = _run(problem, "quadric", mask)
+                refit = _run(problem, key, mask)
                 if not refit.success:
                     break
                 cal = refit
