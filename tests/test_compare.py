@@ -257,6 +257,9 @@ def test_default_methods_cover_keys_and_option_aliases():
         assert row["alias_of"] is not None
         assert row["options"] != rows[row["alias_of"]]["options"]
     assert "A" in names  # the paper's raw-data quadric differs from `quadric`
+    # no two default names fit the same key with the same options (C' and Cp are one)
+    fitted = [(rows[n]["key"], json.dumps(rows[n]["options"], sort_keys=True)) for n in names]
+    assert len(set(fitted)) == len(fitted)
 
 
 def test_to_dict_follows_the_design_contract(tyrex):

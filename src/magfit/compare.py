@@ -31,6 +31,7 @@ attached-magnet trials). Accelerometer data of the calibration file are multipli
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -227,33 +228,52 @@ def _finite_or_none(value: float | None) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def default_methods() -> list[str]:
-    r"""Every registered key except :data:`SLOW_METHODS`, plus every alias whose preset
-    options differ from its key's defaults (e.g. ``A`` = the paper's raw-data quadric).
+def _signature(row: dict) -> tuple[str, str]:
+    """What a ``describe()`` row fits: its registry key and its full option set."""
+    return row["key"], json.dumps(row["options"], sort_keys=True, default=str)
 
-    Aliases that only rename a key (same options) are listed as that key's ``aliases``
-    in the result rather than fitted twice.
+
+def _preferred(name: str) -> tuple[bool, str]:
+    """Sort key that prefers plain spellings (``Cp`` before ``C'``)."""
+    return (not name.isalnum(), name)
+
+
+def default_methods() -> list[str]:
+    r"""Every registered key except :data:`SLOW_METHODS`, plus one name for every alias
+    whose preset options differ from its key's defaults (e.g. ``A`` = the paper's raw-data
+    quadric, ``Cp`` for ``Cp``/``C'``).
+
+    Names that fit the same key with the same options are fitted once; the others are
+    listed as that row's ``aliases`` in the result.
     """
     from .registry import available, describe
 
+    rows = describe()
     names = [k for k in available() if k not in SLOW_METHODS]
-    for row in describe():
-        if row["alias_of"] is None or row["alias_of"] in SLOW_METHODS:
-            continue
-        defaults = next(r["options"] for r in describe() if r["name"] == row["alias_of"])
-        if row["options"] != defaults:
+    seen = {_signature(r) for r in rows if r["name"] in names}
+    aliases = sorted(
+        (r for r in rows if r["alias_of"] is not None and r["key"] not in SLOW_METHODS),
+        key=lambda r: _preferred(r["name"]),
+    )
+    for row in aliases:
+        sig = _signature(row)
+        if sig not in seen:
+            seen.add(sig)
             names.append(row["name"])
     return names
 
 
-def _same_option_aliases(name: str) -> list[str]:
+def _same_option_aliases(name: str, requested: Sequence[str]) -> list[str]:
+    """Other names (not requested themselves) that fit what ``name`` fits."""
     from .registry import describe
 
     rows = describe()
-    if name not in {r["name"] for r in rows if r["alias_of"] is None}:
+    this = next((r for r in rows if r["name"] == name), None)
+    if this is None:
         return []
-    defaults = next(r["options"] for r in rows if r["name"] == name)
-    return sorted(r["name"] for r in rows if r["alias_of"] == name and r["options"] == defaults)
+    sig = _signature(this)
+    same = [r["name"] for r in rows if r["name"] != name and _signature(r) == sig]
+    return sorted((n for n in same if n not in requested), key=_preferred)
 
 
 def _as_recording(data: Any, unit: str | None, what: str) -> tuple[Recording, str]:
@@ -455,8 +475,7 @@ def compare(
     for name in progress(names, total=len(names), desc="compare", enabled=show_progress):
         spec, _ = resolve(name)
         row = MethodResult(method=name, key=spec.key, success=False, fit_time_s=None, aliases=[])
-        if name == spec.key:
-            row.aliases = [a for a in _same_option_aliases(name) if a not in names]
+        row.aliases = _same_option_aliases(name, names)
         cal, row.fit_time_s, row.message, row.warnings = _fit_one(fit_rec, name, field_strength)
         row.calibration = cal
         row.success = cal is not None and bool(cal.success)
