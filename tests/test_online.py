@@ -354,3 +354,18 @@ def test_real_recording_near_quadric(data_dir, method):
     assert cal.success and cal.unit == "uT"
     assert np.abs(cal.hard_iron_offset - quad.hard_iron_offset).max() < 1.0  # µT
     assert cal.residual_rms < 1.1 * quad.residual_rms
+
+
+def test_batch_ekf_divergence_is_reported_not_returned(data_dir):
+    # BROAD 32's magnet window (285 Hz, slow turns) makes the one-pass filter diverge; the
+    # batch method must say so instead of returning the diverged state as a calibration
+    rec = magfit.read_csv(
+        data_dir / "broad" / "32_disturbed_attached_magnet_1cm.csv.gz",
+        unit="uT",
+        time_range="45:70",
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = magfit.fit(rec, "ekf")
+    assert not cal.success and "diverged" in cal.message
+    assert cal.diagnostics["relative_residual"] > 0.1

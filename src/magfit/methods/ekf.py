@@ -69,10 +69,14 @@ import math
 
 import numpy as np
 
+from .._numeric import calibrated_norms
 from ..errors import InputError
 from ..model import Calibration
 from ..registry import FitProblem, register
 from .twostep import beta_and_gradient, extract, linear_rows
+
+#: Relative rms residual above which a batch EKF result is reported as diverged.
+DIVERGED_RELATIVE_RESIDUAL = 0.1
 
 __all__ = [
     "P0_SCALE",
@@ -336,4 +340,16 @@ def fit_ekf(
     run_batch(calibrator, problem.mag, passes=passes, label="ekf")
     cal = calibrator.solution()
     cal.residual_rms = math.nan  # recomputed on all samples by the registry
+    if cal.success and np.isfinite(cal.soft_iron_matrix).all():
+        # A filter can diverge (e.g. on long, highly correlated, slowly turning records):
+        # never report that as a calibration. 10 % of the field is far above any noise.
+        norms = calibrated_norms(problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix)
+        rel = float(np.sqrt(np.mean((norms / cal.field_strength - 1.0) ** 2)))
+        cal.diagnostics["relative_residual"] = rel
+        if not rel < DIVERGED_RELATIVE_RESIDUAL:
+            cal.success = False
+            cal.message = (
+                f"the filter diverged: |m| deviates by {100 * rel:.0f} % (rms) from the field "
+                "strength on the data; use quadric, or ekf with more passes or process noise"
+            )
     return cal
