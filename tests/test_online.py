@@ -356,16 +356,24 @@ def test_real_recording_near_quadric(data_dir, method):
     assert cal.residual_rms < 1.1 * quad.residual_rms
 
 
-def test_batch_ekf_divergence_is_reported_not_returned(data_dir):
-    # BROAD 32's magnet window (285 Hz, slow turns) makes the one-pass filter diverge; the
-    # batch method must say so instead of returning the diverged state as a calibration
-    rec = magfit.read_csv(
-        data_dir / "broad" / "32_disturbed_attached_magnet_1cm.csv.gz",
-        unit="uT",
-        time_range="45:70",
-    )
+def _broad(data_dir, trial):
+    rec = magfit.read_csv(data_dir / "broad" / f"{trial}.csv.gz", unit="uT", time_range="45:70")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        cal = magfit.fit(rec, "ekf")
-    assert not cal.success and "diverged" in cal.message
-    assert cal.diagnostics["relative_residual"] > 0.1
+        return magfit.fit(rec, "ekf"), magfit.fit(rec, "quadric")
+
+
+def test_batch_ekf_waits_for_spread_samples_on_slow_real_motion(data_dir):
+    # BROAD 32's magnet window (285 Hz, slow turns): started from its first 50 samples the
+    # filter diverged (|m| off by ~300 %); it now waits for samples spread over the sphere
+    ekf, quadric = _broad(data_dir, "32_disturbed_attached_magnet_1cm")
+    assert ekf.success, ekf.message
+    assert np.abs(ekf.hard_iron_offset - quadric.hard_iron_offset).max() < 5.0  # µT
+    assert ekf.diagnostics["relative_residual"] < 1.05 * ekf.diagnostics["batch_relative_residual"]
+
+
+def test_batch_ekf_non_convergence_is_reported_not_returned(data_dir):
+    # on BROAD 34 the filter settles on another ellipsoid (offset ~40 µT off): said, not hidden
+    ekf, _ = _broad(data_dir, "34_disturbed_attached_magnet_3cm")
+    assert not ekf.success and "not converged" in ekf.message
+    assert ekf.diagnostics["relative_residual"] > 1.25 * ekf.diagnostics["batch_relative_residual"]

@@ -99,6 +99,12 @@ __all__ = [
 WARMUP_PLANARITY = 0.05
 #: The warm-up buffer grows to at most this many times ``warmup`` samples.
 MAX_WARMUP_FACTOR = 20
+#: At least this many samples may be buffered before a start is forced.
+MIN_WARMUP_CAP = 5000
+#: The EKF starts only once the normalised samples' rms spread about their mean reaches
+#: this (a full sphere gives 1, a 60° cap about 0.45): a short arc plus noise looks well
+#: conditioned once centred and scaled, but determines no ellipsoid.
+START_SPREAD = 0.5
 #: Condition number below which RLS's first samples count as determining all coefficients.
 RLS_START_CONDITION = 1e8
 #: While buffering, adequacy is re-checked every this many samples.
@@ -225,7 +231,7 @@ class _Streaming:
 
     def _fill(self, arr: np.ndarray) -> np.ndarray | None:
         """Buffer samples until the warm-up can start; return the samples left over."""
-        cap = MAX_WARMUP_FACTOR * self.warmup
+        cap = max(MAX_WARMUP_FACTOR * self.warmup, MIN_WARMUP_CAP)
         while len(arr):
             take = min(len(arr), max(self._next_check - self._buffered, 1))
             self._buffer.append(arr[:take])
@@ -436,6 +442,9 @@ class EKFCalibrator(_Streaming):
             centre, scale = reference_sphere(buffer)
         centre, scale = np.asarray(centre, dtype=float), float(scale)
         u = (buffer - centre) / scale
+        # the start needs samples spread over a good part of the sphere, not a short arc
+        if not forced and not np.sqrt(np.trace(np.cov(u.T))) >= START_SPREAD:
+            return False
         theta, cond = start_state(u)
         good = theta is not None and cond < START_CONDITION
         if not (good or forced):

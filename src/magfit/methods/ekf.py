@@ -77,6 +77,8 @@ from .twostep import beta_and_gradient, extract, linear_rows
 
 #: Relative rms residual above which a batch EKF result is reported as diverged.
 DIVERGED_RELATIVE_RESIDUAL = 0.1
+#: ... and as not converged when its residual exceeds this multiple of the batch fit's.
+NOT_CONVERGED_RATIO = 1.25
 
 __all__ = [
     "P0_SCALE",
@@ -352,4 +354,22 @@ def fit_ekf(
                 f"the filter diverged: |m| deviates by {100 * rel:.0f} % (rms) from the field "
                 "strength on the data; use quadric, or ekf with more passes or process noise"
             )
+        else:
+            # compare with the batch algebraic fit of the same data (cheap): a filter that
+            # settled on another ellipsoid leaves clearly larger magnitude residuals
+            from .quadric import fit_quadric
+
+            ref = fit_quadric(problem)
+            if ref.success:
+                ref_norms = calibrated_norms(
+                    problem.mag, ref.hard_iron_offset, ref.soft_iron_matrix
+                )
+                ref_rel = float(np.sqrt(np.mean((ref_norms / ref.field_strength - 1.0) ** 2)))
+                cal.diagnostics["batch_relative_residual"] = ref_rel
+                if rel > NOT_CONVERGED_RATIO * ref_rel:
+                    cal.success = False
+                    cal.message = (
+                        f"the filter has not converged: |m| residual {100 * rel:.2f} % vs "
+                        f"{100 * ref_rel:.2f} % for the batch quadric fit of the same data"
+                    )
     return cal
