@@ -61,13 +61,14 @@ _N_REGIONS = 100
 
 
 def planarity_index(mag: np.ndarray) -> float:
-    r"""``sqrt(λ_min/λ_max)`` of the covariance of ``mag`` (shape (N, 3)); §2.4 item 1."""
-    mag = as_mag_array(mag)
-    centred = mag - mag.mean(axis=0)
-    eig = np.linalg.eigvalsh(centred.T @ centred)
-    if eig[-1] <= 0:
-        return 0.0
-    return float(math.sqrt(max(eig[0], 0.0) / eig[-1]))
+    r"""``sqrt(λ_min/λ_max)`` of the covariance of ``mag`` (shape (N, 3)); §2.4 item 1.
+
+    The registry's implementation (:func:`magfit.registry.planarity_index`) after input
+    validation.
+    """
+    from .registry import planarity_index as _planarity
+
+    return _planarity(as_mag_array(mag))
 
 
 def _directions(calibration: Calibration, mag: np.ndarray) -> np.ndarray:
