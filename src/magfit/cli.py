@@ -263,8 +263,16 @@ def _run_apply(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- evaluate
 def _add_world_args(p: argparse.ArgumentParser) -> None:
+    """The evaluation conventions: reference world frame, forward axis, gravity sign."""
     p.add_argument("--world", choices=("enu", "ned"), default="enu", help="reference world frame")
     p.add_argument("--forward", choices=("x", "y", "z"), default="x", help="body forward axis")
+    p.add_argument(
+        "--gravity-sign",
+        action="store_const",
+        const=-1.0,
+        default=1.0,
+        help="the accelerometer reports gravity (+g on the down axis), not specific force",
+    )
 
 
 def _add_evaluate(sub) -> None:
@@ -280,13 +288,6 @@ def _add_evaluate(sub) -> None:
     _add_world_args(p)
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
     p.add_argument("--static-only", action="store_true", help="quasi-static rows only")
-    p.add_argument(
-        "--gravity-sign",
-        action="store_const",
-        const=-1.0,
-        default=1.0,
-        help="the accelerometer reports gravity (+g on the down axis), not specific force",
-    )
     _add_field_args(p, true_north=True)
     p.add_argument("--json", action="store_true", help="print JSON")
 
@@ -346,13 +347,6 @@ def _add_compare(sub) -> None:
     p.add_argument("--fit-range", metavar="A:B", help="seconds of t in CALIB to fit on")
     p.add_argument("--test-range", metavar="A:B", help="seconds of t in each TEST to evaluate")
     p.add_argument("--static-only", action="store_true", help="evaluate quasi-static rows only")
-    p.add_argument(
-        "--gravity-sign",
-        action="store_const",
-        const=-1.0,
-        default=1.0,
-        help="the accelerometer reports gravity (+g on the down axis), not specific force",
-    )
     p.add_argument(
         "--baseline-offset-columns",
         metavar="X,Y,Z",
@@ -557,13 +551,6 @@ def _add_report(sub) -> None:
     p.add_argument("tests", nargs="*", metavar="TEST", help="test recordings with a reference")
     p.add_argument("-o", "--output", required=True, metavar="REPORT.html")
     _add_world_args(p)
-    p.add_argument(
-        "--gravity-sign",
-        action="store_const",
-        const=-1.0,
-        default=1.0,
-        help="the accelerometer reports gravity (+g on the down axis), not specific force",
-    )
     _add_column_args(p)
 
 

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError, MagfitError
-from .io import parse_columns, read_csv
+from .io import parse_columns, read_any
 from .model import Calibration
 from .recording import Recording, parse_range
 
@@ -281,7 +281,7 @@ def _as_recording(data: Any, unit: str | None, what: str) -> tuple[Recording, st
         rec = data if unit is None or data.unit == unit else replace(data, unit=unit)
         return rec, data.source or what
     if isinstance(data, (str, os.PathLike)):
-        return read_csv(data, unit=unit), str(data)
+        return read_any(data, unit=unit), str(data)
     raise InputError(f"`{what}` must be a path or a Recording, got {type(data).__name__}")
 
 

@@ -204,11 +204,12 @@ def _as_recording(recording: Recording | str | os.PathLike) -> Recording:
     if isinstance(recording, Recording):
         return recording
     if isinstance(recording, (str, os.PathLike)):
-        from .io import read_csv
+        from .io import read_any
 
-        return read_csv(recording)
+        return read_any(recording)
     raise InputError(
-        f"`recording` must be a Recording or a CSV path, got {type(recording).__name__}"
+        f"`recording` must be a Recording or a path (CSV, bag, ULog), got "
+        f"{type(recording).__name__}"
     )
 
 
