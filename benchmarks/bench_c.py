@@ -4,7 +4,7 @@ Builds ``c/`` in the firmware configuration (float, -O2) with CMake, then runs
 ``magfit_bench`` under ``valgrind --tool=callgrind``:
 
 * per-sample update cost = (Ir(N2) − Ir(N1)) / (N2 − N1), through the batch entry point
-  ``magfit_acc_update_n`` and through one ``magfit_acc_update`` call per sample (both
+  ``magfit_accum_update_n`` and through one ``magfit_accum_update`` call per sample (both
   include the benchmark's loop);
 * solve cost = instructions inside ``magfit_solve`` (``--toggle-collect``), per method;
 * ``sizeof`` of the state structs;

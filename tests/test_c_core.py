@@ -147,10 +147,10 @@ class CCore:
         lib.magfit_ffi_sizeof.restype = ctypes.c_size_t
         lib.magfit_ffi_sizeof.argtypes = [ctypes.c_int]
         for name, args in {
-            "magfit_acc_init": [p(Accumulator), p(Settings)],
-            "magfit_acc_update": [p(Accumulator), preal],
-            "magfit_acc_update_n": [p(Accumulator), preal, ctypes.c_size_t],
-            "magfit_acc_recentre": [p(Accumulator), preal],
+            "magfit_accum_init": [p(Accumulator), p(Settings)],
+            "magfit_accum_update": [p(Accumulator), preal],
+            "magfit_accum_update_n": [p(Accumulator), preal, ctypes.c_size_t],
+            "magfit_accum_recentre": [p(Accumulator), preal],
             "magfit_solve": [p(Accumulator), ctypes.c_int, p(Calibration)],
             "magfit_apply": [p(Calibration), preal, preal],
             "magfit_heading": [preal, preal, preal, preal],
@@ -169,25 +169,25 @@ class CCore:
 
     def accumulator(self, *, field_nominal=1.0, field_strength=1.0, forgetting=1.0, recentre=32):
         s = self.Settings(field_nominal, field_strength, forgetting, recentre)
-        acc = self.Accumulator()
-        status = self.lib.magfit_acc_init(ctypes.byref(acc), ctypes.byref(s))
-        return acc, status
+        accum = self.Accumulator()
+        status = self.lib.magfit_accum_init(ctypes.byref(accum), ctypes.byref(s))
+        return accum, status
 
-    def feed(self, acc, mag: np.ndarray) -> int:
+    def feed(self, accum, mag: np.ndarray) -> int:
         buf = np.ascontiguousarray(mag, dtype=self.np_real)
         ptr = buf.ctypes.data_as(ctypes.POINTER(self.real))
-        return self.lib.magfit_acc_update_n(ctypes.byref(acc), ptr, len(buf))
+        return self.lib.magfit_accum_update_n(ctypes.byref(accum), ptr, len(buf))
 
-    def solve(self, acc, method: str):
+    def solve(self, accum, method: str):
         cal = self.Calibration()
-        status = self.lib.magfit_solve(ctypes.byref(acc), METHOD_ID[method], ctypes.byref(cal))
+        status = self.lib.magfit_solve(ctypes.byref(accum), METHOD_ID[method], ctypes.byref(cal))
         return status, cal
 
     def fit(self, mag, method, **settings):
-        acc, st = self.accumulator(**settings)
+        accum, st = self.accumulator(**settings)
         assert st == 0
-        assert self.feed(acc, mag) == 0
-        return self.solve(acc, method)
+        assert self.feed(accum, mag) == 0
+        return self.solve(accum, method)
 
 
 @pytest.fixture(scope="module", params=["float", "double"])
@@ -255,7 +255,7 @@ def test_vectors_through_ctypes(core, name):
     kind, c = core
     case = json.loads((VECTORS / f"{name}.json").read_text())
     mag = np.array(case["mag"])
-    acc, st = c.accumulator(field_nominal=case["field_nominal"], forgetting=case["forgetting"])
+    accum, st = c.accumulator(field_nominal=case["field_nominal"], forgetting=case["forgetting"])
     assert st == 0
     if "gate" in case:
         g = case["gate"]
@@ -273,9 +273,9 @@ def test_vectors_through_ctypes(core, name):
         # the static holds contribute one sample each
         assert mask[:300].sum() == 5
         mag = mag[mask]
-    assert c.feed(acc, mag) == 0
+    assert c.feed(accum, mag) == 0
     for e in case["expected"]:
-        st, cal = c.solve(acc, e["method"])
+        st, cal = c.solve(accum, e["method"])
         assert st == STATUS[e["status"]], e["method"]
         if st == 0:
             err_o, err_w = _rel_errors(cal, e["offset"], e["matrix"])
@@ -354,10 +354,10 @@ def test_recentring_does_not_change_the_fit(core):
     mag = ellipsoid_data(500, noise=1.0, seed=8)
     _, a = c.fit(mag, "quadric", field_nominal=500.0, recentre=0)
     _, b = c.fit(mag, "quadric", field_nominal=500.0, recentre=32)
-    acc, _ = c.accumulator(field_nominal=500.0, recentre=0)
-    c.feed(acc, mag)
-    assert c.lib.magfit_acc_recentre(ctypes.byref(acc), c.vec([440.0, -340.0, 240.0])) == 0
-    _, r = c.solve(acc, "quadric")
+    accum, _ = c.accumulator(field_nominal=500.0, recentre=0)
+    c.feed(accum, mag)
+    assert c.lib.magfit_accum_recentre(ctypes.byref(accum), c.vec([440.0, -340.0, 240.0])) == 0
+    _, r = c.solve(accum, "quadric")
     for other in (b, r):
         err_o, err_w = _rel_errors(other, a.offset[:], np.reshape(a.matrix[:], (3, 3)))
         assert err_o < TOL[kind] and err_w < TOL[kind]
@@ -378,27 +378,27 @@ def test_forgetting_tracks_a_changed_offset(core):
 
 def test_error_statuses(core):
     _, c = core
-    acc, st = c.accumulator(field_nominal=0.0)
+    accum, st = c.accumulator(field_nominal=0.0)
     assert st == STATUS["argument"]
-    acc, st = c.accumulator(forgetting=1.5)
+    accum, st = c.accumulator(forgetting=1.5)
     assert st == STATUS["argument"]
-    acc, st = c.accumulator()
-    assert c.lib.magfit_acc_update(ctypes.byref(acc), c.vec([1.0, math.nan, 0.0])) == 2
-    assert acc.count == 0
-    assert c.solve(acc, "quadric")[0] == STATUS["too_few"]
-    c.feed(acc, ellipsoid_data(8, seed=1))
-    assert c.solve(acc, "quadric")[0] == STATUS["too_few"]
-    assert c.solve(acc, "sphere")[0] == STATUS["ok"]
+    accum, st = c.accumulator()
+    assert c.lib.magfit_accum_update(ctypes.byref(accum), c.vec([1.0, math.nan, 0.0])) == 2
+    assert accum.count == 0
+    assert c.solve(accum, "quadric")[0] == STATUS["too_few"]
+    c.feed(accum, ellipsoid_data(8, seed=1))
+    assert c.solve(accum, "quadric")[0] == STATUS["too_few"]
+    assert c.solve(accum, "sphere")[0] == STATUS["ok"]
     cal = c.Calibration()
-    assert c.lib.magfit_solve(ctypes.byref(acc), 7, ctypes.byref(cal)) == STATUS["argument"]
+    assert c.lib.magfit_solve(ctypes.byref(accum), 7, ctypes.byref(cal)) == STATUS["argument"]
 
 
 # --------------------------------------------------------------------------- heading
 
 
-def _heading(c, acc, m, fwd=(1.0, 0.0, 0.0)) -> tuple[int, float]:
+def _heading(c, accel, m, fwd=(1.0, 0.0, 0.0)) -> tuple[int, float]:
     out = c.real()
-    st = c.lib.magfit_heading(c.vec(acc), c.vec(m), c.vec(fwd), ctypes.byref(out))
+    st = c.lib.magfit_heading(c.vec(accel), c.vec(m), c.vec(fwd), ctypes.byref(out))
     return st, out.value
 
 
@@ -417,9 +417,9 @@ def test_heading_matches_euler_form_h2(core):
     kind, c = core
     rng = np.random.default_rng(5)
     rot = Rotation.random(200, random_state=rng)
-    acc = rot.inv().apply([0.0, 0.0, -9.81])  # body FRD, NED world
+    accel = rot.inv().apply([0.0, 0.0, -9.81])  # body FRD, NED world
     mag = rng.normal(size=(200, 3)) * 30.0
-    d = -acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    d = -accel / np.linalg.norm(accel, axis=1, keepdims=True)
     phi, theta = np.arctan2(d[:, 1], d[:, 2]), np.arcsin(-d[:, 0])
     mx, my, mz = mag.T
     mhx = mx * np.cos(theta) + my * np.sin(theta) * np.sin(phi) + mz * np.sin(theta) * np.cos(phi)
@@ -429,7 +429,7 @@ def test_heading_matches_euler_form_h2(core):
     for k in range(200):
         if abs(d[k, 0]) > math.cos(math.radians(10)):
             continue
-        st, psi = _heading(c, acc[k], mag[k])
+        st, psi = _heading(c, accel[k], mag[k])
         assert st == 0
         assert abs(math.remainder(psi - h2[k], 2 * math.pi)) < tol
 
@@ -439,8 +439,8 @@ def test_heading_on_a_real_recording(core, data_dir):
     rec = magfit.read_csv(data_dir / "sunsided/full-sphere.csv.gz")
     cal = magfit.fit(rec.mag, "quadric")
     m = cal.apply(rec.mag)
-    acc = -rec.acc  # this recording reports gravity, not specific force
-    d = -acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    accel = -rec.acc  # this recording reports gravity, not specific force
+    d = -accel / np.linalg.norm(accel, axis=1, keepdims=True)
     e = np.cross(d, m)
     n = np.cross(e / np.linalg.norm(e, axis=1, keepdims=True), d)
     ref = np.arctan2(e[:, 0] / np.linalg.norm(e, axis=1), n[:, 0])
@@ -448,7 +448,7 @@ def test_heading_on_a_real_recording(core, data_dir):
     for k in range(0, len(m), 97):
         if abs(d[k, 0]) > math.cos(math.radians(10)):
             continue
-        st, psi = _heading(c, acc[k], m[k])
+        st, psi = _heading(c, accel[k], m[k])
         assert st == 0 and abs(math.remainder(psi - ref[k], 2 * math.pi)) < tol
 
 

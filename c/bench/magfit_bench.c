@@ -2,8 +2,8 @@
  * @file magfit_bench.c
  * @brief `magfit_bench N [method] [batch|single]`: N accumulator updates on generated
  * samples, then one solve of @p method (sphere | quadric | nxp10 | li-griffiths | none).
- * `batch` (default) feeds blocks of 1024 samples through magfit_acc_update_n(), `single`
- * calls magfit_acc_update() once per sample. For instruction
+ * `batch` (default) feeds blocks of 1024 samples through magfit_accum_update_n(), `single`
+ * calls magfit_accum_update() once per sample. For instruction
  * counting under `valgrind --tool=callgrind` (benchmarks/bench_c.py); prints sizes and the
  * result on stdout. The 1024 samples are generated once, before the timed loop.
  */
@@ -35,7 +35,7 @@ static void generate(void)
 
 int main(int argc, char **argv)
 {
-    magfit_accumulator acc;
+    magfit_accumulator accum;
     magfit_settings s = magfit_settings_default;
     magfit_calibration cal;
     long n, k;
@@ -59,19 +59,19 @@ int main(int argc, char **argv)
     }
     generate();
     s.field_nominal = (magfit_real)500.0;
-    magfit_acc_init(&acc, &s);
+    magfit_accum_init(&accum, &s);
     if (single) {
         for (k = 0; k < n; k++) {
-            magfit_acc_update(&acc, samples[k & (N_SAMPLES - 1)]);
+            magfit_accum_update(&accum, samples[k & (N_SAMPLES - 1)]);
         }
     } else {
         for (k = 0; k < n; k += N_SAMPLES) {
             const long block = n - k < N_SAMPLES ? n - k : N_SAMPLES;
-            magfit_acc_update_n(&acc, &samples[0][0], (size_t)block);
+            magfit_accum_update_n(&accum, &samples[0][0], (size_t)block);
         }
     }
     if (method >= 0) {
-        st = magfit_solve(&acc, (magfit_method)method, &cal);
+        st = magfit_solve(&accum, (magfit_method)method, &cal);
     }
     printf("{\"n\": %ld, \"status\": %d, \"sizeof_accumulator\": %u, \"sizeof_gate\": %u, "
            "\"sizeof_calibration\": %u, \"sizeof_real\": %u, \"offset\": [%.6g, %.6g, %.6g]}\n",

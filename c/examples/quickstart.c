@@ -22,33 +22,33 @@ int main(void)
 {
     magfit_settings settings = magfit_settings_default;
     magfit_gate_settings gate_settings = magfit_gate_settings_default;
-    magfit_accumulator acc;
+    magfit_accumulator accum;
     magfit_gate gate;
     magfit_calibration cal;
     magfit_real y[3], m[3], heading;
-    const magfit_real acc_up[3] = {0.0f, 0.0f, 9.81f}, forward[3] = {1.0f, 0.0f, 0.0f};
+    const magfit_real accel_up[3] = {0.0f, 0.0f, 9.81f}, forward[3] = {1.0f, 0.0f, 0.0f};
     int k, ok;
 
     settings.field_nominal = 50.0f;  /* µT: scale of the raw data */
     settings.field_strength = 48.0f; /* µT: |m| after calibration */
     gate_settings.field_nominal = 50.0f;
-    if (magfit_acc_init(&acc, &settings) != MAGFIT_OK || magfit_gate_init(&gate, &gate_settings) != MAGFIT_OK) {
+    if (magfit_accum_init(&accum, &settings) != MAGFIT_OK || magfit_gate_init(&gate, &gate_settings) != MAGFIT_OK) {
         return 1;
     }
     for (k = 0; k < 500; k++) {
         raw_sample(k, 500, y);
         if (magfit_gate_check(&gate, y, &ok) == MAGFIT_OK && ok) {
-            magfit_acc_update(&acc, y);
+            magfit_accum_update(&accum, y);
         }
     }
-    if (magfit_solve(&acc, MAGFIT_QUADRIC, &cal) != MAGFIT_OK) {
+    if (magfit_solve(&accum, MAGFIT_QUADRIC, &cal) != MAGFIT_OK) {
         return 1;
     }
     magfit_gate_set_centre(&gate, cal.offset); /* direction bins from now on */
 
     raw_sample(123, 500, y);
     magfit_apply(&cal, y, m);
-    if (magfit_heading(acc_up, m, forward, &heading) != MAGFIT_OK) {
+    if (magfit_heading(accel_up, m, forward, &heading) != MAGFIT_OK) {
         return 1;
     }
     printf("offset = (%.3f, %.3f, %.3f) uT, |m| = %.4f uT, heading = %.2f deg\n",

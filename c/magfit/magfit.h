@@ -7,12 +7,12 @@
  * and |m| ≈ F (magfit_calibration::field_strength). C99, no heap, no globals (only const
  * default settings), no stdio; `float` unless MAGFIT_USE_DOUBLE is defined.
  *
- *     magfit_accumulator acc;
+ *     magfit_accumulator accum;
  *     magfit_settings s = magfit_settings_default;
  *     s.field_nominal = 50.0f;                 // µT
- *     magfit_acc_init(&acc, &s);
- *     for (...) magfit_acc_update(&acc, y);    // per sample
- *     if (magfit_solve(&acc, MAGFIT_QUADRIC, &cal) == MAGFIT_OK) { ... }
+ *     magfit_accum_init(&accum, &s);
+ *     for (...) magfit_accum_update(&accum, y);    // per sample
+ *     if (magfit_solve(&accum, MAGFIT_QUADRIC, &cal) == MAGFIT_OK) { ... }
  *     magfit_apply(&cal, y, m);
  *     magfit_heading(a, m, fwd, &psi);
  */

@@ -36,30 +36,30 @@ static int settings_valid(const magfit_settings *s)
     return 1;
 }
 
-magfit_status magfit_acc_init(magfit_accumulator *acc, const magfit_settings *settings)
+magfit_status magfit_accum_init(magfit_accumulator *accum, const magfit_settings *settings)
 {
     const magfit_settings *s = settings ? settings : &magfit_settings_default;
-    if (acc == NULL || !settings_valid(s)) {
+    if (accum == NULL || !settings_valid(s)) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    acc->inv_nominal = MAGFIT_R(1.0) / s->field_nominal;
-    acc->field_strength = s->field_strength;
-    acc->forgetting = s->forgetting;
-    acc->recentre_after = s->recentre_after;
-    return magfit_acc_reset(acc);
+    accum->inv_nominal = MAGFIT_R(1.0) / s->field_nominal;
+    accum->field_strength = s->field_strength;
+    accum->forgetting = s->forgetting;
+    accum->recentre_after = s->recentre_after;
+    return magfit_accum_reset(accum);
 }
 
-magfit_status magfit_acc_reset(magfit_accumulator *acc)
+magfit_status magfit_accum_reset(magfit_accumulator *accum)
 {
     int i;
-    if (acc == NULL) {
+    if (accum == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
     for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
-        acc->moment[i] = MAGFIT_R(0.0);
+        accum->moment[i] = MAGFIT_R(0.0);
     }
-    acc->reference[0] = acc->reference[1] = acc->reference[2] = MAGFIT_R(0.0);
-    acc->count = 0u;
+    accum->reference[0] = accum->reference[1] = accum->reference[2] = MAGFIT_R(0.0);
+    accum->count = 0u;
     return MAGFIT_OK;
 }
 
@@ -77,23 +77,23 @@ int magfit_moment_index(int a, int b, int c)
 }
 
 /* One sample, arguments already checked (shared by the single and batch entry points). */
-MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *acc, const magfit_real y[3])
+MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magfit_real y[3])
 {
     magfit_real x, yy, z, p[MAGFIT_MOMENT_STORAGE];
     magfit_real *m;
     int i;
-    if (acc->count == 0u) {
+    if (accum->count == 0u) {
         /* (v − v) is 0 for finite v and NaN otherwise. */
         if (!((y[0] - y[0]) + (y[1] - y[1]) + (y[2] - y[2]) == MAGFIT_R(0.0))) {
             return MAGFIT_ERR_NOT_FINITE;
         }
-        acc->reference[0] = y[0];
-        acc->reference[1] = y[1];
-        acc->reference[2] = y[2];
+        accum->reference[0] = y[0];
+        accum->reference[1] = y[1];
+        accum->reference[2] = y[2];
     }
-    x = (y[0] - acc->reference[0]) * acc->inv_nominal;
-    yy = (y[1] - acc->reference[1]) * acc->inv_nominal;
-    z = (y[2] - acc->reference[2]) * acc->inv_nominal;
+    x = (y[0] - accum->reference[0]) * accum->inv_nominal;
+    yy = (y[1] - accum->reference[1]) * accum->inv_nominal;
+    z = (y[2] - accum->reference[2]) * accum->inv_nominal;
     /* All monomials of degree ≤ 4, graded order (see magfit_moment_index), written as
      * scalar × contiguous block so that compilers vectorise them (SLP). */
     p[0] = MAGFIT_R(1.0);
@@ -134,9 +134,9 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *acc, const magfit
             return MAGFIT_ERR_NOT_FINITE;
         }
     }
-    m = acc->moment;
-    if (acc->forgetting < MAGFIT_R(1.0)) {
-        const magfit_real lam = acc->forgetting;
+    m = accum->moment;
+    if (accum->forgetting < MAGFIT_R(1.0)) {
+        const magfit_real lam = accum->forgetting;
         MAGFIT_UNROLL
         for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
             m[i] = lam * m[i] + p[i];
@@ -147,34 +147,34 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *acc, const magfit
             m[i] += p[i];
         }
     }
-    acc->count += (acc->count != UINT32_MAX); /* saturate: never wraps back to "first sample" */
-    if (acc->count == acc->recentre_after) {
+    accum->count += (accum->count != UINT32_MAX); /* saturate: never wraps back to "first sample" */
+    if (accum->count == accum->recentre_after) {
         magfit_real mean[3];
         const magfit_real inv_w = MAGFIT_R(1.0) / m[0];
-        mean[0] = acc->reference[0] + m[1] * inv_w / acc->inv_nominal;
-        mean[1] = acc->reference[1] + m[2] * inv_w / acc->inv_nominal;
-        mean[2] = acc->reference[2] + m[3] * inv_w / acc->inv_nominal;
-        return magfit_acc_recentre(acc, mean);
+        mean[0] = accum->reference[0] + m[1] * inv_w / accum->inv_nominal;
+        mean[1] = accum->reference[1] + m[2] * inv_w / accum->inv_nominal;
+        mean[2] = accum->reference[2] + m[3] * inv_w / accum->inv_nominal;
+        return magfit_accum_recentre(accum, mean);
     }
     return MAGFIT_OK;
 }
 
-magfit_status magfit_acc_update(magfit_accumulator *acc, const magfit_real y[3])
+magfit_status magfit_accum_update(magfit_accumulator *accum, const magfit_real y[3])
 {
-    if (acc == NULL || y == NULL) {
+    if (accum == NULL || y == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    return accumulate(acc, y);
+    return accumulate(accum, y);
 }
 
-magfit_status magfit_acc_update_n(magfit_accumulator *acc, const magfit_real *y, size_t n)
+magfit_status magfit_accum_update_n(magfit_accumulator *accum, const magfit_real *y, size_t n)
 {
     size_t k;
-    if (acc == NULL || (y == NULL && n > 0u)) {
+    if (accum == NULL || (y == NULL && n > 0u)) {
         return MAGFIT_ERR_ARGUMENT;
     }
     for (k = 0; k < n; k++) {
-        const magfit_status st = accumulate(acc, y + 3u * k);
+        const magfit_status st = accumulate(accum, y + 3u * k);
         if (st != MAGFIT_OK) {
             return st;
         }
@@ -231,11 +231,11 @@ void magfit_moments_scale(magfit_real m[MAGFIT_N_MOMENTS], magfit_real scale, ma
     }
 }
 
-magfit_status magfit_acc_recentre(magfit_accumulator *acc, const magfit_real reference[3])
+magfit_status magfit_accum_recentre(magfit_accumulator *accum, const magfit_real reference[3])
 {
     magfit_real c[3], tmp[MAGFIT_N_MOMENTS];
     int i;
-    if (acc == NULL || reference == NULL) {
+    if (accum == NULL || reference == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
     if (!((reference[0] - reference[0]) + (reference[1] - reference[1]) +
@@ -243,18 +243,18 @@ magfit_status magfit_acc_recentre(magfit_accumulator *acc, const magfit_real ref
           MAGFIT_R(0.0))) {
         return MAGFIT_ERR_NOT_FINITE;
     }
-    if (acc->count == 0u) {
+    if (accum->count == 0u) {
         return MAGFIT_OK; /* the first sample will set the reference */
     }
     for (i = 0; i < 3; i++) {
-        c[i] = (reference[i] - acc->reference[i]) * acc->inv_nominal;
+        c[i] = (reference[i] - accum->reference[i]) * accum->inv_nominal;
     }
-    magfit_moments_transform(acc->moment, c, MAGFIT_R(1.0), tmp);
+    magfit_moments_transform(accum->moment, c, MAGFIT_R(1.0), tmp);
     for (i = 0; i < MAGFIT_N_MOMENTS; i++) {
-        acc->moment[i] = tmp[i];
+        accum->moment[i] = tmp[i];
     }
     for (i = 0; i < 3; i++) {
-        acc->reference[i] = reference[i];
+        accum->reference[i] = reference[i];
     }
     return MAGFIT_OK;
 }

@@ -12,7 +12,7 @@
  * exactly to the sample mean and scales them to unit RMS radius (the batch pre-conditioning
  * of §2.2, as in the Python reference) before solving.
  *
- * Lifecycle: magfit_acc_init() → magfit_acc_update() per sample → magfit_solve() on
+ * Lifecycle: magfit_accum_init() → magfit_accum_update() per sample → magfit_solve() on
  * demand (magfit_solve.h). Memory: O(1), no heap; the caller owns the state.
  */
 #ifndef MAGFIT_ACCUMULATE_H
@@ -54,26 +54,26 @@ typedef struct {
     uint32_t recentre_after;    /**< see magfit_settings, count */
 } magfit_accumulator;
 
-/** Validate @p settings (NULL = defaults) and clear @p acc. */
-magfit_status magfit_acc_init(magfit_accumulator *acc, const magfit_settings *settings);
+/** Validate @p settings (NULL = defaults) and clear @p accum. */
+magfit_status magfit_accum_init(magfit_accumulator *accum, const magfit_settings *settings);
 
 /** Forget all samples, keep the settings. */
-magfit_status magfit_acc_reset(magfit_accumulator *acc);
+magfit_status magfit_accum_reset(magfit_accumulator *accum);
 
 /**
  * Add one raw sample @p y (raw units). The first sample becomes y_ref.
  * Returns MAGFIT_ERR_NOT_FINITE (and leaves the state untouched) for NaN/inf.
  */
-magfit_status magfit_acc_update(magfit_accumulator *acc, const magfit_real y[3]);
+magfit_status magfit_accum_update(magfit_accumulator *accum, const magfit_real y[3]);
 
 /** Add @p n samples stored as consecutive triplets `y[3k..3k+2]`; stops at the first error. */
-magfit_status magfit_acc_update_n(magfit_accumulator *acc, const magfit_real *y, size_t n);
+magfit_status magfit_accum_update_n(magfit_accumulator *accum, const magfit_real *y, size_t n);
 
 /**
  * Move y_ref to @p reference (raw units), transforming the moments exactly.
  * Use with the last valid offset (§4.7 rule 1) to keep float sums well scaled.
  */
-magfit_status magfit_acc_recentre(magfit_accumulator *acc, const magfit_real reference[3]);
+magfit_status magfit_accum_recentre(magfit_accumulator *accum, const magfit_real reference[3]);
 
 /** Index of the moment Σ x^a y^b z^c in magfit_accumulator::moment (a + b + c ≤ 4). */
 int magfit_moment_index(int a, int b, int c);

@@ -10,7 +10,7 @@
  * O(1) (no sample buffer): bins cap how much one orientation can weigh in the sums.
  *
  * Typical loop: `if (magfit_gate_check(&gate, y, &ok) == MAGFIT_OK && ok)
- * magfit_acc_update(&acc, y);` and after a successful solve
+ * magfit_accum_update(&accum, y);` and after a successful solve
  * `magfit_gate_set_centre(&gate, cal.offset);` (which also empties the bins — call it
  * again from time to time when the accumulator forgets).
  */

@@ -18,26 +18,26 @@ static magfit_real dot(const magfit_real a[3], const magfit_real b[3])
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 }
 
-magfit_status magfit_heading(const magfit_real acc[3], const magfit_real m[3],
+magfit_status magfit_heading(const magfit_real accel[3], const magfit_real m[3],
                              const magfit_real forward[3], magfit_real *heading)
 {
     magfit_real d[3], e[3], n[3], na, ne, fe, fn, ff;
     int i;
-    if (acc == NULL || m == NULL || forward == NULL || heading == NULL) {
+    if (accel == NULL || m == NULL || forward == NULL || heading == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!((acc[0] - acc[0]) + (acc[1] - acc[1]) + (acc[2] - acc[2]) + (m[0] - m[0]) +
+    if (!((accel[0] - accel[0]) + (accel[1] - accel[1]) + (accel[2] - accel[2]) + (m[0] - m[0]) +
               (m[1] - m[1]) + (m[2] - m[2]) + (forward[0] - forward[0]) +
               (forward[1] - forward[1]) + (forward[2] - forward[2]) ==
           MAGFIT_R(0.0))) {
         return MAGFIT_ERR_NOT_FINITE;
     }
-    na = MAGFIT_SQRT(dot(acc, acc));
+    na = MAGFIT_SQRT(dot(accel, accel));
     if (!(na > MAGFIT_R(0.0))) {
         return MAGFIT_ERR_DEGENERATE;
     }
     for (i = 0; i < 3; i++) {
-        d[i] = -acc[i] / na;
+        d[i] = -accel[i] / na;
     }
     cross(d, m, e);
     ne = MAGFIT_SQRT(dot(e, e));

@@ -19,14 +19,14 @@ extern "C" {
 #endif
 
 /**
- * @param acc      specific force a (any unit; +up at rest), body frame
+ * @param accel    specific force a (any unit; +up at rest), body frame
  * @param m        calibrated magnetic field (any unit), same frame
  * @param forward  body forward axis (any length, e.g. {1, 0, 0})
  * @param heading  out: ψ_mag in radians, (−π, π]
  * @return MAGFIT_ERR_DEGENERATE when |a| = 0, m ∥ down, or forward is vertical
  *         (|horizontal part| < 1e-3 of |forward|), leaving @p heading unchanged.
  */
-magfit_status magfit_heading(const magfit_real acc[3], const magfit_real m[3],
+magfit_status magfit_heading(const magfit_real accel[3], const magfit_real m[3],
                              const magfit_real forward[3], magfit_real *heading);
 
 #ifdef __cplusplus

@@ -65,11 +65,11 @@ static magfit_status quadric_to_ellipsoid(const magfit_real a[9], const magfit_r
     }
     for (i = 0; i < 3; i++) {
         for (k = 0; k < 3; k++) {
-            magfit_real acc = MAGFIT_R(0.0);
+            magfit_real sum = MAGFIT_R(0.0);
             for (l = 0; l < 3; l++) {
-                acc += p[i * 3 + l] * MAGFIT_SQRT(lam[l]) * p[k * 3 + l];
+                sum += p[i * 3 + l] * MAGFIT_SQRT(lam[l]) * p[k * 3 + l];
             }
-            w[i * 3 + k] = acc;
+            w[i * 3 + k] = sum;
         }
     }
     return MAGFIT_OK;
@@ -214,11 +214,11 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
     }
     for (i = 0; i < 6; i++) {
         for (k = 0; k < 6; k++) {
-            magfit_real acc = s11[i * 6 + k];
+            magfit_real sum = s11[i * 6 + k];
             for (l = 0; l < 4; l++) {
-                acc -= s12[i * 4 + l] * s12[k * 4 + l];
+                sum -= s12[i * 4 + l] * s12[k * 4 + l];
             }
-            s11[i * 6 + k] = acc;
+            s11[i * 6 + k] = sum;
         }
     }
     /* X = L Lᵀ. X is singular for noise-free data (zero residual): then factor X + σI
@@ -336,11 +336,11 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
 have_v1:
     /* v2 = −S22⁻¹ S12ᵀ v1 = −L22⁻ᵀ (Y v1). */
     for (l = 0; l < 4; l++) {
-        magfit_real acc = MAGFIT_R(0.0);
+        magfit_real sum = MAGFIT_R(0.0);
         for (i = 0; i < 6; i++) {
-            acc += s12[i * 4 + l] * v1[i];
+            sum += s12[i * 4 + l] * v1[i];
         }
-        v2[l] = -acc;
+        v2[l] = -sum;
     }
     magfit_back_subst(s22, 4, v2);
     /* A_q = [[a, h, g], [h, b, f], [g, f, c]], s = 2 [p, q, r], j = d. */
@@ -356,14 +356,14 @@ have_v1:
     return quadric_to_ellipsoid(a, s, v2[3], o, w, lam);
 }
 
-magfit_status magfit_solve(const magfit_accumulator *acc, magfit_method method,
+magfit_status magfit_solve(const magfit_accumulator *accum, magfit_method method,
                            magfit_calibration *out)
 {
     magfit_real mean[3], m[MAGFIT_N_MOMENTS], g[100], o[3], w[9], lam[3], var, scale, inv_w, f;
     magfit_status st;
     uint32_t min_n;
     int i;
-    if (acc == NULL || out == NULL) {
+    if (accum == NULL || out == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
     switch (method) {
@@ -380,15 +380,15 @@ magfit_status magfit_solve(const magfit_accumulator *acc, magfit_method method,
     default:
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (acc->count < min_n || !(acc->moment[0] > MAGFIT_R(0.0))) {
+    if (accum->count < min_n || !(accum->moment[0] > MAGFIT_R(0.0))) {
         return MAGFIT_ERR_TOO_FEW;
     }
     /* Pre-conditioning (§2.2): mean μ and RMS radius s, exactly as the batch reference. */
-    inv_w = MAGFIT_R(1.0) / acc->moment[0];
+    inv_w = MAGFIT_R(1.0) / accum->moment[0];
     for (i = 0; i < 3; i++) {
-        mean[i] = acc->moment[1 + i] * inv_w;
+        mean[i] = accum->moment[1 + i] * inv_w;
     }
-    magfit_moments_transform(acc->moment, mean, MAGFIT_R(1.0), m);
+    magfit_moments_transform(accum->moment, mean, MAGFIT_R(1.0), m);
     var = (m[4] + m[7] + m[9]) * inv_w;
     if (!(var > MAGFIT_R(0.0))) {
         return MAGFIT_ERR_SINGULAR;
@@ -416,11 +416,11 @@ magfit_status magfit_solve(const magfit_accumulator *acc, magfit_method method,
     }
     /* Map back: y = y_ref + F_nom·(μ + s·v)  ⇒  o = y_ref + F_nom (μ + s o_v), W = F W_v/(s F_nom). */
     {
-        const magfit_real nominal = MAGFIT_R(1.0) / acc->inv_nominal;
+        const magfit_real nominal = MAGFIT_R(1.0) / accum->inv_nominal;
         const magfit_real unit = scale * nominal;
-        f = acc->field_strength / unit;
+        f = accum->field_strength / unit;
         for (i = 0; i < 3; i++) {
-            out->offset[i] = acc->reference[i] + nominal * mean[i] + unit * o[i];
+            out->offset[i] = accum->reference[i] + nominal * mean[i] + unit * o[i];
             out->lambda_over_q[i] = lam[i];
         }
         for (i = 0; i < 9; i++) {
@@ -428,8 +428,8 @@ magfit_status magfit_solve(const magfit_accumulator *acc, magfit_method method,
         }
         out->radius = unit / MAGFIT_CBRT(MAGFIT_SQRT(lam[0] * lam[1] * lam[2]));
     }
-    out->field_strength = acc->field_strength;
-    out->n_samples = acc->count;
+    out->field_strength = accum->field_strength;
+    out->n_samples = accum->count;
     out->method = method;
     return MAGFIT_OK;
 }

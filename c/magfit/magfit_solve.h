@@ -24,11 +24,11 @@ extern "C" {
 #endif
 
 /**
- * Fit @p method to the samples in @p acc and write the result to @p out.
+ * Fit @p method to the samples in @p accum and write the result to @p out.
  * On any status other than MAGFIT_OK, @p out is left unchanged (keep using the last
  * valid calibration). The accumulator is not modified.
  */
-magfit_status magfit_solve(const magfit_accumulator *acc, magfit_method method,
+magfit_status magfit_solve(const magfit_accumulator *accum, magfit_method method,
                            magfit_calibration *out);
 
 #ifdef __cplusplus

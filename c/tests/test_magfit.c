@@ -34,7 +34,7 @@ static int checks = 0;
 
 static magfit_real R(double x) { return (magfit_real)x; }
 
-static void feed(magfit_accumulator *acc, const double *mag, int n)
+static void feed(magfit_accumulator *accum, const double *mag, int n)
 {
     int k;
     for (k = 0; k < n; k++) {
@@ -42,7 +42,7 @@ static void feed(magfit_accumulator *acc, const double *mag, int n)
         y[0] = R(mag[3 * k]);
         y[1] = R(mag[3 * k + 1]);
         y[2] = R(mag[3 * k + 2]);
-        CHECK(magfit_acc_update(acc, y) == MAGFIT_OK, "update %d", k);
+        CHECK(magfit_accum_update(accum, y) == MAGFIT_OK, "update %d", k);
     }
 }
 
@@ -65,10 +65,10 @@ static void test_vectors(void)
     for (c = 0; c < VEC_N_CASES; c++) {
         const vec_case *vc = &vec_cases[c];
         magfit_settings s = magfit_settings_default;
-        magfit_accumulator acc;
+        magfit_accumulator accum;
         s.field_nominal = R(vc->field_nominal);
         s.forgetting = R(vc->forgetting);
-        CHECK(magfit_acc_init(&acc, &s) == MAGFIT_OK, "%s init", vc->name);
+        CHECK(magfit_accum_init(&accum, &s) == MAGFIT_OK, "%s init", vc->name);
         if (vc->gated) {
             magfit_gate_settings gs = magfit_gate_settings_default;
             magfit_gate gate;
@@ -91,20 +91,20 @@ static void test_vectors(void)
                 CHECK(magfit_gate_check(&gate, y, &ok) == MAGFIT_OK, "gate check");
                 if (ok) {
                     accepted++;
-                    CHECK(magfit_acc_update(&acc, y) == MAGFIT_OK, "update");
+                    CHECK(magfit_accum_update(&accum, y) == MAGFIT_OK, "update");
                 }
             }
             CHECK(accepted == vc->n_accepted, "%s: gate accepted %d, expected %d", vc->name,
                   accepted, vc->n_accepted);
         } else {
-            feed(&acc, vc->mag, vc->n);
+            feed(&accum, vc->mag, vc->n);
         }
         for (e = 0; e < vc->n_expect; e++) {
             const vec_expect *ve = &vc->expect[e];
             magfit_calibration cal;
             magfit_status st;
             memset(&cal, 0, sizeof cal);
-            st = magfit_solve(&acc, (magfit_method)ve->method_id, &cal);
+            st = magfit_solve(&accum, (magfit_method)ve->method_id, &cal);
             CHECK((int)st == ve->status, "%s/%s: status %d, expected %d", vc->name, ve->method,
                   (int)st, ve->status);
             if (st == MAGFIT_OK && ve->status == 0) {
@@ -151,51 +151,51 @@ static void test_heading_vectors(void)
 
 static void test_errors(void)
 {
-    magfit_accumulator acc;
+    magfit_accumulator accum;
     magfit_calibration cal;
     magfit_settings s;
     magfit_real y[3] = {1, 2, 3}, m[3], psi = 0;
     const magfit_real nan = R(NAN);
     int i;
 
-    CHECK(magfit_acc_init(NULL, NULL) == MAGFIT_ERR_ARGUMENT, "init NULL");
+    CHECK(magfit_accum_init(NULL, NULL) == MAGFIT_ERR_ARGUMENT, "init NULL");
     s = magfit_settings_default;
     s.field_nominal = 0;
-    CHECK(magfit_acc_init(&acc, &s) == MAGFIT_ERR_ARGUMENT, "field_nominal 0");
+    CHECK(magfit_accum_init(&accum, &s) == MAGFIT_ERR_ARGUMENT, "field_nominal 0");
     s.field_nominal = nan;
-    CHECK(magfit_acc_init(&acc, &s) == MAGFIT_ERR_ARGUMENT, "field_nominal NaN");
+    CHECK(magfit_accum_init(&accum, &s) == MAGFIT_ERR_ARGUMENT, "field_nominal NaN");
     s = magfit_settings_default;
     s.field_strength = -1;
-    CHECK(magfit_acc_init(&acc, &s) == MAGFIT_ERR_ARGUMENT, "field_strength < 0");
+    CHECK(magfit_accum_init(&accum, &s) == MAGFIT_ERR_ARGUMENT, "field_strength < 0");
     s = magfit_settings_default;
     s.forgetting = 0;
-    CHECK(magfit_acc_init(&acc, &s) == MAGFIT_ERR_ARGUMENT, "forgetting 0");
+    CHECK(magfit_accum_init(&accum, &s) == MAGFIT_ERR_ARGUMENT, "forgetting 0");
     s.forgetting = R(1.5);
-    CHECK(magfit_acc_init(&acc, &s) == MAGFIT_ERR_ARGUMENT, "forgetting > 1");
-    CHECK(magfit_acc_init(&acc, NULL) == MAGFIT_OK, "init defaults");
-    CHECK(magfit_acc_reset(NULL) == MAGFIT_ERR_ARGUMENT, "reset NULL");
-    CHECK(magfit_acc_update(NULL, y) == MAGFIT_ERR_ARGUMENT, "update NULL acc");
-    CHECK(magfit_acc_update(&acc, NULL) == MAGFIT_ERR_ARGUMENT, "update NULL y");
-    CHECK(magfit_acc_update_n(&acc, NULL, 3) == MAGFIT_ERR_ARGUMENT, "update_n NULL");
-    CHECK(magfit_acc_update_n(&acc, NULL, 0) == MAGFIT_OK, "update_n empty");
+    CHECK(magfit_accum_init(&accum, &s) == MAGFIT_ERR_ARGUMENT, "forgetting > 1");
+    CHECK(magfit_accum_init(&accum, NULL) == MAGFIT_OK, "init defaults");
+    CHECK(magfit_accum_reset(NULL) == MAGFIT_ERR_ARGUMENT, "reset NULL");
+    CHECK(magfit_accum_update(NULL, y) == MAGFIT_ERR_ARGUMENT, "update NULL accum");
+    CHECK(magfit_accum_update(&accum, NULL) == MAGFIT_ERR_ARGUMENT, "update NULL y");
+    CHECK(magfit_accum_update_n(&accum, NULL, 3) == MAGFIT_ERR_ARGUMENT, "update_n NULL");
+    CHECK(magfit_accum_update_n(&accum, NULL, 0) == MAGFIT_OK, "update_n empty");
     y[1] = nan;
-    CHECK(magfit_acc_update(&acc, y) == MAGFIT_ERR_NOT_FINITE, "update NaN");
+    CHECK(magfit_accum_update(&accum, y) == MAGFIT_ERR_NOT_FINITE, "update NaN");
     y[1] = R(INFINITY);
-    CHECK(magfit_acc_update(&acc, y) == MAGFIT_ERR_NOT_FINITE, "update inf");
-    CHECK(acc.count == 0u && acc.moment[0] == 0, "NaN sample left the state untouched");
+    CHECK(magfit_accum_update(&accum, y) == MAGFIT_ERR_NOT_FINITE, "update inf");
+    CHECK(accum.count == 0u && accum.moment[0] == 0, "NaN sample left the state untouched");
     y[1] = 2;
-    CHECK(magfit_acc_update_n(&acc, y, 1) == MAGFIT_OK, "update_n one");
-    CHECK(magfit_solve(&acc, MAGFIT_SPHERE, &cal) == MAGFIT_ERR_TOO_FEW, "too few");
-    CHECK(magfit_solve(NULL, MAGFIT_SPHERE, &cal) == MAGFIT_ERR_ARGUMENT, "solve NULL acc");
-    CHECK(magfit_solve(&acc, MAGFIT_SPHERE, NULL) == MAGFIT_ERR_ARGUMENT, "solve NULL out");
-    CHECK(magfit_solve(&acc, (magfit_method)9, &cal) == MAGFIT_ERR_ARGUMENT, "bad method");
+    CHECK(magfit_accum_update_n(&accum, y, 1) == MAGFIT_OK, "update_n one");
+    CHECK(magfit_solve(&accum, MAGFIT_SPHERE, &cal) == MAGFIT_ERR_TOO_FEW, "too few");
+    CHECK(magfit_solve(NULL, MAGFIT_SPHERE, &cal) == MAGFIT_ERR_ARGUMENT, "solve NULL accum");
+    CHECK(magfit_solve(&accum, MAGFIT_SPHERE, NULL) == MAGFIT_ERR_ARGUMENT, "solve NULL out");
+    CHECK(magfit_solve(&accum, (magfit_method)9, &cal) == MAGFIT_ERR_ARGUMENT, "bad method");
     for (i = 0; i < 20; i++) {
-        CHECK(magfit_acc_update(&acc, y) == MAGFIT_OK, "identical samples");
+        CHECK(magfit_accum_update(&accum, y) == MAGFIT_OK, "identical samples");
     }
-    CHECK(magfit_solve(&acc, MAGFIT_QUADRIC, &cal) == MAGFIT_ERR_SINGULAR, "identical → singular");
-    CHECK(magfit_acc_recentre(NULL, y) == MAGFIT_ERR_ARGUMENT, "recentre NULL");
+    CHECK(magfit_solve(&accum, MAGFIT_QUADRIC, &cal) == MAGFIT_ERR_SINGULAR, "identical → singular");
+    CHECK(magfit_accum_recentre(NULL, y) == MAGFIT_ERR_ARGUMENT, "recentre NULL");
     y[0] = nan;
-    CHECK(magfit_acc_recentre(&acc, y) == MAGFIT_ERR_NOT_FINITE, "recentre NaN");
+    CHECK(magfit_accum_recentre(&accum, y) == MAGFIT_ERR_NOT_FINITE, "recentre NaN");
 
     CHECK(magfit_apply(NULL, y, m) == MAGFIT_ERR_ARGUMENT, "apply NULL");
     memset(&cal, 0, sizeof cal);
@@ -262,7 +262,7 @@ static void test_linalg(void)
 static void test_moments_and_recentre(void)
 {
     /* Recentring is exact algebra: solving before and after gives the same fit. */
-    magfit_accumulator acc;
+    magfit_accumulator accum;
     magfit_settings s = magfit_settings_default;
     magfit_calibration c1, c2;
     const magfit_real ref[3] = {R(430.0), R(-330.0), R(260.0)};
@@ -271,11 +271,11 @@ static void test_moments_and_recentre(void)
     int a, b, c, seen[MAGFIT_N_MOMENTS] = {0}, ok = 1;
     s.field_nominal = R(vc->field_nominal);
     s.recentre_after = 0u;
-    magfit_acc_init(&acc, &s);
-    feed(&acc, vc->mag, vc->n);
-    CHECK(magfit_solve(&acc, MAGFIT_QUADRIC, &c1) == MAGFIT_OK, "solve before recentre");
-    CHECK(magfit_acc_recentre(&acc, ref) == MAGFIT_OK, "recentre");
-    CHECK(magfit_solve(&acc, MAGFIT_QUADRIC, &c2) == MAGFIT_OK, "solve after recentre");
+    magfit_accum_init(&accum, &s);
+    feed(&accum, vc->mag, vc->n);
+    CHECK(magfit_solve(&accum, MAGFIT_QUADRIC, &c1) == MAGFIT_OK, "solve before recentre");
+    CHECK(magfit_accum_recentre(&accum, ref) == MAGFIT_OK, "recentre");
+    CHECK(magfit_solve(&accum, MAGFIT_QUADRIC, &c2) == MAGFIT_OK, "solve after recentre");
     {
         double off[3], mat[9];
         int i;
