@@ -1,6 +1,6 @@
 /**
  * @file magfit_accumulate.c
- * @brief Moment accumulator (ALGORITHMS.md §4.7 rules 1–3).
+ * @brief Moment accumulator (docs/theory.md §4.7 rules 1–3).
  */
 #include "magfit_accumulate.h"
 

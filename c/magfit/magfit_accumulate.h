@@ -1,6 +1,6 @@
 /**
  * @file magfit_accumulate.h
- * @brief Streaming sufficient statistic for every algebraic fit (ALGORITHMS.md §4.7).
+ * @brief Streaming sufficient statistic for every algebraic fit (docs/theory.md §4.7).
  *
  * The accumulator keeps the 35 raw moments `Σ w_k u_k^α` (all monomials of degree ≤ 4 in
  * the three coordinates) of the pre-conditioned samples `u_k = (y_k − y_ref) / F_nominal`

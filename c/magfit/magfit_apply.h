@@ -1,6 +1,6 @@
 /**
  * @file magfit_apply.h
- * @brief Apply a calibration: `m = W (y − o)` (ALGORITHMS.md eq. 0.1 inverted).
+ * @brief Apply a calibration: `m = W (y − o)` (docs/theory.md eq. 0.1 inverted).
  */
 #ifndef MAGFIT_APPLY_H
 #define MAGFIT_APPLY_H

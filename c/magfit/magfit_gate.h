@@ -1,6 +1,6 @@
 /**
  * @file magfit_gate.h
- * @brief Direction-binned sample gating against dwell bias (ALGORITHMS.md §4.7 rule 4).
+ * @brief Direction-binned sample gating against dwell bias (docs/theory.md §4.7 rule 4).
  *
  * A sample is accepted when (1) it is at least `min_step · field_nominal` away from the
  * last accepted sample (a static hold adds one sample, not thousands) and (2) once a

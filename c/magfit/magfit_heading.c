@@ -1,6 +1,6 @@
 /**
  * @file magfit_heading.c
- * @brief Eq. (H1) of ALGORITHMS.md §5.1.
+ * @brief Eq. (H1) of docs/theory.md §5.1.
  */
 #include "magfit_heading.h"
 

@@ -1,6 +1,6 @@
 /**
  * @file magfit_heading.h
- * @brief Tilt-compensated magnetic heading, vector form (ALGORITHMS.md §5.1, eq. H1).
+ * @brief Tilt-compensated magnetic heading, vector form (docs/theory.md §5.1, eq. H1).
  *
  *     d = −a/|a|,  e = (d × m)/|d × m|,  n = e × d,  ψ = atan2(fwdᵀe, fwdᵀn)
  *

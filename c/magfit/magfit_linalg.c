@@ -1,6 +1,6 @@
 /**
  * @file magfit_linalg.c
- * @brief Cholesky and Jacobi eigen-solver (ALGORITHMS.md §4.7 rule 2).
+ * @brief Cholesky and Jacobi eigen-solver (docs/theory.md §4.7 rule 2).
  */
 #include "magfit_linalg.h"
 

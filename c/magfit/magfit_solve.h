@@ -1,6 +1,6 @@
 /**
  * @file magfit_solve.h
- * @brief Solve a fit on demand from the accumulated moments (ALGORITHMS.md §4.7 rule 2).
+ * @brief Solve a fit on demand from the accumulated moments (docs/theory.md §4.7 rule 2).
  *
  * Every solver first moves the moments to the (weighted) sample mean μ and scales them to
  * unit RMS radius s (the pre-conditioning of §2.2 used by the Python reference), solves in

@@ -50,7 +50,7 @@ typedef enum {
 
 /** Calibration model fitted by magfit_solve(). */
 typedef enum {
-    MAGFIT_SPHERE = 0,       /**< hard iron + one radius, ALGORITHMS.md §4.1 (S1); min 4 samples */
+    MAGFIT_SPHERE = 0,       /**< hard iron + one radius, docs/theory.md §4.1 (S1); min 4 samples */
     MAGFIT_QUADRIC = 1,      /**< paper Method A, constant term 1, §3.1 (A2–A4); min 9 samples */
     MAGFIT_NXP10 = 2,        /**< NXP 10-element eigenvector form, §4.2 (N10); min 10 samples */
     MAGFIT_LI_GRIFFITHS = 3  /**< Li & Griffiths ellipsoid-specific LS, k = 4, §4.3 (LG); min 10 samples */
