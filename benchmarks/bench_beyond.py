@@ -1,12 +1,12 @@
 """Accuracy of ``auto``/``aligned`` beyond the paper, as ratios to the oracle (one JSON doc).
 
-Scenarios (``magfit.simulate``; oracle = the true calibration on the same test data):
+Scenarios (``magfit.studies.simulate``; oracle = the true calibration on the same test data):
 
 * ``cb-hand`` / ``cb-uniform``: the paper's "C and b" case (Tests 1-2, 2-2) with hand-held
   (gyro) or i.i.d. static (accelerometer) calibration data;
 * ``outliers``: ``cb-uniform`` with 5 % of the calibration samples disturbed by 25 % of F;
 * ``planar-3``: near-planar calibration, tilt s.d. 3°, "b" distortion, inclination given;
-* predicted (eq. F3, ``magfit.uncertainty``) vs Monte-Carlo calibration-induced heading
+* predicted (eq. F3, ``magfit.analysis.uncertainty``) vs Monte-Carlo calibration-induced heading
   error of ``quadric`` (SPD frame, noise-free test attitudes) on ``paper-cb``,
   ``paper-cb-uniform``, ``planar-15`` and ``planar-5``, level and random test attitudes;
 * real recordings: tyrex d1 → Thibaud walks (forward y), BROAD 32/34 (fit 45–70 s, test
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 import magfit
-from magfit.evaluate import evaluate
-from magfit.simulate import planar_trajectory, record, simulate_scenario
+from magfit.analysis.evaluate import evaluate
+from magfit.studies.simulate import planar_trajectory, record, simulate_scenario
 
 MAGNITUDE_ONLY = ["quadric", "sphere", "nxp10", "li-griffiths", "ml", "magical", "nls-full"]
 INC = math.radians(53.70)
@@ -106,8 +106,8 @@ def _calibration_error_deg(cal, ref, rots) -> float:
 
 def predicted_vs_mc(runs: int) -> dict:
     """F3 prediction (uncertainty.py) vs Monte Carlo of ``quadric`` on the paper's scenarios."""
-    from magfit.diagnostics import predicted_error
-    from magfit.uncertainty import attitude_set
+    from magfit.analysis.diagnostics import predicted_error
+    from magfit.analysis.uncertainty import attitude_set
 
     out = {}
     n_mc = max(runs * 6, 30)

@@ -1,4 +1,4 @@
-"""Speed of ``magfit.compare.compare`` on real recordings (goal: all methods ≤ 10 s).
+"""Speed of ``magfit.studies.compare.compare`` on real recordings (goal: all methods ≤ 10 s).
 
 Workload: Tyrex ``calib_mag_Nexus5_d1`` (1388 rows) → the three Thibaud walks (≈ 5,900 rows
 each), every default method (all registered keys except ``de`` plus the option-carrying
@@ -23,8 +23,8 @@ import sys
 import time
 import warnings
 
-from magfit import datasets
-from magfit.compare import compare, default_methods
+from magfit.io import datasets
+from magfit.studies.compare import compare, default_methods
 
 GOAL_S = 10.0
 

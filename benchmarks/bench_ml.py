@@ -1,4 +1,4 @@
-"""Speed of the further established methods and of ``magfit.uncertainty`` (issue 6, part 1).
+"""Speed of the further established methods and of ``magfit.analysis.uncertainty``.
 
 Median fit time of ``nxp7``, ``nxp10``, ``li-griffiths``, ``magical``, ``ml`` (linear and
 Cauchy loss) and ``robust-quadric`` on 2,300 samples (symmetric distortion, σ = 2 mG; the
@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
-from magfit import uncertainty
+from magfit.analysis import uncertainty
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
 CASES = [

@@ -3,7 +3,7 @@
 For every method: median fit time on the 2,300-sample calibration set, evaluations
 (cost-function evaluations of single parameter vectors for ``de``; per-sample filter
 updates for ``ekf``/``rls``; closed forms have none), and median heading RMSE on the
-paper's Test 1 / Test 2 (``magfit.simulate`` scenarios, ``magfit.evaluate``), with the
+paper's Test 1 / Test 2 (simulated scenarios, ``magfit.evaluate``), with the
 oracle (true calibration) and "before" rows. Ratios are to ``quadric`` measured in the
 same run. This is the price list: ``quadric`` needs no initial value and is closed form;
 ``de`` buys the same independence from a start with a global search; ``ekf`` and ``rls``
@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 import magfit
-from magfit.evaluate import evaluate
-from magfit.simulate import simulate_scenario
+from magfit.analysis.evaluate import evaluate
+from magfit.studies.simulate import simulate_scenario
 
 #: (label, registry key, options)
 METHODS = [

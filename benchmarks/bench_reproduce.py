@@ -1,7 +1,7 @@
 """Wall time of ``magfit reproduce --quick`` and of the default run (one JSON document).
 
 Each measurement runs the real command line in a fresh interpreter
-(``python -m magfit.cli reproduce ... --json``), so it includes start-up, imports and the
+(``python -m magfit.cli.main reproduce ... --json``), so it includes start-up, imports and the
 process pool. Budgets (magfit issue 4): ``--quick`` ≤ 30 s, the default run ≤ 5 min on a
 2-core machine.
 
@@ -10,7 +10,7 @@ process pool. Budgets (magfit issue 4): ``--quick`` ≤ 30 s, the default run �
   10 runs, i.e. one round of the 2-process pool) — extrapolated to 10 runs as
   ``startup + 5 · (t(2 runs) − startup)``; ``--full`` times the whole default run instead.
 * ``startup`` (the baseline measured in the same run): median wall time of
-  ``python -c "import magfit.experiments, magfit.cli"``.
+  ``python -c "import magfit.studies.reproduce, magfit.cli.main"``.
 
 Run: ``python benchmarks/bench_reproduce.py [--rounds 3] [--full]``. The machine is shared
 and noisy: compare medians, and the CPU seconds next to them.
@@ -59,8 +59,8 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="time the whole default run")
     args = parser.parse_args()
     py = sys.executable
-    cli = [py, "-m", "magfit.cli", "reproduce", "--json", "--seed", "0"]
-    startup = _median([py, "-c", "import magfit.experiments, magfit.cli"], 3)
+    cli = [py, "-m", "magfit.cli.main", "reproduce", "--json", "--seed", "0"]
+    startup = _median([py, "-c", "import magfit.studies.reproduce, magfit.cli.main"], 3)
     quick = _median([*cli, "--quick"], args.rounds)
     if args.full:
         default = _median(cli, 1)

@@ -1,4 +1,4 @@
-"""Small synthetic-data helpers shared by the tests (independent of magfit.simulate).
+"""Small synthetic-data helpers shared by the tests (independent of magfit.studies.simulate).
 
 These build noise-free or noisy ellipsoid data directly from the model
 ``y = T h + o`` so that estimator tests do not depend only on magfit's own simulator.

@@ -1,4 +1,4 @@
-"""Inertial alignment (magfit.align, method ``aligned``, ``fit(align=...)``)."""
+"""Inertial alignment (magfit.attitude.align, method ``aligned``, ``fit(align=...)``)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 import magfit
 from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, inertial_data
-from magfit.align import (
+from magfit.attitude.align import (
     _integrate,
     align_calibration,
     dot_product_alignment,
@@ -19,8 +19,8 @@ from magfit.align import (
     gyro_calibration,
     static_mask,
 )
-from magfit.errors import InputError
-from magfit.model import spd_part
+from magfit.core.calibration import spd_part
+from magfit.core.errors import InputError
 
 INC = math.radians(INCLINATION_DEG)
 
@@ -242,7 +242,7 @@ def test_errors():
 
 
 def test_tyrex_hand_tumbling_not_worse(data_dir):
-    from magfit.evaluate import evaluate
+    from magfit.analysis.evaluate import evaluate
 
     calib = magfit.read_csv(data_dir / "tyrex/calib_mag_Nexus5_d1.csv.gz")
     test = magfit.read_csv(data_dir / "tyrex/Thibaud_Nexus5_NoDist_AR.csv.gz")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import ellipsoid_data
-from magfit.cli import main
+from magfit.cli.main import main
 
 
 @pytest.fixture
@@ -148,7 +148,7 @@ def test_newer_format_version(capsys, csv_file, tmp_path):
 
 def test_debug_shows_traceback(csv_file):
     proc = subprocess.run(
-        [sys.executable, "-m", "magfit.cli", "--debug", "fit", "missing.csv"],
+        [sys.executable, "-m", "magfit.cli.main", "--debug", "fit", "missing.csv"],
         capture_output=True,
         text=True,
     )

@@ -1,4 +1,4 @@
-"""Tests of magfit.compare and ``magfit compare`` on the real recordings."""
+"""Tests of magfit.studies.compare and ``magfit compare`` on the real recordings."""
 
 from __future__ import annotations
 
@@ -10,9 +10,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magfit import datasets
-from magfit.cli import main
-from magfit.compare import (
+from magfit.cli.main import main
+from magfit.core.errors import InputError
+from magfit.core.recording import Recording
+from magfit.io import datasets
+from magfit.methods.registry import available, describe
+from magfit.studies.compare import (
     BEFORE,
     DEVICE,
     SLOW_METHODS,
@@ -21,9 +24,6 @@ from magfit.compare import (
     default_methods,
     format_table,
 )
-from magfit.errors import InputError
-from magfit.recording import Recording
-from magfit.registry import available, describe
 
 PAPER = ("A", "B", "C", "Cp", "D", "Dp")
 PAPER_KEYS = ("quadric", "nls-full", "twostep", "twostep-full", "nls-sum", "nls-sum-full")
@@ -49,7 +49,7 @@ def _test(result: ComparisonResult, method: str, stem: str):
 
 
 def _azimuth_rmse_oracle(mag: np.ndarray, quat: np.ndarray) -> float:
-    """Azimuth RMSE computed with scipy only (independent of magfit.heading/evaluate)."""
+    """Azimuth RMSE computed with scipy only (independent of magfit.attitude.heading/evaluate)."""
     world = Rotation.from_quat(quat, scalar_first=True).apply(mag)
     az = np.arctan2(world[:, 0], world[:, 1])
     offset = math.atan2(np.sin(az).sum(), np.cos(az).sum())

@@ -3,7 +3,7 @@
 STYLE.md "Tests": recover the simulated truth within a stated tolerance, reject bad
 shapes and NaN, be deterministic, be invariant to sample order, be equivariant to
 translation and scaling of the raw data, survive a JSON round trip. The data come from
-``tests/helpers.py`` (the model equation written out directly), not from magfit.simulate.
+``tests/helpers.py`` (the model equation written out directly), not from magfit.studies.simulate.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pytest
 
 import magfit
 from helpers import inertial_data
-from magfit.errors import InputError
-from magfit.recording import Recording
-from magfit.registry import resolve
+from magfit.core.errors import InputError
+from magfit.core.recording import Recording
+from magfit.methods.registry import resolve
 
 NAMES = magfit.available_methods(include_aliases=True)
 

@@ -1,4 +1,4 @@
-"""Tests of magfit.datasets against the real recordings (conventions checked on the data)."""
+"""Tests of magfit.io.datasets against the real recordings (conventions checked on the data)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magfit import datasets
-from magfit.cli import build_parser
-from magfit.errors import InputError
-from magfit.recording import Recording
+from magfit.cli.main import build_parser
+from magfit.core.errors import InputError
+from magfit.core.recording import Recording
+from magfit.io import datasets
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def tyrex(data_dir):
 
 
 def _world(rec: Recording, vectors: np.ndarray) -> np.ndarray:
-    """Rotate body vectors into the world frame with scipy (independent of magfit.heading)."""
+    """Rotate body vectors into the world frame with scipy (independent of magfit)."""
     ok = rec.ref_valid & np.all(np.isfinite(rec.quat), axis=1)
     rot = Rotation.from_quat(rec.quat[ok], scalar_first=True)
     return rot.apply(vectors[ok])

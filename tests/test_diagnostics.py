@@ -1,4 +1,4 @@
-"""Coverage and quality diagnostics (magfit.diagnostics) and the `magfit fit` verdict."""
+"""Coverage and quality diagnostics (magfit.analysis.diagnostics) and the `magfit fit` verdict."""
 
 from __future__ import annotations
 
@@ -11,8 +11,7 @@ from scipy.spatial.transform import Rotation
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
-from magfit.cli import main
-from magfit.diagnostics import (
+from magfit.analysis.diagnostics import (
     assess,
     condition_number,
     coverage_fraction,
@@ -20,7 +19,8 @@ from magfit.diagnostics import (
     motioncal_metrics,
     planarity_index,
 )
-from magfit.errors import InputError
+from magfit.cli.main import main
+from magfit.core.errors import InputError
 
 
 def _near_planar(tau_deg=3.0, n=2300, seed=0):
@@ -124,7 +124,7 @@ def test_cli_fit_prints_verdict_and_stores_quality(tmp_path, capsys):
 
 
 def test_rotation_advice_names_an_axis_only_when_one_is_missing():
-    from magfit.diagnostics import _rotation_advice
+    from magfit.analysis.diagnostics import _rotation_advice
 
     rng = np.random.default_rng(0)
     u = rng.normal(size=(2000, 3))

@@ -10,11 +10,11 @@ import pytest
 
 import magfit
 from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, inertial_data
-from magfit.cli import main
-from magfit.errors import InputError, UnitMismatchError
-from magfit.evaluate import Evaluation, evaluate, evaluate_files, static_mask
-from magfit.model import Calibration
-from magfit.recording import Recording
+from magfit.analysis.evaluate import Evaluation, evaluate, evaluate_files, static_mask
+from magfit.cli.main import main
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError, UnitMismatchError
+from magfit.core.recording import Recording
 
 H_MG = F_MG * math.cos(math.radians(INCLINATION_DEG))
 

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import magfit
-from magfit import experiments
-from magfit.cli import main
-from magfit.errors import InputError
-from magfit.experiments import (
+from magfit.cli.main import main
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.studies import reproduce as experiments
+from magfit.studies.reproduce import (
     CASES,
     CONCLUSIONS,
     PAPER_METHODS,
@@ -23,7 +24,6 @@ from magfit.experiments import (
     format_report,
     reproduce,
 )
-from magfit.model import Calibration
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +106,7 @@ def test_failures_are_counted_not_dropped(monkeypatch):
     def failing_fit(data, method, **kw):
         return Calibration(np.zeros(3), np.eye(3), success=False, message="nope")
 
-    monkeypatch.setattr(magfit.registry, "fit", failing_fit)
+    monkeypatch.setattr(magfit.methods.registry, "fit", failing_fit)
     values, why = _fit_and_test("quadric", same, {"test1": None})
     assert math.isnan(values["test1"]) and why == "nope"
 

@@ -1,7 +1,7 @@
 """Firmware exports: every format is re-applied through its target's own equation.
 
 Each ``_apply_*`` helper below is written from the target's documentation/source, not from
-magfit.export: ArduPilot ``AP_Compass_Backend::correct_field``, PX4
+magfit.outputs.export: ArduPilot ``AP_Compass_Backend::correct_field``, PX4
 ``Magnetometer::Correct``, x-io Fusion ``FusionModelMagnetic``, MATLAB ``magcal``
 (``C = (D - b) A``), and magfit's C header compiled with a real C compiler.
 """
@@ -19,10 +19,10 @@ from scipy.spatial.transform import Rotation
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
-from magfit.cli import main
-from magfit.errors import InputError
-from magfit.export import FORMATS, export_calibration, write_export
-from magfit.model import Calibration
+from magfit.cli.main import main
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.outputs.export import FORMATS, export_calibration, write_export
 
 RAW_MG = ellipsoid_data(200, noise=0.0, seed=3)
 MG_PER = {"mG": 1.0, "uT": 10.0, "G": 1000.0, "nT": 0.01}

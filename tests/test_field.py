@@ -15,11 +15,11 @@ import json
 import numpy as np
 import pytest
 
-from magfit.errors import InputError, MagfitWarning
+from magfit.core.errors import InputError, MagfitWarning
 
 pytest.importorskip("pygeomag")
 
-from magfit.field import decimal_year, earth_field, field_in_unit
+from magfit.attitude.field import decimal_year, earth_field, field_in_unit
 
 # year, alt km, lat, lon, X, Y, Z, H, F, I, D
 WMM2025_TEST_VALUES = [
@@ -105,7 +105,7 @@ def test_unknown_unit():
 
 
 def test_cli_field(capsys):
-    from magfit.cli import main
+    from magfit.cli.main import main
 
     assert main(["field", "--lat", "0", "--lon", "120", "--date", "2025-01-01", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
@@ -120,7 +120,7 @@ def test_cli_field(capsys):
 
 # ---------------------------------------------------------------------- fit/compare options
 def test_choose_field_rules():
-    from magfit.field import choose_field
+    from magfit.attitude.field import choose_field
 
     plain = choose_field()
     assert (plain.field_strength, plain.inclination, plain.earth, plain.note) == (
@@ -158,7 +158,7 @@ def test_cli_fit_takes_the_field_from_the_model(tmp_path, capsys):
     import pandas as pd
 
     from helpers import ellipsoid_data
-    from magfit.cli import main
+    from magfit.cli.main import main
 
     csv = tmp_path / "log.csv"
     pd.DataFrame(ellipsoid_data(300) / 10, columns=["mx", "my", "mz"]).to_csv(csv, index=False)
@@ -176,8 +176,8 @@ def test_cli_fit_takes_the_field_from_the_model(tmp_path, capsys):
 
 
 def test_cli_compare_gets_the_field_strength(monkeypatch, capsys):
-    import magfit.compare
-    from magfit.cli import main
+    import magfit.studies.compare
+    from magfit.cli.main import main
 
     seen = {}
 
@@ -191,7 +191,7 @@ def test_cli_compare_gets_the_field_strength(monkeypatch, capsys):
         seen.update(kwargs)
         return _Result()
 
-    monkeypatch.setattr(magfit.compare, "compare", fake_compare)
+    monkeypatch.setattr(magfit.studies.compare, "compare", fake_compare)
     argv = ["compare", "a.csv", "b.csv", "--unit", "nT", "--json"]
     assert main([*argv, "--lat", "0", "--lon", "120", "--date", "2025-01-01"]) == 0
     assert seen["field_strength"] == pytest.approx(41064.3, abs=0.06)
@@ -203,7 +203,7 @@ def test_cli_compare_gets_the_field_strength(monkeypatch, capsys):
 def test_missing_package_is_one_clear_error(monkeypatch):
     import sys
 
-    from magfit.errors import MagfitError
+    from magfit.core.errors import MagfitError
 
     monkeypatch.setitem(sys.modules, "pygeomag.wmm.wmm_2010", None)
     with pytest.raises(MagfitError, match=r"pip install 'magfit\[wmm\]'"):

@@ -9,8 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from helpers import F_MG, INCLINATION_DEG
-from magfit.errors import InputError
-from magfit.heading import (
+from magfit.attitude.heading import (
     azimuth_in_world,
     circular_mean,
     forward_vector,
@@ -22,6 +21,7 @@ from magfit.heading import (
     tilt_compensated_heading,
     wrap_angle,
 )
+from magfit.core.errors import InputError
 
 G = 9.81
 NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import magfit
-from magfit.errors import InputError, MagfitWarning, UnitMismatchError
+from magfit.core.errors import InputError, MagfitWarning, UnitMismatchError
 from magfit.io import apply_to_csv, read_table
 
 HEADER = "t,mx,my,mz,ax,ay,az,gx,gy,gz,qw,qx,qy,qz,ref_valid,android_bias_mx\n"

@@ -14,8 +14,8 @@ import pytest
 
 import magfit
 from helpers import F_MG, ellipsoid_data
-from magfit.errors import InputError, MagfitWarning
-from magfit.io_ros import interpolate_onto, is_rosbag, read_rosbag
+from magfit.core.errors import InputError, MagfitWarning
+from magfit.io.ros import interpolate_onto, is_rosbag, read_rosbag
 
 try:
     from rosbags.rosbag1 import Writer as Writer1
@@ -199,7 +199,7 @@ def test_errors(tmp_path):
 
 @needs_rosbags
 def test_read_any_unit_conflict_and_cli(tmp_path, capsys):
-    from magfit.cli import main
+    from magfit.cli.main import main
 
     bag = _bag1(tmp_path / "log.bag")
     with pytest.raises(InputError, match=r"in 'uT' .*--unit mG does not apply"):
@@ -238,7 +238,7 @@ def test_dataframe_input():
 def test_missing_rosbags_is_one_clear_error(monkeypatch, tmp_path):
     import sys
 
-    from magfit.errors import MagfitError
+    from magfit.core.errors import MagfitError
 
     monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)
     with pytest.raises(MagfitError, match=r"pip install 'magfit\[ros\]'"):

@@ -18,11 +18,11 @@ import pytest
 
 import magfit
 from helpers import F_MG, ellipsoid_data
-from magfit.errors import InputError, MagfitWarning
+from magfit.core.errors import InputError, MagfitWarning
 
 pytest.importorskip("pyulog")
 
-from magfit.io_ulog import read_ulog
+from magfit.io.ulog import read_ulog
 
 MAG_FMT = (
     "sensor_mag:uint64_t timestamp;uint64_t timestamp_sample;uint32_t device_id;"
@@ -154,7 +154,7 @@ def test_errors(tmp_path, ulog_file):
 
 
 def test_cli_fit_reads_ulog(ulog_file, capsys):
-    from magfit.cli import main
+    from magfit.cli.main import main
 
     path, _ = ulog_file
     assert main(["fit", str(path), "--json", "--time-range", "0:3"]) == 0
@@ -165,7 +165,7 @@ def test_cli_fit_reads_ulog(ulog_file, capsys):
 def test_missing_pyulog_is_one_clear_error(monkeypatch, tmp_path):
     import sys
 
-    from magfit.errors import MagfitError
+    from magfit.core.errors import MagfitError
 
     monkeypatch.setitem(sys.modules, "pyulog", None)
     with pytest.raises(MagfitError, match=r"pip install 'magfit\[ulog\]'"):

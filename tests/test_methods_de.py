@@ -11,7 +11,7 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
-from magfit.errors import InputError
+from magfit.core.errors import InputError
 
 N = 300
 

@@ -12,7 +12,7 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
-from magfit.errors import InputError
+from magfit.core.errors import InputError
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
 

@@ -13,7 +13,7 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, unit_vectors
-from magfit.errors import InputError, MagfitWarning
+from magfit.core.errors import InputError, MagfitWarning
 from magfit.methods.minmax import GAP_WARN_DEG, extreme_gaps
 
 AXES = np.vstack((np.eye(3), -np.eye(3)))

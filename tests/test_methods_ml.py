@@ -16,9 +16,9 @@ from scipy.spatial.transform import Rotation
 import magfit
 from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
 from magfit import Calibration
-from magfit.errors import InputError
+from magfit.analysis.uncertainty import attitude_set, parameter_covariance, predicted_heading_error
+from magfit.core.errors import InputError
 from magfit.methods.ml import ml_jacobian, ml_residuals
-from magfit.uncertainty import attitude_set, parameter_covariance, predicted_heading_error
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
 SIGMA = 2.0

@@ -15,12 +15,12 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product, unit_vectors
-from magfit.cli import main
-from magfit.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.cli.main import main
+from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.core.recording import Recording
 from magfit.io import write_csv
 from magfit.methods import nls
-from magfit.recording import Recording
-from magfit.registry import FitProblem
+from magfit.methods.registry import FitProblem
 
 TIGHT = 1e-8
 

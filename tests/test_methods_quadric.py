@@ -8,7 +8,7 @@ from scipy.linalg import sqrtm
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product
-from magfit.methods._linear import quadric_to_ellipsoid
+from magfit.core.linear import quadric_to_ellipsoid
 
 
 def test_noise_free_recovery_both_forms():
@@ -112,7 +112,7 @@ def test_million_samples_chunked_matches_qr():
     # the chunked Gram path agrees with a direct QR least squares on the same data
     y = ellipsoid_data(200_000, noise=2.0, seed=4)
     cal = magfit.fit(y)
-    from magfit.methods._linear import lstsq_rows
+    from magfit.core.linear import lstsq_rows
     from magfit.methods.quadric import quadric_rows
 
     mu = y.mean(axis=0)

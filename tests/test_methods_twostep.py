@@ -16,11 +16,11 @@ from scipy.linalg import sqrtm
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product, unit_vectors
-from magfit.cli import main
-from magfit.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.cli.main import main
+from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.core.recording import Recording
 from magfit.io import write_csv
 from magfit.methods import twostep
-from magfit.recording import Recording
 
 TIGHT = 1e-8
 Q_TRUE = np.array([[1.2, 0.1, -0.05], [0.1, 0.9, 0.08], [-0.05, 0.08, 1.1]])
@@ -198,7 +198,7 @@ def test_linear_algebra_failure_becomes_message(method, monkeypatch):
 def test_step2_singular_start_is_reported():
     """A start with I + E singular stops step 2 with a message instead of raising."""
     from magfit.methods.nls import normalise
-    from magfit.registry import FitProblem
+    from magfit.methods.registry import FitProblem
 
     norm = normalise(FitProblem(mag=ellipsoid_data(200)))
     stats = twostep._Step1(norm.u, 1.0, np.ones(200))

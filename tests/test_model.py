@@ -10,8 +10,8 @@ from scipy.linalg import polar, sqrtm
 from scipy.spatial.transform import Rotation
 
 from magfit import Calibration
-from magfit.errors import FormatVersionError, InputError, UnitMismatchError
-from magfit.model import lower_triangular_part, spd_part
+from magfit.core.calibration import lower_triangular_part, spd_part
+from magfit.core.errors import FormatVersionError, InputError, UnitMismatchError
 
 W = np.array([[1.2, 0.1, -0.3], [0.05, 0.9, 0.2], [0.1, -0.2, 1.1]])
 OFS = np.array([10.0, -20.0, 5.0])

@@ -16,18 +16,18 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
-from magfit import cli
-from magfit.errors import DegenerateDataError, InputError, MagfitWarning
-from magfit.methods._linear import precondition
-from magfit.methods.ekf import (
+from magfit.cli import main as cli
+from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.core.linear import precondition
+from magfit.methods.online.ekf import (
     ekf_update,
     extract,
     linear_rows,
     reference_sphere,
     state_from_ellipsoid,
 )
+from magfit.methods.online.streaming import EKFCalibrator, Progress, RLSCalibrator, reporting, track
 from magfit.methods.quadric import quadric_rows
-from magfit.online import EKFCalibrator, Progress, RLSCalibrator, reporting, track
 
 STEP = np.array([0.2, -0.1, 0.05]) * F_MG
 

@@ -9,9 +9,9 @@ import pytest
 
 import magfit
 from helpers import ellipsoid_data
-from magfit.errors import InputError
+from magfit.core.errors import InputError
 
-plot = pytest.importorskip("magfit.plot")
+plot = pytest.importorskip("magfit.outputs.plot")
 Image = pytest.importorskip("PIL.Image")
 
 
@@ -62,8 +62,8 @@ def test_coverage_counts_cells(fitted):
 
 
 def test_heading_errors():
-    from magfit.evaluate import evaluate
-    from magfit.simulate import simulate_scenario
+    from magfit.analysis.evaluate import evaluate
+    from magfit.studies.simulate import simulate_scenario
 
     sc = simulate_scenario("paper-b", seed=4)
     cal = magfit.fit(sc.recordings["calib"])

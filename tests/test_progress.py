@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from magfit.progress import progress, progress_enabled
+from magfit.core.progress import progress, progress_enabled
 
 
 class _Tty(io.StringIO):

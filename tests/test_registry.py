@@ -9,8 +9,8 @@ import pytest
 
 import magfit
 from helpers import ellipsoid_data, unit_vectors
-from magfit.errors import DegenerateDataError, InputError, MagfitWarning
-from magfit.registry import describe, planarity_index, resolve
+from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.methods.registry import describe, planarity_index, resolve
 
 
 def test_keys_and_aliases_listed():
@@ -109,8 +109,8 @@ def test_fit_accepts_recording_and_dataframe():
 
 def test_reflection_is_reported_not_returned():
     # a method that returns a reflection must come back with success=False
-    from magfit.model import Calibration
-    from magfit.registry import _METHODS, register
+    from magfit.core.calibration import Calibration
+    from magfit.methods.registry import _METHODS, register
 
     @register("_test_reflect", summary="test only", min_samples=4)
     def _reflect(problem):

@@ -12,7 +12,7 @@ import tempfile
 import pytest
 
 import magfit
-from magfit.cli import main
+from magfit.cli.main import main
 
 pytest.importorskip("matplotlib")
 Image = pytest.importorskip("PIL.Image")
@@ -54,7 +54,7 @@ def test_self_contained_with_valid_images(report_path):
 
 
 def test_numbers_match_evaluate(report_path):
-    from magfit.evaluate import evaluate
+    from magfit.analysis.evaluate import evaluate
 
     d = report_path.parent
     cal = magfit.Calibration.from_json(d / "c.json")

@@ -1,4 +1,4 @@
-"""Fisher information, covariance and predicted heading error (magfit.uncertainty).
+"""Fisher information, covariance and predicted heading error (magfit.analysis.uncertainty).
 
 Oracles: finite differences of an independently written residual and heading function
 (Euler form H2 of ALGORITHMS.md §5.1), the closed-form noise floor σ/H (eq. F1) and the
@@ -15,9 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
 from magfit import Calibration
-from magfit.errors import InputError
-from magfit.model import spd_part
-from magfit.uncertainty import (
+from magfit.analysis.uncertainty import (
     DEFAULT_INCLINATION,
     PARAM_NAMES,
     attitude_set,
@@ -28,6 +26,8 @@ from magfit.uncertainty import (
     parameter_std,
     predicted_heading_error,
 )
+from magfit.core.calibration import spd_part
+from magfit.core.errors import InputError
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
 PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))

@@ -6,9 +6,9 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 import magfit
-from magfit import datasets
-from magfit.compare import default_methods
-from magfit.heading import tilt_compensated_heading
+from magfit.attitude.heading import tilt_compensated_heading
+from magfit.io import datasets
+from magfit.studies.compare import default_methods
 
 warnings.simplefilter("ignore")
 calib = datasets.load("sunsided", "full-sphere")

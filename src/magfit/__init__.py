@@ -9,8 +9,11 @@ True
 
 from __future__ import annotations
 
-from .diagnostics import Quality, assess
-from .errors import (
+from magfit.analysis.diagnostics import Quality, assess
+from magfit.analysis.evaluate import Evaluation, evaluate
+from magfit.attitude.field import earth_field
+from magfit.core.calibration import Calibration
+from magfit.core.errors import (
     DegenerateDataError,
     FormatVersionError,
     InputError,
@@ -18,21 +21,16 @@ from .errors import (
     MagfitWarning,
     UnitMismatchError,
 )
-from .evaluate import Evaluation, evaluate
-from .export import export_calibration
-from .field import earth_field
-from .io import read_any, read_csv, write_csv
-from .io_ros import read_rosbag
-from .io_ulog import read_ulog
-from .model import Calibration
-from .recording import Recording
-from .registry import available, describe, fit
-
-__version__ = "0.1.0"
-
+from magfit.core.recording import Recording
+from magfit.core.version import __version__
+from magfit.io.ros import read_rosbag
+from magfit.io.tables import read_any, read_csv, write_csv
+from magfit.io.ulog import read_ulog
+from magfit.methods.registry import available, describe, fit
+from magfit.outputs.export import export_calibration
 
 #: Public names loaded on first use (importing them loads every method module).
-_LAZY = {"EKFCalibrator": "online", "RLSCalibrator": "online"}
+_LAZY = {"EKFCalibrator": "methods.online.streaming", "RLSCalibrator": "methods.online.streaming"}
 
 
 def __getattr__(name: str):

@@ -24,7 +24,7 @@ REAL = ("tyrex-d1", "tyrex", "calib_mag_Nexus5_d1")
 
 def simulated(name: str):
     """The calibration recording of one simulated case, cut to its kept rows."""
-    from magfit.simulate import simulate_scenario
+    from magfit.studies.simulate import simulate_scenario
 
     _, scenario, seed, rows = next(c for c in SIMULATED if c[0] == name)
     rec = simulate_scenario(scenario, seed=seed).recordings["calib"]
@@ -44,7 +44,7 @@ def _cut(rec, rows: int):
 
 def real(root):
     """The real recording (Tyrex d1), every 4th row to keep the test fast."""
-    from magfit import datasets
+    from magfit.io import datasets
 
     rec = datasets.load(REAL[1], REAL[2], root=root)
     return _cut_every(rec, 4)

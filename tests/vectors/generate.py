@@ -31,8 +31,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import magfit
-from magfit._files import atomic_write_text
-from magfit.methods._linear import quadric_to_ellipsoid
+from magfit.core.files import atomic_write_text
+from magfit.core.linear import quadric_to_ellipsoid
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]

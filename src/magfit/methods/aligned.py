@@ -3,7 +3,7 @@ r"""``aligned``: a magnitude fit rotated into the accelerometer/gyro frame (§4.
 Model
     ``m = R W (y − o)`` with ``(o, W)`` from a base method (default ``quadric``, frame
     ``"spd"``) and ``R`` from the dot-product invariance (DP, ``ALGORITHMS.md`` §4.6.1) on
-    static samples or from the gyro form (§4.6.2); see :mod:`magfit.align`.
+    static samples or from the gyro form (§4.6.2); see :mod:`magfit.attitude.align`.
 Parameters
     The base method's 9 (``o``, ``WᵀW``) plus the 3 of ``R``; ``κ = sin I`` is a by-product.
 Minimum data
@@ -17,7 +17,7 @@ Policy [proposed]
 
 from __future__ import annotations
 
-from ..align import (
+from magfit.attitude.align import (
     MAX_INCLINATION_DIFF_DEG,
     MAX_RESIDUAL_DEG,
     MAX_ROTATION_STD_DEG,
@@ -25,9 +25,9 @@ from ..align import (
     MIN_STATIC,
     align_calibration,
 )
-from ..errors import InputError
-from ..model import Calibration
-from ..registry import FitProblem, _check_options, register, resolve
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.methods.registry import FitProblem, _check_options, register, resolve
 
 __all__ = ["fit_aligned"]
 
@@ -71,7 +71,7 @@ def fit_aligned(
     max_inclination_diff_deg: float = MAX_INCLINATION_DIFF_DEG,
     lag_s: float = 0.5,
 ) -> Calibration:
-    r"""Base fit, then :func:`magfit.align.align_calibration`.
+    r"""Base fit, then :func:`magfit.attitude.align.align_calibration`.
 
     Parameters
     ----------
@@ -83,7 +83,7 @@ def fit_aligned(
         Where the rotation comes from.
     min_static, min_diversity, max_rotation_std_deg, max_residual_deg,
     max_inclination_diff_deg, lag_s
-        Gates and the gyro lag, see :mod:`magfit.align`.
+        Gates and the gyro lag, see :mod:`magfit.attitude.align`.
 
     Returns
     -------

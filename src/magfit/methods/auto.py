@@ -5,7 +5,7 @@ Decision ladder [proposed]
        share of occupied direction cells (§2.4 item 2) about a sphere-fit centre: below
        25 % only the hard iron is fitted (``sphere``), and a full fit that fails (e.g. a
        hyperboloid on partial coverage) falls back to ``li-griffiths``, then ``sphere``.
-       ``κ_p ≥ 0.1`` (:data:`~magfit.registry.PLANAR_WARN`): a 9-parameter ellipsoid
+       ``κ_p ≥ 0.1`` (:data:`~magfit.methods.registry.PLANAR_WARN`): a 9-parameter ellipsoid
        (``quadric``) is determined. Below it the out-of-plane parameters are not, and
        ``auto`` never returns an unconstrained full fit:
 
@@ -28,7 +28,8 @@ Decision ladder [proposed]
        more than 0.5 % exceed 4 scales the fit is redone on the inliers (twice), or with
        ``robust-quadric`` when that method is registered.
     3. **Alignment.** With inertial data the result is rotated into the accelerometer/gyro
-       frame when :func:`magfit.align.align_calibration` finds the rotation well determined.
+       frame when :func:`~magfit.attitude.align.align_calibration` finds the rotation well
+       determined.
 Diagnostics
     ``diagnostics["auto"]``: ``choice`` (model, robust, aligned), ``reasons`` (one line
     per decision) and the numbers they were based on; near-planar results also carry the
@@ -46,11 +47,18 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from ..align import align_calibration, down_vectors, static_mask
-from ..diagnostics import _directions, coverage_fraction
-from ..errors import MagfitWarning
-from ..model import Calibration
-from ..registry import PLANAR_WARN, FitProblem, _check_options, planarity_index, register, resolve
+from magfit.analysis.diagnostics import _directions, coverage_fraction
+from magfit.attitude.align import align_calibration, down_vectors, static_mask
+from magfit.core.calibration import Calibration
+from magfit.core.errors import MagfitWarning
+from magfit.methods.registry import (
+    PLANAR_WARN,
+    FitProblem,
+    _check_options,
+    planarity_index,
+    register,
+    resolve,
+)
 
 __all__ = ["fit_auto", "plane_ellipse_fit", "tilt_aided_fit"]
 
@@ -342,7 +350,7 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
             f"planarity index {kp:.3f} < {PLANAR_WARN}: a full ellipsoid is not determined"
         )
         try:
-            from ..diagnostics import predicted_error
+            from magfit.analysis.diagnostics import predicted_error
 
             quad = _run(problem, "quadric")
             if quad.success:

@@ -44,10 +44,10 @@ import time
 import numpy as np
 from scipy.optimize import differential_evolution, least_squares
 
-from ..errors import InputError
-from ..model import Calibration, spd_part
-from ..registry import FitProblem, register
-from .nls import full_jacobian, full_residual, normalise
+from magfit.core.calibration import Calibration, spd_part
+from magfit.core.errors import InputError
+from magfit.methods.nls import full_jacobian, full_residual, normalise
+from magfit.methods.registry import FitProblem, register
 
 __all__ = ["MAX_SEARCH_SAMPLES", "fit_de"]
 

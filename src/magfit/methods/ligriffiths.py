@@ -23,7 +23,7 @@ Larger k [proposed, after Li & Griffiths' bisection]
     ``diagnostics["k"]`` is the value used.
 Conversion
     ``A_q = [[a,h,g],[h,b,f],[g,f,c]]``, ``s = 2[p,q,r]``, ``j = d`` through
-    :func:`magfit.methods._linear.quadric_to_ellipsoid` (frame ``"spd"``).
+    :func:`magfit.core.linear.quadric_to_ellipsoid` (frame ``"spd"``).
 Minimum data
     10 samples, not on one plane (planar rank deficiency is not cured by the constraint).
 """
@@ -35,12 +35,12 @@ import math
 import numpy as np
 import scipy.linalg
 
-from ..errors import InputError
-from ..model import Calibration
-from ..registry import FitProblem, register
-from ._linear import precondition as _precondition
-from ._linear import quadric_to_ellipsoid
-from .nxp import GRAM_CONDITION_LIMIT, design_gram, design_r_factor
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.linear import precondition as _precondition
+from magfit.core.linear import quadric_to_ellipsoid
+from magfit.methods.nxp import GRAM_CONDITION_LIMIT, design_gram, design_r_factor
+from magfit.methods.registry import FitProblem, register
 
 __all__ = ["constraint_matrix", "fit_li_griffiths", "li_griffiths_vector"]
 

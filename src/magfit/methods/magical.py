@@ -30,10 +30,10 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..errors import InputError
-from ..model import Calibration, spd_part
-from ..registry import FitProblem, register
-from ._linear import precondition as _precondition
+from magfit.core.calibration import Calibration, spd_part
+from magfit.core.errors import InputError
+from magfit.core.linear import precondition as _precondition
+from magfit.methods.registry import FitProblem, register
 
 __all__ = ["fit_magical", "magical_iterations"]
 

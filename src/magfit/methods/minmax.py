@@ -24,7 +24,7 @@ Diagnostics and warnings
     the nearest sample direction ``(y − o)/r`` (per-axis normalised). A gap above
     :data:`GAP_WARN_DEG` means that extreme was evidently not visited: the offset along
     that axis is biased, ``extremes_visited`` is false and a
-    :class:`~magfit.errors.MagfitWarning` names the axes. ``relative_residual`` (RMS of
+    :class:`~magfit.core.errors.MagfitWarning` names the axes. ``relative_residual`` (RMS of
     ``|m| − F`` over ``F``) above :data:`MISFIT_WARN` sets ``model_misfit`` and warns
     that the data show soft iron (or noise) that min–max does not model.
 Frame
@@ -41,9 +41,9 @@ import warnings
 
 import numpy as np
 
-from ..errors import InputError, MagfitWarning
-from ..model import Calibration
-from ..registry import FitProblem, add_alias, register
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError, MagfitWarning
+from magfit.methods.registry import FitProblem, add_alias, register
 
 __all__ = ["GAP_WARN_DEG", "MISFIT_WARN", "extreme_gaps", "fit_minmax"]
 

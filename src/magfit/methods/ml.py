@@ -24,11 +24,11 @@ Noise
     ``noise`` = σ in raw units; 0 (default) estimates it from the residuals (robust MAD
     scale for robust losses, re-estimated once after a first fit).
 Diagnostics
-    ``covariance`` (9×9, order :data:`magfit.uncertainty.PARAM_NAMES`, from F2 at the
+    ``covariance`` (9×9, order :data:`magfit.analysis.uncertainty.PARAM_NAMES`, from F2 at the
     solution with σ), ``offset_std`` (3), ``matrix_std`` (3×3), ``noise_sigma``,
     ``predicted_heading_error_deg`` (``{"level", "random"}``, calibration-induced heading
     RMSE ``sqrt(mean gᵀF⁻¹g)`` over 36 level headings and 500 uniform random attitudes, see
-    :func:`magfit.uncertainty.predicted_heading_error`) with ``inclination_deg`` used
+    :func:`magfit.analysis.uncertainty.predicted_heading_error`) with ``inclination_deg`` used
     (the problem's inclination if known, else 53.70°), iterations, and for robust losses
     ``n_downweighted`` / ``downweighted_indices`` (samples whose weight ``ρ'(r_k²/f_scale²)``
     is below 0.1: ``|r_k| > 3 f_scale`` for Cauchy, ``> 10 f_scale`` for Huber, ``> 9.95
@@ -46,11 +46,11 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from .. import uncertainty
-from ..errors import InputError
-from ..model import Calibration
-from ..registry import FitProblem, register
-from ._linear import precondition as _precondition
+from magfit.analysis import uncertainty
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.linear import precondition as _precondition
+from magfit.methods.registry import FitProblem, register
 
 __all__ = ["LOSSES", "fit_ml", "ml_jacobian", "ml_residuals"]
 
@@ -138,9 +138,9 @@ def ml_jacobian(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) ->
 
 def _initial(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """Initial (o, W) in pre-conditioned units from quadric, else Li–Griffiths, else sphere."""
-    from .ligriffiths import fit_li_griffiths
-    from .quadric import fit_quadric
-    from .sphere import fit_sphere
+    from magfit.methods.ligriffiths import fit_li_griffiths
+    from magfit.methods.quadric import fit_quadric
+    from magfit.methods.sphere import fit_sphere
 
     sub = FitProblem(mag=u, field_strength=1.0)
     for name, func in (("quadric", fit_quadric), ("li-griffiths", fit_li_griffiths)):

@@ -67,7 +67,7 @@ Common to all
     in the diagnostics [proposed].
 Minimum data
     9 samples (12 for the full-matrix model) with 3-D coverage; planar data are refused by
-    the registry, near-planar data warn (:class:`~magfit.errors.MagfitWarning`).
+    the registry, near-planar data warn (:class:`~magfit.core.errors.MagfitWarning`).
 Failures
     Non-convergence, non-finite residuals and solver errors give ``success=False`` with a
     message, never an exception.
@@ -85,10 +85,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from .._numeric import CHUNK
-from ..errors import InputError, MagfitWarning
-from ..model import Calibration, lower_triangular_part
-from ..registry import FitProblem, add_alias, register
+from magfit.core.calibration import Calibration, lower_triangular_part
+from magfit.core.errors import InputError, MagfitWarning
+from magfit.core.numeric import CHUNK
+from magfit.methods.registry import FitProblem, add_alias, register
 
 __all__ = [
     "fit_nls_full",
@@ -468,8 +468,8 @@ def initial_guess(norm: Normalised, init: str) -> tuple[np.ndarray, np.ndarray, 
     used : str
         The start actually used.
     """
-    from .quadric import fit_quadric
-    from .sphere import fit_sphere
+    from magfit.methods.quadric import fit_quadric
+    from magfit.methods.sphere import fit_sphere
 
     sub = FitProblem(mag=norm.u, field_strength=1.0)
     order = INITS[INITS.index(init) :]
@@ -633,7 +633,7 @@ def fit_full_normalised(
     reproducible. ``gauge="free"`` is the raw 12-parameter problem.
 
     ``on_limit="accept"`` returns the last iterate as a successful fit (with a
-    :class:`~magfit.errors.MagfitWarning` and ``diagnostics["converged"] = False``) when
+    :class:`~magfit.core.errors.MagfitWarning` and ``diagnostics["converged"] = False``) when
     the solver stops at ``max_nfev``, as MATLAB ``fsolve`` does with exit flag 0; the
     default ``"fail"`` reports ``success=False``.
     """
@@ -722,7 +722,7 @@ def _rotation_from_spd_deg(matrix: np.ndarray) -> float:
 def never_raises(frame: str) -> Callable[[Callable[..., Calibration]], Callable[..., Calibration]]:
     """Turn a linear-algebra failure inside a fit into ``success=False`` with a message.
 
-    Option errors (:class:`~magfit.errors.InputError`) still propagate: they are raised
+    Option errors (:class:`~magfit.core.errors.InputError`) still propagate: they are raised
     before any work.
     """
 
@@ -806,7 +806,7 @@ def fit_nls_full(
     on_limit : {"fail", "accept"}
         What to do when the solver stops at ``max_nfev``: report ``success=False``
         (default) or, like MATLAB ``fsolve`` (exit flag 0), return the last iterate with a
-        :class:`~magfit.errors.MagfitWarning` (the alias ``B`` does this, as the paper used
+        :class:`~magfit.core.errors.MagfitWarning` (the alias ``B`` does this, as the paper used
         fsolve's result).
 
     Returns

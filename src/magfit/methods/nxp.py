@@ -32,10 +32,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..model import Calibration
-from ..registry import FitProblem, register
-from ._linear import CHUNK
-from ._linear import precondition as _precondition
+from magfit.core.calibration import Calibration
+from magfit.core.linear import CHUNK
+from magfit.core.linear import precondition as _precondition
+from magfit.methods.registry import FitProblem, register
 
 __all__ = [
     "design_gram",

@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import Calibration
-from ..registry import FitProblem, add_alias, register
-from ._linear import gram_lstsq, quadric_to_ellipsoid
+from magfit.core.calibration import Calibration
+from magfit.core.linear import gram_lstsq, quadric_to_ellipsoid
+from magfit.methods.registry import FitProblem, add_alias, register
 
 __all__ = ["fit_quadric", "quadric_columns", "quadric_rows"]
 

@@ -40,12 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
-from ..model import Calibration
-from ..registry import FitProblem, register
-from ._linear import lstsq_rows, quadric_to_ellipsoid
-from ._linear import precondition as _precondition
-from .quadric import quadric_rows
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.linear import lstsq_rows, quadric_to_ellipsoid
+from magfit.core.linear import precondition as _precondition
+from magfit.methods.quadric import quadric_rows
+from magfit.methods.registry import FitProblem, register
 
 __all__ = ["ROBUST_LOSSES", "IrlsResult", "fit_robust_quadric", "irls", "weight_function"]
 
@@ -172,7 +172,7 @@ def _weighted_quadric(
 
     ``phi`` is the augmented design ``quadric_rows(u)``. The weighted normal equations are
     solved when the design is well conditioned (condition number < 1e5, as in
-    :func:`magfit.methods._linear.gram_lstsq`), otherwise stacked QR of the weighted rows.
+    :func:`magfit.core.linear.gram_lstsq`), otherwise stacked QR of the weighted rows.
     """
     gram = phi.T @ (phi * w[:, None])
     ata = gram[:9, :9]

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._numeric import calibrated_norms
-from ..model import Calibration
-from ..registry import FitProblem, register
-from ._linear import gram_lstsq
+from magfit.core.calibration import Calibration
+from magfit.core.linear import gram_lstsq
+from magfit.core.numeric import calibrated_norms
+from magfit.methods.registry import FitProblem, register
 
 __all__ = ["fit_sphere"]
 

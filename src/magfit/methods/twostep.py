@@ -58,11 +58,10 @@ import math
 
 import numpy as np
 
-from .._numeric import CHUNK
-from ..errors import InputError
-from ..model import Calibration
-from ..registry import FitProblem, add_alias, register
-from .nls import (
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.numeric import CHUNK
+from magfit.methods.nls import (
     Normalised,
     check_choice,
     check_positive,
@@ -71,7 +70,8 @@ from .nls import (
     never_raises,
     normalise,
 )
-from .nls import _failed as _failed_nls
+from magfit.methods.nls import _failed as _failed_nls
+from magfit.methods.registry import FitProblem, add_alias, register
 
 __all__ = ["beta_and_gradient", "extract", "fit_twostep", "fit_twostep_full", "linear_rows"]
 
@@ -483,7 +483,7 @@ def fit_twostep_full(
         ``twostep`` (the TWOSTEP stage's diagnostics and message) and ``init_used``
         (``"twostep"``, or the fallback start when TWOSTEP failed).
     """
-    from .nls import GAUGES, RESIDUALS
+    from magfit.methods.nls import GAUGES, RESIDUALS
 
     _check_twostep(twostep_init, noise_std, "twostep_init")
     check_choice("residual", residual, RESIDUALS)

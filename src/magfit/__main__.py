@@ -1,0 +1,3 @@
+from magfit.cli.main import main
+
+raise SystemExit(main())

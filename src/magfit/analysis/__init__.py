@@ -1,0 +1,1 @@
+"""Analysis of a calibration: heading-error evaluation, diagnostics, parameter uncertainty."""

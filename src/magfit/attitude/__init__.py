@@ -1,0 +1,1 @@
+"""Attitude: tilt-compensated heading, static detection, the Earth field, inertial alignment."""

@@ -1,0 +1,768 @@
+r"""Inertial alignment: the rotation from the calibrated-magnetometer frame to the IMU frame.
+
+Magnitude-only fits determine ``W`` only up to a left rotation (``ALGORITHMS.md`` §2); the
+SPD representative leaves the rotation part of the distortion (and any mag-to-accelerometer
+misalignment) uncorrected, which costs heading accuracy (§5.4: ≈ ``tan I`` × the component
+about the north axis). This module fixes the rotation with inertial data.
+
+Dot-product invariance (DP, §4.6.1) [proposed formulation, verified]
+    For static samples in a homogeneous field ``d_kᵀ R m̂_k = κ = sin I``, with ``d_k`` the
+    unit "down" vector from the accelerometer and ``m̂_k`` the unit calibrated field.
+    Unknowns ``R`` (3) and ``κ`` (1). Linear initialisation by the SVD of the ``N × 10``
+    stack ``[vec(d_k m̂_kᵀ), −1]``, then Gauss–Newton on SO(3) with
+    ``J_k = [((R m̂_k) × d_k)ᵀ, −1]`` and Huber reweighting (robust to the few samples a
+    static detector lets through with dynamic acceleration or a local disturbance).
+Gyro form (§4.6.2) [proposed, verified in the spec's prototype]
+    ``W y_{k+ℓ} − c − Φ_k (W y_k − c) = 0`` with ``Φ_k = R_{k+ℓ}ᵀ R_k`` integrated from the
+    gyro rates: linear and homogeneous in ``(vec W, c)``, 12 unknowns, solved by SVD. It
+    identifies ``W`` including its rotation relative to the gyro frame.
+Uncertainty [proposed]
+    Covariance of ``(ω, κ)`` from the Gauss–Newton normal matrix and the residual variance,
+    and a block jackknife over time (8 contiguous blocks of static samples) that also sees
+    correlated errors (hand motion); the larger of the two is reported.
+When the rotation is applied [proposed]
+    Only when it is well determined: enough static samples, attitude diversity about at
+    least two axes (the Schur-complemented rotation information is not near singular), a
+    small rotation standard deviation, a small dot-product residual and, when the
+    inclination is known, ``asin κ`` consistent with it. Otherwise the input frame is kept
+    and :attr:`Alignment.reason` says why.
+Minimum data
+    DP: 10 static samples with attitudes about ≥ 2 axes (a rotation about the vertical is
+    unobservable from level-only data). Gyro form: ≥ 5 sample pairs with rotations about
+    varying axes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+from scipy.spatial.transform import Rotation
+
+from magfit.core.calibration import Calibration, spd_part
+from magfit.core.errors import InputError
+from magfit.core.recording import as_mag_array
+
+__all__ = [
+    "GRAVITY",
+    "Alignment",
+    "align_calibration",
+    "dot_product_alignment",
+    "down_vectors",
+    "gyro_alignment",
+    "gyro_calibration",
+    "static_mask",
+]
+
+#: Standard gravity, m/s².
+GRAVITY = 9.80665
+
+#: Default gates of :func:`align_calibration`.
+MIN_STATIC = 50
+MIN_DIVERSITY = 0.1
+MAX_ROTATION_STD_DEG = 0.3
+MAX_RESIDUAL_DEG = 3.0
+MAX_INCLINATION_DIFF_DEG = 3.0
+
+
+@dataclass
+class Alignment:
+    r"""Result of an alignment estimate.
+
+    Attributes
+    ----------
+    rotation : ndarray, shape (3, 3)
+        ``R``: calibrated-magnetometer frame → accelerometer (or gyro) frame.
+    rotation_vector_deg : ndarray, shape (3,)
+        Rotation vector of ``R`` in degrees.
+    rotation_std_deg : ndarray, shape (3,)
+        Standard deviation of each rotation-vector component, degrees.
+    kappa, kappa_std : float
+        ``κ = sin I`` estimated by DP and its standard deviation (NaN for the gyro form).
+    inclination_deg, inclination_std_deg : float
+        ``asin κ`` and its standard deviation, degrees.
+    residual_deg : float
+        RMS of the dot-product residual expressed as an angle, degrees.
+    diversity : float
+        ``sqrt(λ_min/λ_max)`` of the rotation information (κ eliminated): 0 when one axis
+        is unobservable (level-only or single-axis data), ≈ 0.5–1 for tumbling.
+    n_used : int
+        Static samples (DP) or sample pairs (gyro) used.
+    source : {"acc", "gyro"}
+    applied : bool
+        Whether :func:`align_calibration` applied the rotation.
+    reason : str
+        Why it was not applied ("" when applied).
+    iterations : int
+    """
+
+    rotation: np.ndarray
+    rotation_vector_deg: np.ndarray
+    rotation_std_deg: np.ndarray
+    kappa: float = math.nan
+    kappa_std: float = math.nan
+    inclination_deg: float = math.nan
+    inclination_std_deg: float = math.nan
+    residual_deg: float = math.nan
+    diversity: float = math.nan
+    n_used: int = 0
+    source: str = "acc"
+    applied: bool = False
+    reason: str = ""
+    iterations: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """Plain numbers for ``Calibration.diagnostics["alignment"]`` (degrees)."""
+        return {
+            "source": self.source,
+            "applied": bool(self.applied),
+            "reason": self.reason,
+            "rotation_vector_deg": [float(v) for v in self.rotation_vector_deg],
+            "rotation_std_deg": [float(v) for v in self.rotation_std_deg],
+            "rotation_angle_deg": float(np.linalg.norm(self.rotation_vector_deg)),
+            "kappa": float(self.kappa),
+            "kappa_std": float(self.kappa_std),
+            "inclination_deg": float(self.inclination_deg),
+            "inclination_std_deg": float(self.inclination_std_deg),
+            "residual_deg": float(self.residual_deg),
+            "diversity": float(self.diversity),
+            "n_used": int(self.n_used),
+            "iterations": int(self.iterations),
+            **self.extra,
+        }
+
+
+# ---------------------------------------------------------------------- static detector
+def _gravity_of(norms: np.ndarray, gravity: float | None) -> float:
+    if gravity is not None:
+        g = float(gravity)
+        if not (math.isfinite(g) and g > 0):
+            raise InputError(f"`gravity` must be a positive number, got {gravity!r}")
+        return g
+    med = float(np.median(norms))
+    if 0.5 < med < 2.0:
+        return 1.0  # accelerometer in g
+    if 5.0 < med < 20.0:
+        return GRAVITY  # m/s²
+    return med
+
+
+def static_mask(
+    acc: np.ndarray,
+    gyr: np.ndarray | None = None,
+    t: np.ndarray | None = None,
+    *,
+    gravity: float | None = None,
+    acc_tol: float = 0.02,
+    gyr_tol: float = 0.2,
+    window_s: float = 0.1,
+    window: int = 1,
+) -> np.ndarray:
+    r"""Quasi-static samples: gravity magnitude, low rate and a quiet short window.
+
+    A sample is static when ``| |a_k| − g | < acc_tol·g`` (§4.6.1) and ``|ω_k| < gyr_tol``
+    when a gyro is given; without a gyro, in addition the accelerometer must be quiet over
+    a short centred window (its RMS deviation from the window mean below ``acc_tol·g``),
+    which rejects samples whose magnitude happens to equal ``g`` during motion.
+
+    Parameters
+    ----------
+    acc : ndarray, shape (N, 3)
+        Specific force (m/s² or g; ``g`` is inferred from the median magnitude unless
+        ``gravity`` is given).
+    gyr : ndarray, shape (N, 3), optional
+        Angular rate, rad/s.
+    t : ndarray, shape (N,), optional
+        Time, s; sets the window length from ``window_s``. Without it the rows are not
+        assumed to be a time series and only ``window`` (default 1 = no window) applies.
+    gravity : float, optional
+        Gravity magnitude in the units of ``acc``.
+    acc_tol : float
+        Relative tolerance on the gravity magnitude (default 0.02 = 2 %).
+    gyr_tol : float
+        Rate threshold, rad/s (default 0.2).
+    window_s : float
+        Window length, seconds (default 0.1).
+    window : int
+        Window length in samples when ``t`` is not given (default 1).
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+    """
+    acc = as_mag_array(acc, "acc")
+    if gyr is not None:
+        gyr = as_mag_array(gyr, "gyr")
+        if len(gyr) != len(acc):
+            raise InputError(f"`gyr` has {len(gyr)} rows but `acc` has {len(acc)}")
+    if t is not None:
+        t = np.asarray(t, dtype=float)
+        if t.shape != (len(acc),):
+            raise InputError(f"Expected `t` to have shape ({len(acc)},), got {t.shape}.")
+    if t is not None and len(t) > 1 and np.any(np.diff(t) < 0):
+        # rows out of time order: evaluate on the time-sorted rows, return in input order
+        order = np.argsort(t, kind="stable")
+        sorted_mask = static_mask(
+            acc[order],
+            None if gyr is None else gyr[order],
+            t[order],
+            gravity=gravity,
+            acc_tol=acc_tol,
+            gyr_tol=gyr_tol,
+            window_s=window_s,
+            window=window,
+        )
+        out = np.empty_like(sorted_mask)
+        out[order] = sorted_mask
+        return out
+    norms = np.linalg.norm(acc, axis=1)
+    g = _gravity_of(norms, gravity)
+    if not acc_tol > 0:
+        raise InputError(f"`acc_tol` must be positive, got {acc_tol!r}")
+    mask = np.abs(norms - g) < acc_tol * g
+    if gyr is not None:
+        mask &= np.linalg.norm(gyr, axis=1) < gyr_tol
+    if t is not None and len(t) > 1:
+        dt = float(np.median(np.diff(np.asarray(t, dtype=float))))
+        width = round(window_s / dt) if dt > 0 else window
+    else:
+        width = window
+    width = max(int(width), 1)
+    if width > 1 and gyr is None:
+        mean = uniform_filter1d(acc, width, axis=0, mode="nearest")
+        mean_sq = uniform_filter1d(acc * acc, width, axis=0, mode="nearest")
+        spread = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0).sum(axis=1))
+        mask &= spread < acc_tol * g
+    return mask
+
+
+def down_vectors(acc: np.ndarray, gravity_sign: float = 1.0) -> np.ndarray:
+    r"""Unit down vectors ``d = −a/|a|`` (``gravity_sign=-1`` for gravity-reporting drivers)."""
+    acc = np.asarray(acc, dtype=float)
+    norms = np.linalg.norm(acc, axis=1, keepdims=True)
+    norms[norms == 0] = 1.0
+    return -float(gravity_sign) * acc / norms
+
+
+# ---------------------------------------------------------------------- DP
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    n[n == 0] = 1.0
+    return v / n
+
+
+def _dp_gauss_newton(
+    m_hat: np.ndarray,
+    down: np.ndarray,
+    rot: np.ndarray,
+    kappa: float,
+    *,
+    robust: bool,
+    max_iter: int = 30,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, int]:
+    """GN (IRLS-Huber when ``robust``) from ``(rot, kappa)``; returns R, κ, e, weights, its."""
+    weights = np.ones(len(m_hat))
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        v = m_hat @ rot.T
+        e = np.einsum("ij,ij->i", down, v) - kappa
+        if robust:
+            scale = 1.4826 * float(np.median(np.abs(e - np.median(e))))
+            scale = max(scale, 1e-9)
+            r = np.abs(e) / (1.5 * scale)
+            weights = np.where(r > 1.0, 1.0 / np.maximum(r, 1e-12), 1.0)
+        jac = np.empty((len(e), 4))
+        jac[:, :3] = np.cross(v, down)
+        jac[:, 3] = -1.0
+        jw = jac * weights[:, None]
+        normal = jw.T @ jac
+        grad = jw.T @ e
+        try:
+            step = -np.linalg.solve(normal, grad)
+        except np.linalg.LinAlgError:
+            step = -np.linalg.lstsq(normal, grad, rcond=None)[0]
+        rot = Rotation.from_rotvec(step[:3]).as_matrix() @ rot
+        kappa += float(step[3])
+        if np.max(np.abs(step)) < 1e-12:
+            break
+    v = m_hat @ rot.T
+    e = np.einsum("ij,ij->i", down, v) - kappa
+    return rot, kappa, e, weights, it
+
+
+def _dp_linear_init(m_hat: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, float]:
+    rows = np.empty((len(m_hat), 10))
+    rows[:, :9] = (down[:, :, None] * m_hat[:, None, :]).reshape(-1, 9)
+    rows[:, 9] = -1.0
+    _, _, vt = np.linalg.svd(rows, full_matrices=False)
+    x = vt[-1]
+    m = x[:9].reshape(3, 3)
+    if np.linalg.det(m) < 0:
+        m = -m
+    u, _, vt3 = np.linalg.svd(m)
+    rot = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt3))]) @ vt3
+    kappa = float(np.mean(np.einsum("ij,ij->i", down, m_hat @ rot.T)))
+    return rot, kappa
+
+
+def _dp_solve(m_hat, down, robust):
+    """Best of the SVD initialisation and the identity; returns R, κ, e, w, iterations."""
+    best = None
+    inits = [(np.eye(3), float(np.mean(np.einsum("ij,ij->i", down, m_hat))))]
+    if len(m_hat) >= 10:
+        inits.insert(0, _dp_linear_init(m_hat, down))
+    for rot0, kappa0 in inits:
+        out = _dp_gauss_newton(m_hat, down, rot0, kappa0, robust=robust)
+        cost = float(np.sum(out[3] * out[2] ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, out)
+    return best[1]
+
+
+def dot_product_alignment(
+    m_hat: np.ndarray,
+    down: np.ndarray,
+    *,
+    robust: bool = True,
+    jackknife_blocks: int = 8,
+) -> Alignment:
+    r"""Estimate ``R`` and ``κ = sin I`` from ``d_kᵀ R m̂_k = κ`` (eq. DP, §4.6.1).
+
+    Parameters
+    ----------
+    m_hat : ndarray, shape (N, 3)
+        Calibrated field (any magnitude; normalised here), calibrated-magnetometer frame.
+    down : ndarray, shape (N, 3)
+        Down vectors in the accelerometer frame (normalised here), same rows.
+    robust : bool
+        Huber-reweighted Gauss–Newton (default ``True``).
+    jackknife_blocks : int
+        Contiguous blocks for the jackknife standard deviation (0 = formal only).
+
+    Returns
+    -------
+    Alignment
+        ``applied`` is ``False``; :func:`align_calibration` decides.
+
+    Raises
+    ------
+    InputError
+        Shapes differ or fewer than 4 samples.
+    """
+    m_hat = _unit(as_mag_array(m_hat, "m_hat"))
+    down = _unit(as_mag_array(down, "down"))
+    if len(m_hat) != len(down):
+        raise InputError(f"`down` has {len(down)} rows but `m_hat` has {len(m_hat)}")
+    if len(m_hat) < 4:
+        raise InputError(f"dot-product alignment needs at least 4 samples, got {len(m_hat)}")
+    rot, kappa, e, w, its = _dp_solve(m_hat, down, robust)
+    v = m_hat @ rot.T
+    jac = np.empty((len(e), 4))
+    jac[:, :3] = np.cross(v, down)
+    jac[:, 3] = -1.0
+    normal = (jac * w[:, None]).T @ jac
+    dof = max(len(e) - 4, 1)
+    s2 = float(np.sum(w * e * e) / max(np.sum(w) - 4, 1.0)) if len(e) > 4 else 0.0
+    try:
+        cov = s2 * np.linalg.inv(normal)
+        ok = np.all(np.isfinite(cov)) and np.all(np.diag(cov) >= 0)
+    except np.linalg.LinAlgError:
+        ok = False
+    if not ok:
+        cov = np.full((4, 4), np.inf)
+    info_rot = normal[:3, :3] - np.outer(normal[:3, 3], normal[3, :3]) / normal[3, 3]
+    eig = np.linalg.eigvalsh(0.5 * (info_rot + info_rot.T))
+    diversity = float(math.sqrt(max(eig[0], 0.0) / eig[-1])) if eig[-1] > 0 else 0.0
+    std = np.sqrt(np.diag(cov))
+    extra = {"rotation_std_formal_deg": np.degrees(std[:3]).tolist()}
+    k = int(jackknife_blocks)
+    if k >= 2 and len(e) >= 10 * k:
+        blocks = np.array_split(np.arange(len(e)), k)
+        vecs, kaps = [], []
+        for b in blocks:
+            keep = np.ones(len(e), bool)
+            keep[b] = False
+            r_i, k_i, _, _, _ = _dp_gauss_newton(
+                m_hat[keep], down[keep], rot, kappa, robust=robust, max_iter=10
+            )
+            vecs.append(Rotation.from_matrix(r_i @ rot.T).as_rotvec())
+            kaps.append(k_i)
+        vecs, kaps = np.array(vecs), np.array(kaps)
+        jack = np.sqrt((k - 1) / k * np.sum((vecs - vecs.mean(0)) ** 2, axis=0))
+        jack_k = math.sqrt((k - 1) / k * np.sum((kaps - kaps.mean()) ** 2))
+        extra["rotation_std_jackknife_deg"] = np.degrees(jack).tolist()
+        std = np.r_[np.maximum(std[:3], jack), max(std[3], jack_k)]
+    kappa_c = min(max(kappa, -1.0), 1.0)
+    cos_i = math.sqrt(max(1.0 - kappa_c * kappa_c, 1e-12))
+    rms_e = float(np.sqrt(np.mean(e * e)))
+    return Alignment(
+        rotation=rot,
+        rotation_vector_deg=np.degrees(Rotation.from_matrix(rot).as_rotvec()),
+        rotation_std_deg=np.degrees(std[:3]),
+        kappa=float(kappa),
+        kappa_std=float(std[3]),
+        inclination_deg=math.degrees(math.asin(kappa_c)),
+        inclination_std_deg=math.degrees(float(std[3]) / cos_i),
+        residual_deg=math.degrees(rms_e / cos_i),
+        diversity=diversity,
+        n_used=len(e),
+        source="acc",
+        iterations=its,
+        extra={**extra, "dof": dof},
+    )
+
+
+# ---------------------------------------------------------------------- gyro form
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of scalar-last quaternion arrays, shape (..., 4)."""
+    x1, y1, z1, w1 = np.moveaxis(a, -1, 0)
+    x2, y2, z2, w2 = np.moveaxis(b, -1, 0)
+    return np.stack(
+        (
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ),
+        axis=-1,
+    )
+
+
+def _integrate(gyr: np.ndarray, t: np.ndarray) -> Rotation:
+    """Body→world orientations from body rates (rad/s), starting at identity.
+
+    ``R_{k+1} = R_k exp([ω̄_k Δt_k]×)`` (trapezoidal mean rate), accumulated by a
+    log₂(N)-step parallel prefix product (Hillis–Steele scan; the product is associative).
+    """
+    dt = np.diff(t)
+    rates = 0.5 * (gyr[:-1] + gyr[1:])
+    q = np.empty((len(t), 4))
+    q[0] = [0.0, 0.0, 0.0, 1.0]
+    q[1:] = Rotation.from_rotvec(rates * dt[:, None]).as_quat()  # scalar last
+    shift = 1
+    while shift < len(q):
+        q[shift:] = _qmul(q[:-shift], q[shift:])
+        shift *= 2
+    return Rotation.from_quat(q)
+
+
+def gyro_calibration(
+    mag: np.ndarray,
+    gyr: np.ndarray,
+    t: np.ndarray,
+    *,
+    lag_s: float = 0.5,
+    field_strength: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    r"""Full ``W`` (with its rotation to the gyro frame) and ``o`` from gyro rates (§4.6.2).
+
+    Solves ``W y_{k+ℓ} − c − Φ_k (W y_k − c) = 0``, ``c = W o``, ``Φ_k = R_{k+ℓ}ᵀ R_k``,
+    in the least-squares sense by the smallest right singular vector (rows
+    ``[(I₃ ⊗ y_{k+ℓ}ᵀ) − Φ_k (I₃ ⊗ y_kᵀ), −(I₃ − Φ_k)]``, row-major ``vec W``), on
+    pre-conditioned samples.
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+        Raw magnetometer samples.
+    gyr : ndarray, shape (N, 3)
+        Bias-free angular rate, rad/s, body (gyro) frame.
+    t : ndarray, shape (N,)
+        Time, s, increasing.
+    lag_s : float
+        Lag ``ℓ`` in seconds (0.3–1 s; the spec's prototype: 0.5 s).
+    field_strength : float
+        Target mean ``|W (y − o)|``.
+
+    Returns
+    -------
+    offset : ndarray, shape (3,)
+    matrix : ndarray, shape (3, 3)
+    n_pairs : int
+
+    Raises
+    ------
+    InputError
+        Bad shapes, non-increasing ``t``, or fewer than 5 sample pairs at this lag.
+    """
+    mag = as_mag_array(mag)
+    gyr = as_mag_array(gyr, "gyr")
+    t = np.asarray(t, dtype=float)
+    if len(gyr) != len(mag) or t.shape != (len(mag),):
+        raise InputError("`mag`, `gyr` and `t` must have the same number of rows")
+    if np.any(np.diff(t) <= 0):
+        raise InputError("`t` must be strictly increasing for the gyro form")
+    if not lag_s > 0:
+        raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
+    orient = _integrate(gyr, t)
+    j = np.searchsorted(t, t + lag_s)
+    k = np.nonzero(j < len(t))[0]
+    if len(k) < 5:
+        raise InputError(f"the gyro form needs at least 5 sample pairs {lag_s} s apart")
+    j = j[k]
+    phi = (orient[j].inv() * orient[k]).as_matrix()  # R_{k+l}^T R_k
+    mu = mag.mean(axis=0)
+    scale = float(np.sqrt(np.mean(np.sum((mag - mu) ** 2, axis=1))))
+    u = (mag - mu) / scale
+    uk, uj = u[k], u[j]
+    n = len(k)
+    a = np.zeros((n, 3, 12))
+    for i in range(3):
+        a[:, i, 3 * i : 3 * i + 3] += uj
+        a[:, i, 0:9] -= (phi[:, i, :, None] * uk[:, None, :]).reshape(n, 9)
+    a[:, :, 9:12] = -(np.eye(3) - phi)
+    _, _, vt = np.linalg.svd(a.reshape(-1, 12), full_matrices=False)
+    x = vt[-1]
+    w_u = x[:9].reshape(3, 3)
+    c_u = x[9:]
+    if np.linalg.det(w_u) < 0:
+        w_u, c_u = -w_u, -c_u
+    o_u = np.linalg.solve(w_u, c_u)
+    offset = mu + scale * o_u
+    matrix = w_u / scale
+    mean_norm = float(np.mean(np.linalg.norm((mag - offset) @ matrix.T, axis=1)))
+    return offset, matrix * (field_strength / mean_norm), n
+
+
+def gyro_alignment(
+    calibration: Calibration,
+    mag: np.ndarray,
+    gyr: np.ndarray,
+    t: np.ndarray,
+    *,
+    lag_s: float = 0.5,
+) -> Alignment:
+    r"""Rotation ``R`` with ``R W ≈ W_gyro`` (Procrustes) from :func:`gyro_calibration`.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        Magnitude fit whose frame is to be aligned.
+    mag, gyr, t
+        As in :func:`gyro_calibration`.
+    lag_s : float
+        Lag in seconds.
+
+    Returns
+    -------
+    Alignment
+        ``source="gyro"``; ``rotation_std_deg`` is the rotation between the alignments
+        obtained at ``lag_s`` and ``lag_s/2`` (a consistency measure, not a formal std),
+        ``extra["shape_mismatch"]`` the relative difference of ``WᵀW`` between the gyro
+        solution and ``calibration``.
+    """
+    w_ref = calibration.soft_iron_matrix
+    results = []
+    for lag in (lag_s, 0.5 * lag_s):
+        _, w_g, n = gyro_calibration(
+            mag, gyr, t, lag_s=lag, field_strength=calibration.field_strength
+        )
+        u, _, vt = np.linalg.svd(w_g @ np.linalg.inv(w_ref))
+        rot = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+        results.append((rot, w_g, n))
+    rot, w_g, n = results[0]
+    spread = Rotation.from_matrix(results[1][0] @ rot.T).as_rotvec()
+    m_ref = w_ref.T @ w_ref
+    mismatch = float(np.linalg.norm(w_g.T @ w_g - m_ref) / np.linalg.norm(m_ref))
+    return Alignment(
+        rotation=rot,
+        rotation_vector_deg=np.degrees(Rotation.from_matrix(rot).as_rotvec()),
+        rotation_std_deg=np.abs(np.degrees(spread)),
+        diversity=math.nan,
+        n_used=n,
+        source="gyro",
+        extra={"shape_mismatch": mismatch, "lag_s": float(lag_s)},
+    )
+
+
+# ---------------------------------------------------------------------- policy
+def _refusal(alignment: Alignment, inclination: float | None, gates: dict) -> str:
+    a = alignment
+    if a.n_used < gates["min_static"]:
+        return (
+            f"only {a.n_used} static samples (need {gates['min_static']}); hold the device "
+            "still in several attitudes"
+        )
+    if a.source == "acc":
+        if not a.diversity >= gates["min_diversity"]:
+            return (
+                f"attitude diversity {a.diversity:.3f} < {gates['min_diversity']}: the static "
+                "samples do not span rotations about two axes (level-only or single-axis data)"
+            )
+        if not a.residual_deg <= gates["max_residual_deg"]:
+            return (
+                f"dot-product residual {a.residual_deg:.2f} deg > {gates['max_residual_deg']} deg: "
+                "data too dynamic or field disturbed"
+            )
+        if inclination is not None:
+            diff = abs(a.inclination_deg - math.degrees(inclination))
+            tol = max(gates["max_inclination_diff_deg"], 3.0 * a.inclination_std_deg)
+            if diff > tol:
+                return (
+                    f"estimated inclination {a.inclination_deg:.2f} deg differs from the given "
+                    f"{math.degrees(inclination):.2f} deg by {diff:.2f} deg (> {tol:.2f}): "
+                    "accelerometer and magnetometer disagree"
+                )
+    elif a.extra.get("shape_mismatch", 0.0) > 0.01:
+        return (
+            f"the gyro solution's ellipsoid differs from the fit by "
+            f"{100 * a.extra['shape_mismatch']:.1f} % (> 1 %): gyro bias or timing error"
+        )
+    worst = float(np.max(a.rotation_std_deg))
+    if not worst <= gates["max_rotation_std_deg"]:
+        return (
+            f"rotation not well determined (std {worst:.3f} deg > "
+            f"{gates['max_rotation_std_deg']} deg)"
+        )
+    return ""
+
+
+def align_calibration(
+    calibration: Calibration,
+    mag: np.ndarray,
+    *,
+    acc: np.ndarray | None = None,
+    gyr: np.ndarray | None = None,
+    t: np.ndarray | None = None,
+    inclination: float | None = None,
+    source: str = "auto",
+    gravity: float | None = None,
+    gravity_sign: float = 1.0,
+    min_static: int = MIN_STATIC,
+    min_diversity: float = MIN_DIVERSITY,
+    max_rotation_std_deg: float = MAX_ROTATION_STD_DEG,
+    max_residual_deg: float = MAX_RESIDUAL_DEG,
+    max_inclination_diff_deg: float = MAX_INCLINATION_DIFF_DEG,
+    lag_s: float = 0.5,
+) -> Calibration:
+    r"""Rotate a calibration into the accelerometer/gyro frame when the data determine it.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        A successful magnitude fit (any frame).
+    mag : ndarray, shape (N, 3)
+        Raw magnetometer samples the rotation is estimated on.
+    acc, gyr : ndarray, shape (N, 3), optional
+        Accelerometer (specific force) and gyro (rad/s) on the same rows.
+    t : ndarray, shape (N,), optional
+        Time, s (static-detector window; required for the gyro form).
+    inclination : float, optional
+        Known inclination, radians; ``asin κ`` must agree with it.
+    source : {"auto", "acc", "gyro"}
+        ``"auto"``: DP when ``acc`` is given, the gyro form when ``gyr`` and ``t`` are and
+        DP is refused or impossible (e.g. hand tumbling with no static samples).
+    gravity, gravity_sign
+        Gravity magnitude in the units of ``acc`` (inferred when ``None``); ``-1`` for
+        drivers that report gravity instead of specific force.
+    min_static, min_diversity, max_rotation_std_deg, max_residual_deg,
+    max_inclination_diff_deg
+        Gates; see the module docstring.
+    lag_s : float
+        Lag of the gyro form, s.
+
+    Returns
+    -------
+    Calibration
+        Frame ``"aligned"`` with ``W ← R W`` when applied, else an unchanged copy whose
+        ``message`` says why; ``diagnostics["alignment"]`` holds the numbers either way.
+
+    Raises
+    ------
+    InputError
+        Unknown ``source``, or a source whose data are missing.
+    """
+    if source not in ("auto", "acc", "gyro"):
+        raise InputError(f"`source` must be 'auto', 'acc' or 'gyro', got {source!r}")
+    gates = {
+        "min_static": int(min_static),
+        "min_diversity": float(min_diversity),
+        "max_rotation_std_deg": float(max_rotation_std_deg),
+        "max_residual_deg": float(max_residual_deg),
+        "max_inclination_diff_deg": float(max_inclination_diff_deg),
+    }
+    auto_source = source == "auto"
+    if source == "auto":
+        if acc is not None:
+            source = "acc"
+        elif gyr is not None and t is not None:
+            source = "gyro"
+        else:
+            return _keep(calibration, None, "no accelerometer or gyro data: SPD frame kept")
+    if source == "acc" and acc is None:
+        raise InputError("alignment source 'acc' needs `acc` data")
+    if source == "gyro" and (gyr is None or t is None):
+        raise InputError("alignment source 'gyro' needs `gyr` and `t` data")
+    if not calibration.success:
+        return _keep(calibration, None, "base fit failed: nothing to align")
+    mag = as_mag_array(mag)
+    if source == "acc":
+        acc = as_mag_array(acc, "acc")
+        mask = static_mask(acc, gyr, t, gravity=gravity)
+        n_static = int(mask.sum())
+        if n_static < max(gates["min_static"], 4):
+            al = Alignment(
+                rotation=np.eye(3),
+                rotation_vector_deg=np.zeros(3),
+                rotation_std_deg=np.full(3, math.inf),
+                n_used=n_static,
+            )
+        else:
+            # Canonical sample order (time, else the values) so that the jackknife blocks,
+            # and therefore the result, do not depend on the row order of the input.
+            idx = np.nonzero(mask)[0]
+            m_hat = calibration.apply(mag[idx])
+            down = down_vectors(acc[idx], gravity_sign)
+            order = np.argsort(t[idx], kind="stable") if t is not None else np.lexsort(m_hat.T)
+            al = dot_product_alignment(m_hat[order], down[order])
+        al.extra["static_fraction"] = n_static / len(mag)
+        al.reason = _refusal(al, inclination, gates)
+        if al.reason and auto_source and gyr is not None and t is not None:
+            gyro = _gyro_or_none(calibration, mag, gyr, t, lag_s)
+            if gyro is not None:
+                gyro.reason = _refusal(gyro, inclination, gates)
+                gyro.extra["acc_refused"] = al.reason
+                if not gyro.reason:
+                    al = gyro
+                else:
+                    al.reason = f"{al.reason}; gyro form: {gyro.reason}"
+    else:
+        al = _gyro_or_none(calibration, mag, gyr, t, lag_s)
+        if al is None:
+            return _keep(calibration, None, "the gyro form could not be solved on these data")
+        al.reason = _refusal(al, inclination, gates)
+    if al.reason:
+        return _keep(calibration, al, al.reason)
+    al.applied = True
+    out = calibration._replace(
+        soft_iron_matrix=al.rotation @ calibration.soft_iron_matrix, frame="aligned"
+    )
+    out.diagnostics["alignment"] = al.to_dict()
+    out.diagnostics["frame_before_alignment"] = calibration.frame
+    return out
+
+
+def _gyro_or_none(calibration, mag, gyr, t, lag_s) -> Alignment | None:
+    try:
+        return gyro_alignment(calibration, mag, gyr, t, lag_s=lag_s)
+    except (InputError, np.linalg.LinAlgError):
+        return None
+
+
+def _keep(calibration: Calibration, al: Alignment | None, reason: str) -> Calibration:
+    out = calibration._replace()
+    note = f"alignment not applied: {reason}"
+    out.message = f"{out.message}; {note}" if out.message else note
+    info = al.to_dict() if al is not None else {"applied": False}
+    info["reason"] = reason
+    info["applied"] = False
+    out.diagnostics["alignment"] = info
+    return out
+
+
+def polar_rotation(matrix: np.ndarray) -> np.ndarray:
+    """Rotation factor ``R`` of ``W = R P`` (``P`` = :func:`~magfit.core.calibration.spd_part`)."""
+    return matrix @ np.linalg.inv(spd_part(matrix))

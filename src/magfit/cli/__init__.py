@@ -1,0 +1,1 @@
+"""The ``magfit`` command line (also ``python -m magfit``)."""

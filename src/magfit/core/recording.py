@@ -1,0 +1,145 @@
+r"""The in-memory form of a recording: magnetometer samples plus optional companions.
+
+A :class:`Recording` is what :func:`magfit.read_csv` returns and what every fit,
+evaluation and export accepts. Arrays are float64 rows of x, y, z (shape ``(N, 3)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from magfit.core.errors import InputError
+
+__all__ = ["Recording", "as_mag_array", "parse_range"]
+
+
+def as_mag_array(mag: object, name: str = "mag") -> np.ndarray:
+    """Validate and convert ``mag`` to a float64 array of shape (N, 3).
+
+    Raises
+    ------
+    InputError
+        On a wrong shape, a non-numeric value or a non-finite value.
+    """
+    try:
+        arr = np.asarray(mag, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"Expected `{name}` to be numeric with shape (N, 3).") from None
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(f"Expected `{name}` to have shape (N, 3), got {arr.shape}.")
+    if not np.isfinite(arr).all():
+        bad = int(np.count_nonzero(~np.all(np.isfinite(arr), axis=1)))
+        raise InputError(f"`{name}` has {bad} row(s) with NaN or infinite values.")
+    return arr
+
+
+def parse_range(text: str | tuple | None) -> tuple[float, float] | None:
+    """Parse ``"A:B"`` (seconds; either side may be empty) into ``(A, B)``."""
+    if text is None:
+        return None
+    if isinstance(text, tuple):
+        start, stop = text
+        return float(start), float(stop)
+    parts = str(text).split(":")
+    if len(parts) != 2:
+        raise InputError(f"time range must look like START:END, got {text!r}")
+    try:
+        start = float(parts[0]) if parts[0].strip() else -np.inf
+        stop = float(parts[1]) if parts[1].strip() else np.inf
+    except ValueError:
+        raise InputError(f"time range must be numbers START:END, got {text!r}") from None
+    if not start < stop:
+        raise InputError(f"time range {text!r} is empty: START must be below END")
+    return start, stop
+
+
+@dataclass
+class Recording:
+    r"""Samples of one recording.
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+        Raw magnetometer samples, unit ``unit``.
+    t : ndarray, shape (N,), optional
+        Time in seconds.
+    acc : ndarray, shape (N, 3), optional
+        Accelerometer, specific force (a level device at rest reads +g on its up axis).
+    gyr : ndarray, shape (N, 3), optional
+        Angular rate (rad/s unless the source says otherwise).
+    quat : ndarray, shape (N, 4), optional
+        Reference orientation, Hamilton, scalar first, body → world.
+    ref_valid : ndarray of bool, shape (N,), optional
+        Where the reference is usable.
+    unit : str, optional
+        Unit label of ``mag``.
+    extra : dict of str to ndarray
+        Further numeric columns (e.g. a device's own offset estimate), each shape (N,).
+    source : str
+        Where the data came from (a path), for messages.
+    """
+
+    mag: np.ndarray
+    t: np.ndarray | None = None
+    acc: np.ndarray | None = None
+    gyr: np.ndarray | None = None
+    quat: np.ndarray | None = None
+    ref_valid: np.ndarray | None = None
+    unit: str | None = None
+    extra: dict = field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        self.mag = np.asarray(self.mag, dtype=float)
+        if self.mag.ndim != 2 or self.mag.shape[1] != 3:
+            raise InputError(f"Expected `mag` to have shape (N, 3), got {self.mag.shape}.")
+        n = len(self.mag)
+        for name, width in (("t", None), ("acc", 3), ("gyr", 3), ("quat", 4), ("ref_valid", None)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            arr = np.asarray(value, dtype=bool if name == "ref_valid" else float)
+            expected = (n,) if width is None else (n, width)
+            if arr.shape != expected:
+                raise InputError(f"Expected `{name}` to have shape {expected}, got {arr.shape}.")
+            setattr(self, name, arr)
+        self.extra = {k: np.asarray(v, dtype=float) for k, v in self.extra.items()}
+
+    def __len__(self) -> int:
+        return len(self.mag)
+
+    def select(self, mask: np.ndarray) -> Recording:
+        """Rows where ``mask`` is true (boolean array, shape (N,)) or at given indices."""
+        idx = np.asarray(mask)
+
+        def pick(a):
+            return None if a is None else a[idx]
+
+        return replace(
+            self,
+            mag=self.mag[idx],
+            t=pick(self.t),
+            acc=pick(self.acc),
+            gyr=pick(self.gyr),
+            quat=pick(self.quat),
+            ref_valid=pick(self.ref_valid),
+            extra={k: v[idx] for k, v in self.extra.items()},
+        )
+
+    def time_slice(self, time_range: str | tuple | None) -> Recording:
+        """Rows with ``START <= t < END`` (seconds); ``None`` keeps everything."""
+        bounds = parse_range(time_range)
+        if bounds is None:
+            return self
+        if self.t is None:
+            raise InputError(f"{self.source or 'data'}: a time range needs a `t` column")
+        start, stop = bounds
+        mask = (self.t >= start) & (self.t < stop)
+        if not np.any(mask):
+            raise InputError(
+                f"{self.source or 'data'}: no samples in time range {start:g}:{stop:g} "
+                f"(t spans {self.t.min():g} to {self.t.max():g} s)"
+            )
+        return self.select(mask)

@@ -1,0 +1,420 @@
+r"""Reading and writing recordings as CSV (plain or gzip), per ``DESIGN.md`` "Data files".
+
+One header row. Default columns: ``t``, ``mx,my,mz``, ``ax,ay,az``, ``gx,gy,gz``,
+``qw,qx,qy,qz``, ``ref_valid``; other names are mapped with the ``*_columns`` arguments,
+other columns are kept in :attr:`Recording.extra` when numeric. Rows with a non-finite
+magnetometer value are dropped with a :class:`~magfit.core.errors.MagfitWarning` that says how
+many. Parsing goes through :func:`pandas.read_csv`.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io as _io
+import os
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from magfit.core.errors import InputError, MagfitWarning
+from magfit.core.files import atomic_write_bytes
+from magfit.core.recording import Recording
+
+__all__ = [
+    "DEFAULT_COLUMNS",
+    "apply_to_csv",
+    "parse_columns",
+    "read_any",
+    "read_csv",
+    "read_table",
+    "recording_from_frame",
+    "write_csv",
+]
+
+DEFAULT_COLUMNS = {
+    "t": ("t",),
+    "mag": ("mx", "my", "mz"),
+    "acc": ("ax", "ay", "az"),
+    "gyr": ("gx", "gy", "gz"),
+    "quat": ("qw", "qx", "qy", "qz"),
+    "ref_valid": ("ref_valid",),
+}
+
+
+def parse_columns(
+    text: str | Sequence[str] | None, count: int, what: str
+) -> tuple[str, ...] | None:
+    """Parse ``"X,Y,Z"`` (or a sequence) into ``count`` column names."""
+    if text is None:
+        return None
+    names = tuple(p.strip() for p in text.split(",")) if isinstance(text, str) else tuple(text)
+    if len(names) != count or not all(names):
+        raise InputError(f"{what} needs {count} comma-separated column names, got {text!r}")
+    return names
+
+
+def read_table(path: str | os.PathLike, *, as_text: bool = False):
+    """Read a CSV (``.gz`` by content) into a :class:`pandas.DataFrame`.
+
+    Raises :class:`~magfit.core.errors.InputError` for a missing, unreadable, empty or
+    header-less file.
+    """
+    import pandas as pd
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"file not found: {p}")
+    if p.is_dir():
+        raise InputError(f"{p} is a folder, not a CSV file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read {p}: {exc.strerror or exc}") from None
+    if raw[:2] == b"\x1f\x8b":
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError, gzip.BadGzipFile) as exc:
+            raise InputError(f"{p}: corrupt gzip data ({exc})") from None
+    if not raw.strip():
+        raise InputError(f"{p} is empty")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"{p} is not a text CSV file (not UTF-8)") from None
+    try:
+        kwargs: dict[str, Any] = {"dtype": str, "keep_default_na": False} if as_text else {}
+        frame = pd.read_csv(_io.StringIO(text), skipinitialspace=True, **kwargs)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{p}: not a valid CSV file ({first})") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
+    duplicated = sorted({c for c in frame.columns if list(frame.columns).count(c) > 1})
+    if duplicated:
+        raise InputError(f"{p}: duplicate column name(s) {', '.join(duplicated)}")
+    if _looks_headerless(frame.columns):
+        raise InputError(
+            f"{p} has no header row (first line is {', '.join(frame.columns[:4])}...); "
+            "add one with the column names, e.g. t,mx,my,mz"
+        )
+    return frame
+
+
+def _looks_headerless(columns: Sequence[str]) -> bool:
+    def numeric(name: str) -> bool:
+        try:
+            float(name.split(".")[0] if name.count(".") > 1 else name)
+            return True
+        except ValueError:
+            return False
+
+    return len(columns) > 0 and all(numeric(c) for c in columns)
+
+
+def _numeric(frame, names: Sequence[str], source: str) -> np.ndarray:
+    import pandas as pd
+
+    out = np.empty((len(frame), len(names)))
+    for i, name in enumerate(names):
+        col = frame[name]
+        if col.dtype.kind in "fiub":
+            out[:, i] = col.to_numpy(dtype=float)
+            continue
+        converted = pd.to_numeric(col.astype(str).str.strip().replace({"": "nan"}), errors="coerce")
+        bad = converted.isna() & ~col.astype(str).str.strip().str.lower().isin(
+            ["", "nan", "inf", "-inf", "+inf", "infinity", "-infinity", "na", "null"]
+        )
+        if bad.any():
+            row = int(np.argmax(bad.to_numpy()))
+            raise InputError(
+                f"{source}: non-numeric value {str(col.iloc[row])!r} in column {name!r} "
+                f"(data row {row + 1})"
+            )
+        out[:, i] = converted.to_numpy(dtype=float)
+    return out
+
+
+def recording_from_frame(
+    frame,
+    *,
+    mag_columns: Sequence[str] | str | None = None,
+    acc_columns: Sequence[str] | str | None = None,
+    gyr_columns: Sequence[str] | str | None = None,
+    quat_columns: Sequence[str] | str | None = None,
+    time_column: str | None = None,
+    unit: str | None = None,
+    source: str = "data",
+    drop_nonfinite: bool = True,
+) -> Recording:
+    r"""Build a :class:`Recording` from a :class:`pandas.DataFrame`.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        One row per sample.
+    mag_columns, acc_columns, gyr_columns : sequence of 3 str or "X,Y,Z", optional
+        Column names; defaults ``mx,my,mz``, ``ax,ay,az``, ``gx,gy,gz``. The magnetometer
+        columns must exist; the others are used when present.
+    quat_columns : sequence of 4 str, optional
+        Reference quaternion (default ``qw,qx,qy,qz``).
+    time_column : str, optional
+        Default ``t``.
+    unit : str, optional
+        Unit label of the magnetometer values.
+    source : str
+        Name used in messages.
+    drop_nonfinite : bool
+        Drop rows whose magnetometer values are not finite (with a warning).
+    """
+    columns = [str(c) for c in frame.columns]
+    mag_cols = parse_columns(mag_columns, 3, "mag columns") or DEFAULT_COLUMNS["mag"]
+    missing = [c for c in mag_cols if c not in columns]
+    if missing:
+        raise InputError(
+            f"{source}: missing magnetometer column(s) {', '.join(missing)}; found columns: "
+            f"{', '.join(columns[:20])}{' ...' if len(columns) > 20 else ''} "
+            "(map others with --mag-columns X,Y,Z)"
+        )
+    if len(frame) == 0:
+        raise InputError(f"{source} has a header but no data rows")
+    mag = _numeric(frame, mag_cols, source)
+    optional: dict[str, Any] = {}
+    used = set(mag_cols)
+    for name, given, count in (
+        ("acc", acc_columns, 3),
+        ("gyr", gyr_columns, 3),
+        ("quat", quat_columns, 4),
+    ):
+        cols = parse_columns(given, count, f"{name} columns")
+        if cols is not None:
+            absent = [c for c in cols if c not in columns]
+            if absent:
+                raise InputError(f"{source}: missing {name} column(s) {', '.join(absent)}")
+        else:
+            cols = DEFAULT_COLUMNS[name]
+            if not all(c in columns for c in cols):
+                continue
+        used |= set(cols)
+        optional[name] = _numeric(frame, cols, source)
+    tcol = time_column or "t"
+    if time_column is not None and tcol not in columns:
+        raise InputError(f"{source}: missing time column {tcol!r}")
+    t = _numeric(frame, [tcol], source)[:, 0] if tcol in columns else None
+    ref_valid = None
+    if "ref_valid" in columns:
+        ref_valid = _numeric(frame, ["ref_valid"], source)[:, 0]
+        ref_valid = np.nan_to_num(ref_valid, nan=0.0) > 0.5
+    used |= {tcol, "ref_valid"}
+    extra = {}
+    for c in columns:
+        if c in used:
+            continue
+        col = frame[c]
+        if col.dtype.kind in "fiub":
+            extra[c] = col.to_numpy(dtype=float)
+    finite = np.all(np.isfinite(mag), axis=1)
+    n_bad = int(np.count_nonzero(~finite))
+    rec = Recording(
+        mag=mag,
+        t=t,
+        acc=optional.get("acc"),
+        gyr=optional.get("gyr"),
+        quat=optional.get("quat"),
+        ref_valid=ref_valid,
+        unit=unit,
+        extra=extra,
+        source=source,
+    )
+    if n_bad and drop_nonfinite:
+        warnings.warn(
+            f"{source}: dropped {n_bad} of {len(mag)} rows with non-finite magnetometer values",
+            MagfitWarning,
+            stacklevel=3,
+        )
+        rec = rec.select(finite)
+        if len(rec) == 0:
+            raise InputError(f"{source}: no rows with finite magnetometer values")
+    return rec
+
+
+def read_csv(
+    path: str | os.PathLike,
+    *,
+    mag_columns: Sequence[str] | str | None = None,
+    acc_columns: Sequence[str] | str | None = None,
+    gyr_columns: Sequence[str] | str | None = None,
+    quat_columns: Sequence[str] | str | None = None,
+    time_column: str | None = None,
+    unit: str | None = None,
+    time_range: str | tuple | None = None,
+) -> Recording:
+    r"""Read a recording from a CSV file (plain or gzip-compressed).
+
+    Parameters
+    ----------
+    path : str or path-like
+        CSV file with one header row; ``.gz`` is detected from the content.
+    mag_columns, acc_columns, gyr_columns, quat_columns, time_column
+        Column names when they differ from the defaults (``mx,my,mz`` …).
+    unit : str, optional
+        Unit label of the magnetometer values (``"uT"``, ``"mG"``, ``"G"``, ``"nT"``,
+        ``"LSB"``).
+    time_range : "A:B" or (A, B), optional
+        Keep rows with ``A <= t < B`` (seconds).
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    InputError
+        Missing/empty/header-less file, missing columns, non-numeric cells, no usable rows.
+
+    Examples
+    --------
+    >>> import magfit, tempfile, os
+    >>> path = os.path.join(tempfile.mkdtemp(), "log.csv")
+    >>> _ = open(path, "w").write("t,mx,my,mz\n0,1,2,3\n0.1,4,5,nan\n")
+    >>> import warnings; warnings.simplefilter("ignore")
+    >>> rec = magfit.read_csv(path, unit="uT")
+    >>> rec.mag.shape, rec.unit
+    ((1, 3), 'uT')
+    """
+    frame = read_table(path)
+    rec = recording_from_frame(
+        frame,
+        mag_columns=mag_columns,
+        acc_columns=acc_columns,
+        gyr_columns=gyr_columns,
+        quat_columns=quat_columns,
+        time_column=time_column,
+        unit=unit,
+        source=str(path),
+    )
+    return rec.time_slice(time_range)
+
+
+def _frame_to_bytes(frame, path: str | os.PathLike) -> bytes:
+    text = frame.to_csv(index=False, lineterminator="\n")
+    data = text.encode("utf-8")
+    if str(path).endswith(".gz"):
+        data = gzip.compress(data, mtime=0)
+    return data
+
+
+def write_csv(recording: Recording, path: str | os.PathLike, *, precision: int = 9) -> None:
+    """Write a recording in the DESIGN schema (atomic; ``.gz`` suffix compresses)."""
+    import pandas as pd
+
+    cols: dict[str, np.ndarray] = {}
+    if recording.t is not None:
+        cols["t"] = recording.t
+    for name, arr in (("mag", recording.mag), ("acc", recording.acc), ("gyr", recording.gyr)):
+        if arr is not None:
+            for c, values in zip(DEFAULT_COLUMNS[name], arr.T, strict=False):
+                cols[c] = values
+    if recording.quat is not None:
+        for c, values in zip(DEFAULT_COLUMNS["quat"], recording.quat.T, strict=False):
+            cols[c] = values
+    if recording.ref_valid is not None:
+        cols["ref_valid"] = recording.ref_valid.astype(int)
+    cols.update(recording.extra)
+    frame = pd.DataFrame(cols)
+    fmt = f"%.{precision}g"
+    text = frame.to_csv(index=False, float_format=fmt, lineterminator="\n")
+    data = text.encode("utf-8")
+    if str(path).endswith(".gz"):
+        data = gzip.compress(data, mtime=0)
+    atomic_write_bytes(path, data)
+
+
+def apply_to_csv(
+    calibration,
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    *,
+    mag_columns: Sequence[str] | str | None = None,
+    unit: str | None = None,
+) -> int:
+    """Calibrate the magnetometer columns of ``src`` into ``dst``; other columns unchanged.
+
+    Every other cell is copied as text, so values keep their exact spelling. Rows with
+    non-finite magnetometer values stay, calibrated to ``nan``. The output is written
+    atomically. Returns the number of rows.
+    """
+    frame = read_table(src, as_text=True)
+    cols = parse_columns(mag_columns, 3, "mag columns") or DEFAULT_COLUMNS["mag"]
+    rec = recording_from_frame(frame, mag_columns=cols, source=str(src), drop_nonfinite=False)
+    calibrated = calibration.apply(rec.mag, unit=unit)
+    for i, c in enumerate(cols):
+        frame[c] = [f"{v:.9g}" for v in calibrated[:, i]]
+    atomic_write_bytes(dst, _frame_to_bytes(frame, dst))
+    return len(frame)
+
+
+def read_any(
+    path: str | os.PathLike,
+    *,
+    mag_columns: Sequence[str] | str | None = None,
+    acc_columns: Sequence[str] | str | None = None,
+    gyr_columns: Sequence[str] | str | None = None,
+    quat_columns: Sequence[str] | str | None = None,
+    time_column: str | None = None,
+    unit: str | None = None,
+    time_range: str | tuple | None = None,
+    mag_topic: str | None = None,
+    imu_topic: str | None = None,
+    instance: int = 0,
+) -> Recording:
+    r"""Read a recording from any supported file, chosen by its name.
+
+    ``.bag`` (ROS 1), a ROS 2 bag folder (with ``metadata.yaml``), ``.db3`` or ``.mcap``
+    → :func:`magfit.io.ros.read_rosbag` (µT); ``.ulg`` → :func:`magfit.io.ulog.read_ulog`
+    (gauss); anything else → :func:`read_csv`. The column options apply to CSV only, the
+    topic options to bags and ``instance`` (the ``sensor_mag`` instance) to ULog.
+
+    Parameters
+    ----------
+    unit : str, optional
+        CSV: the unit label. Bags and ULog carry their own unit; a different label is an
+        error.
+    time_range : "A:B" or (A, B), optional
+        Seconds of ``t`` (for bags and ULog: from the first magnetometer sample).
+
+    Raises
+    ------
+    InputError
+        As the chosen reader; also a ``unit`` that contradicts a bag's or log's unit.
+    """
+    from magfit.io.ros import is_rosbag
+
+    p = Path(path)
+    is_ulog = p.suffix.lower() == ".ulg"
+    if is_ulog or is_rosbag(p):
+        if is_ulog:
+            from magfit.io.ulog import read_ulog
+
+            rec = read_ulog(p, instance=instance)
+        else:
+            from magfit.io.ros import read_rosbag
+
+            rec = read_rosbag(p, mag_topic=mag_topic, imu_topic=imu_topic)
+        if unit is not None and unit != rec.unit:
+            raise InputError(
+                f"{p}: the log's magnetometer data are in {rec.unit!r} (converted from the "
+                f"message's own unit); --unit {unit} does not apply"
+            )
+        return rec.time_slice(time_range)
+    return read_csv(
+        path,
+        mag_columns=mag_columns,
+        acc_columns=acc_columns,
+        gyr_columns=gyr_columns,
+        quat_columns=quat_columns,
+        time_column=time_column,
+        unit=unit,
+        time_range=time_range,
+    )

@@ -1,0 +1,1 @@
+"""Streaming estimators (EKF and RLS), each with its batch method."""

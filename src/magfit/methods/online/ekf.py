@@ -1,0 +1,375 @@
+r"""Real-time attitude-independent extended Kalman filter (``ALGORITHMS.md`` §10.3).
+
+After Crassidis, Lai & Harman, "Real-time attitude-independent three-axis magnetometer
+calibration", JGCD 28(1), 2005 (the paper's probable ref. 17; citation from memory).
+
+State
+    TWOSTEP's intermediate parameters (§3.3.1, eq. C1), 9 numbers
+    ``θ' = [c₁, c₂, c₃, E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]`` with ``E = Q² − I`` and
+    ``c = Q² b`` for the model ``h = Q (y − b)``, ``|h| = F``; constant or slowly varying
+    (random walk with process noise ``q·I`` per sample).
+Measurement (eq. C2, uncentred)
+    ``z_k = |u_k|² − 1`` with model ``h_k(θ') = L_k θ' − β(θ')``,
+    ``L_k = [2u₁, 2u₂, 2u₃, −u₁², −u₂², −u₃², −2u₁u₂, −2u₁u₃, −2u₂u₃]``,
+    ``β = cᵀ(I + E)⁻¹c``; Jacobian ``H_k = L_k − ∂β/∂θ'`` (§3.3.3:
+    ``∂β/∂c = 2b̃``, ``∂β/∂E_ii = −b̃ᵢ²``, ``∂β/∂E_ij = −2b̃ᵢb̃ⱼ``, ``b̃ = (I+E)⁻¹c``);
+    variance ``σ_k² = 4σ²|u_k − b̃|² + 6σ⁴``.
+Update (scalar innovation, Joseph form)
+    ``K = P Hᵀ/(H P Hᵀ + σ_k²)``, ``θ' ← θ' + K (z_k − h_k)``,
+    ``P ← (I − K H) P (I − K H)ᵀ + σ_k² K Kᵀ``, then ``P ← P + q I``.
+Extraction (eq. C5), at any time
+    ``I + E = U S Uᵀ`` (must be positive definite), ``Q = U S^{1/2} Uᵀ`` (SPD),
+    ``b = (I + E)⁻¹ c``.
+Units
+    Everything runs in normalised coordinates ``u = (y − y_ref)/s`` with target magnitude
+    1, so ``σ`` (option ``noise``) is a fraction of the field and ``q`` (option
+    ``process_noise``) is per sample in normalised state units; results are mapped back
+    (``o = y_ref + s·b``, ``W = F·Q/s``). The batch method fixes ``y_ref, s`` from a
+    sphere fit of all samples (exactly translation and scale equivariant); the streaming
+    :class:`~magfit.EKFCalibrator` fixes them from its first samples.
+Start [proposed]
+    Method A (``quadric``) on the first samples gives the starting state
+    (``E₀ = W_A² − I``, ``c₀ = W_A² o_A`` — the robust TWOSTEP recipe of §3.3.5) once
+    its design condition number is below :data:`START_CONDITION` (at least ``warmup``
+    samples are taken, more while they sweep too little of the sphere). The start
+    covariance is the information of those samples at that state,
+    ``P = (I/p₀ + Σ H_kᵀH_k/σ_k²)⁻¹`` (``p₀ = 1``); the filter then continues with the
+    next sample. §10.3's start — the sphere ``c = 0, E = 0`` with a large ``P₀`` — is
+    used only when the first samples cannot determine a quadric at all. Trials behind
+    these choices: from the sphere start the filter diverged in 2 of 10 runs on strongly
+    distorted simulated data (``T_GEN`` of the tests, ±30 % scale; offset errors of 3 F)
+    and kept 4·10⁻⁴ F offset error after 2300 noise-free samples in the others (the
+    linearisation errors of the first updates stay in the estimate and decay like
+    ``1/N``); on the real Nexus 5 recording (tyrex ``d1``) even a quadric start with
+    ``P₀ = I`` diverged (offset 760 µT off); on simulated hand-held sweeps a start with
+    condition number up to 100 ended 2·10⁻³–2·10⁻² F from ``quadric``, up to 30 within
+    10⁻⁴ F. From the information start one pass is exact on noise-free data and within
+    0.2 µT of ``quadric`` on the Nexus 5 recording. A step that would leave ``I + E``
+    without positive eigenvalues is halved (the Joseph form keeps ``P`` consistent for
+    the shrunk gain). A further pass (``passes > 1``) starts from the current state with
+    the start block's information re-linearised there and continues after that block,
+    so no sample is counted twice in ``P`` (restarting at ``P₀ = I`` instead made a
+    second pass worse than one).
+Minimum data
+    9 samples with 3-D coverage; a single pass over a tumbling set converges.
+    The constant-|H| scale degeneracy of §3.3.5 does not arise (uncentred measurement).
+Cost
+    O(9²) per sample in Python (60–90 µs per sample measured: 2300 samples in 0.13–0.2 s);
+    not order invariant (a one-pass filter).
+
+Status: model and measurement [reconstructed, after Crassidis et al. and §3.3]; Joseph
+form [§10.3]; normalisation, start, step halving and pass handling [proposed].
+The TWOSTEP helpers (``linear_rows``, ``beta_and_gradient``, ``extract``) come from
+:mod:`magfit.methods.twostep`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.numeric import calibrated_norms
+from magfit.methods.registry import FitProblem, register
+from magfit.methods.twostep import beta_and_gradient, extract, linear_rows
+
+#: Relative rms residual above which a batch EKF result is reported as diverged.
+DIVERGED_RELATIVE_RESIDUAL = 0.1
+#: ... and as not converged when its residual exceeds this multiple of the batch fit's.
+NOT_CONVERGED_RATIO = 1.25
+
+__all__ = [
+    "P0_SCALE",
+    "beta_and_gradient",
+    "ekf_update",
+    "extract",
+    "fit_ekf",
+    "linear_rows",
+    "start_covariance",
+    "start_state",
+    "state_from_ellipsoid",
+    "symmetric_from_state",
+]
+
+#: Initial covariance ``P₀ = P0_SCALE·I`` (normalised units: an uncertainty of the size
+#: of the field itself in every state).
+P0_SCALE = 1.0
+#: Smallest eigenvalue of ``I + E`` an update may leave; a step that would go below is
+#: halved (up to :data:`MAX_HALVINGS` times) and the covariance updated with the shrunk
+#: gain (the Joseph form is valid for any gain).
+MIN_EIGENVALUE = 1e-3
+MAX_HALVINGS = 30
+#: Condition number below which the warm-up samples determine the Method A start (a
+#: full sphere gives 3–10). Looser starts let hand-held data diverge: with 100, the
+#: offset ended 2·10⁻³–2·10⁻² F from quadric's on slowly swept simulated recordings,
+#: with 30 within 10⁻⁴ F.
+START_CONDITION = 30.0
+#: Loosest start accepted when the warm-up buffer is full (or the data end).
+FORCED_START_CONDITION = 1e6
+
+_SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def symmetric_from_state(theta: np.ndarray) -> np.ndarray:
+    """``E`` (3, 3) from ``θ'[3:9] = [E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]``."""
+    e = np.empty((3, 3))
+    for k, (i, j) in enumerate(_SYM):
+        e[i, j] = e[j, i] = theta[3 + k]
+    return e
+
+
+def state_from_ellipsoid(offset: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    r"""``θ'`` (9,) of the ellipsoid ``|W(u − b)| = 1``: ``E = WᵀW − I``, ``c = WᵀW b``."""
+    q2 = matrix.T @ matrix
+    e = q2 - np.eye(3)
+    return np.r_[q2 @ offset, [e[i, j] for i, j in _SYM]]
+
+
+def start_state(u: np.ndarray) -> tuple[np.ndarray | None, float]:
+    r"""Method A on normalised samples ``u`` (n, 3) as a starting state (§3.3.5 recipe).
+
+    Returns ``(θ', condition number of the quadric design)``; ``θ'`` is ``None`` when the
+    quadric is no ellipsoid. The caller compares the condition number with
+    :data:`START_CONDITION`.
+    """
+    from magfit.methods.quadric import fit_quadric
+
+    cal = fit_quadric(FitProblem(mag=u), precondition=True)
+    cond = float(cal.diagnostics.get("condition_number", math.inf))
+    if not cal.success:
+        return None, cond
+    return state_from_ellipsoid(cal.hard_iron_offset, cal.soft_iron_matrix), cond
+
+
+def start_covariance(
+    theta: np.ndarray, rows: np.ndarray, u: np.ndarray, sigma: float
+) -> np.ndarray:
+    r"""Covariance after the warm-up samples, linearised at the start ``θ'`` (9, 9).
+
+    ``P = (I/p₀ + Σ_k H_kᵀH_k/σ_k²)⁻¹`` with ``H_k = L_k − ∂β/∂θ'`` and
+    ``σ_k² = 4σ²|u_k − b̃|² + 6σ⁴`` — what the filter would hold after processing the
+    warm-up samples ``u`` (n, 3) (rows ``L_k``, (n, 9)) from the prior ``P₀ = p₀ I``
+    without linearisation error. The warm-up samples are not processed again.
+    """
+    _, grad = beta_and_gradient(theta)
+    h = rows - grad
+    d = u - 0.5 * grad[:3]
+    var = 4.0 * sigma * sigma * np.einsum("ij,ij->i", d, d) + 6.0 * sigma**4
+    info = (h / var[:, None]).T @ h + np.eye(9) / P0_SCALE
+    cov = np.linalg.inv(info)
+    return 0.5 * (cov + cov.T)
+
+
+def ekf_update(
+    theta: np.ndarray,
+    cov: np.ndarray,
+    row: np.ndarray,
+    u: np.ndarray,
+    sigma: float,
+    process_noise: float,
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    r"""One EKF step for a normalised sample ``u`` (3,), Joseph form (§10.3).
+
+    Parameters
+    ----------
+    theta : ndarray, shape (9,)
+        State ``θ'``.
+    cov : ndarray, shape (9, 9)
+        Covariance ``P``.
+    row : ndarray, shape (9,)
+        ``L_k`` of ``u`` (:func:`linear_rows`).
+    u : ndarray, shape (3,)
+        Normalised sample.
+    sigma : float
+        Measurement noise std as a fraction of the field.
+    process_noise : float
+        ``q`` added to the diagonal of ``P`` after the update.
+
+    Returns
+    -------
+    theta, cov : the updated state and covariance
+    innovation : float
+        ``z_k − h_k(θ')`` before the update (``|Q(u − b)|² − 1`` at the prior state).
+    step : float
+        Fraction of the Kalman step taken (1, or less when the full step would have
+        left ``I + E`` without positive eigenvalues ≥ :data:`MIN_EIGENVALUE`).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        ``I + E`` singular at the prior state.
+    """
+    beta, grad = beta_and_gradient(theta)
+    bt = 0.5 * grad[:3]
+    h = row - grad
+    innovation = float(u @ u - 1.0 - (row @ theta - beta))
+    d = u - bt
+    var = 4.0 * sigma * sigma * float(d @ d) + 6.0 * sigma**4
+    ph = cov @ h
+    gain = ph / (float(h @ ph) + var)
+    step = 1.0
+    for _ in range(MAX_HALVINGS):
+        new = theta + (step * innovation) * gain
+        if _positive_definite(new, MIN_EIGENVALUE):
+            break
+        step *= 0.5
+    else:
+        new, step = theta, 0.0
+    gain = step * gain
+    a = _EYE9 - gain[:, None] * h[None, :]
+    cov = a @ cov @ a.T + var * (gain[:, None] * gain[None, :])
+    if process_noise:
+        cov[_DIAG9] += process_noise
+    return new, cov, innovation, step
+
+
+_EYE9 = np.eye(9)
+_DIAG9 = np.diag_indices(9)
+
+
+def _positive_definite(theta: np.ndarray, margin: float) -> bool:
+    """Whether ``I + E − margin·I`` is positive definite (Sylvester's criterion)."""
+    e11, e22, e33, e12, e13, e23 = (float(v) for v in theta[3:9])
+    a11, a22, a33 = 1.0 + e11 - margin, 1.0 + e22 - margin, 1.0 + e33 - margin
+    if not a11 > 0:
+        return False
+    m2 = a11 * a22 - e12 * e12
+    if not m2 > 0:
+        return False
+    det = (
+        a11 * (a22 * a33 - e23 * e23)
+        - e12 * (e12 * a33 - e23 * e13)
+        + e13 * (e12 * e23 - a22 * e13)
+    )
+    return det > 0
+
+
+def check_nonnegative(name: str, value: float) -> float:
+    """Validate a finite non-negative option; raise :class:`InputError` naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise InputError(f"option `{name}` must be a non-negative number, got {value!r}")
+    if not (math.isfinite(float(value)) and float(value) >= 0):
+        raise InputError(f"option `{name}` must be a non-negative number, got {value!r}")
+    return float(value)
+
+
+def check_count(name: str, value: int, low: int = 1) -> int:
+    """Validate an integer option ``>= low``; raise :class:`InputError` naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise InputError(f"option `{name}` must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def reference_sphere(mag: np.ndarray) -> tuple[np.ndarray, float]:
+    r"""Centre (3,) and radius of a sphere fit (§4.1), falling back to mean / RMS radius.
+
+    Used to fix the normalisation ``u = (y − centre)/radius`` from all samples (batch
+    method) or from the first samples (streaming); exactly translation and scale
+    equivariant.
+    """
+    from magfit.methods.sphere import fit_sphere
+
+    cal = fit_sphere(FitProblem(mag=mag), precondition=True)
+    radius = cal.diagnostics.get("radius")
+    if cal.success and radius is not None and math.isfinite(radius) and radius > 0:
+        return cal.hard_iron_offset, float(radius)
+    mu = mag.mean(axis=0)
+    d = mag - mu
+    return mu, float(np.sqrt(np.einsum("ij,ij->", d, d) / len(mag)))
+
+
+@register(
+    "ekf",
+    summary="real-time attitude-independent EKF (Crassidis et al.), one pass, streaming",
+    defaults={"noise": 0.01, "process_noise": 0.0, "passes": 1, "warmup": 50},
+    min_samples=9,
+    order_invariant=False,
+)
+def fit_ekf(
+    problem: FitProblem,
+    noise: float = 0.01,
+    process_noise: float = 0.0,
+    passes: int = 1,
+    warmup: int = 50,
+) -> Calibration:
+    r"""Batch form of :class:`~magfit.EKFCalibrator`: feed all samples in order.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 9), in time order.
+    noise : float
+        Measurement noise std as a fraction of the field (default 0.01); with
+        ``process_noise = 0`` it only sets the weight of the initial covariance.
+    process_noise : float
+        ``q`` per sample (normalised state units, default 0 = constant calibration);
+        1e-7 … 1e-6 lets the filter follow a hard-iron change within 100–300 samples.
+    passes : int
+        Passes over the data (default 1); each further pass starts from the previous
+        estimate with the start block's information re-linearised there.
+    warmup : int
+        Samples that fix the starting state (default 50, at least 9; more are taken
+        when the first ones do not determine a quadric).
+
+    Returns
+    -------
+    Calibration
+        Frame ``"spd"``. ``diagnostics``: ``offset_std`` (raw units, from ``P``),
+        ``passes``, ``iterations`` (= passes), ``reference_centre``,
+        ``reference_scale``, ``start`` (``"quadric"`` or ``"sphere"``),
+        ``start_condition``, ``steps_shrunk``, ``samples_seen``, ``samples_used``.
+
+    Raises
+    ------
+    InputError
+        Negative ``noise``/``process_noise``, ``passes`` < 1, ``warmup`` < 9.
+    """
+    from magfit.methods.online.streaming import EKFCalibrator, run_batch
+
+    passes = check_count("passes", passes)
+    centre, radius = reference_sphere(problem.mag)
+    calibrator = EKFCalibrator(
+        problem.field_strength,
+        noise=noise,
+        process_noise=process_noise,
+        warmup=warmup,
+        centre=centre,
+        scale=radius,
+        unit=problem.unit,
+    )
+    run_batch(calibrator, problem.mag, passes=passes, label="ekf")
+    cal = calibrator.solution()
+    cal.residual_rms = math.nan  # recomputed on all samples by the registry
+    if cal.success and np.isfinite(cal.soft_iron_matrix).all():
+        # A filter can diverge (e.g. on long, highly correlated, slowly turning records):
+        # never report that as a calibration. 10 % of the field is far above any noise.
+        norms = calibrated_norms(problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix)
+        rel = float(np.sqrt(np.mean((norms / cal.field_strength - 1.0) ** 2)))
+        cal.diagnostics["relative_residual"] = rel
+        if not rel < DIVERGED_RELATIVE_RESIDUAL:
+            cal.success = False
+            cal.message = (
+                f"the filter diverged: |m| deviates by {100 * rel:.0f} % (rms) from the field "
+                "strength on the data; use quadric, or ekf with more passes or process noise"
+            )
+        else:
+            # compare with the batch algebraic fit of the same data (cheap): a filter that
+            # settled on another ellipsoid leaves clearly larger magnitude residuals
+            from magfit.methods.quadric import fit_quadric
+
+            ref = fit_quadric(problem)
+            if ref.success:
+                ref_norms = calibrated_norms(
+                    problem.mag, ref.hard_iron_offset, ref.soft_iron_matrix
+                )
+                ref_rel = float(np.sqrt(np.mean((ref_norms / ref.field_strength - 1.0) ** 2)))
+                cal.diagnostics["batch_relative_residual"] = ref_rel
+                if rel > NOT_CONVERGED_RATIO * ref_rel:
+                    cal.success = False
+                    cal.message = (
+                        f"the filter has not converged: |m| residual {100 * rel:.2f} % vs "
+                        f"{100 * ref_rel:.2f} % for the batch quadric fit of the same data"
+                    )
+    return cal

@@ -1,0 +1,154 @@
+r"""Recursive least squares for Method A — a streaming ``quadric`` (``ALGORITHMS.md`` §10.4).
+
+Model
+    Method A's quadric with constant term 1 (§3.1, eq. A2): ``φ_kᵀθ = −1`` with
+    ``φ_k = [x², y², z², xy, xz, yz, x, y, z]`` of the pre-conditioned sample
+    ``u_k = (y_k − μ)/s``; extraction by the paper's eigendecomposition (eqs. 9–12).
+Recursion (§4.7 rule 5)
+    ``k = Pφ/(λ + φᵀPφ)``, ``θ ← θ + k(−1 − φᵀθ)``, ``P ← (P − kφᵀP)/λ``, re-symmetrised
+    every :data:`RESYMMETRISE` updates. This minimises ``Σ_k λ^{n−k} (φ_kᵀθ + 1)²``: with
+    the forgetting factor ``λ = 1`` it is the batch least-squares problem of ``quadric``,
+    with ``λ = 1 − 1/N_eff`` old samples fade (tracking slow changes, §4.7 rule 3).
+Exact start [proposed]
+    Instead of ``P₀ = 10⁶ I`` (a ridge prior that biases the result), the first samples
+    are solved in batch (QR, weights ``λ^{n−k}``) to give ``θ`` and
+    ``P = (ΦᵀΛΦ)⁻¹``; the recursion continues from there, so with ``λ = 1`` and no
+    gating the result equals the batch ``quadric`` fit on the same samples to rounding
+    (verified to 1e-9 in the tests). Until the first samples determine all nine
+    coefficients (condition number below 1e8) they are buffered.
+Pre-conditioning
+    ``μ, s`` are fixed once. The batch method ``rls`` uses the mean and RMS radius of
+    *all* samples — the same pre-conditioning as ``quadric`` (with gating: the centre and
+    radius of a sphere fit of all samples). The streaming
+    :class:`~magfit.RLSCalibrator` takes them from its first ``warmup`` samples
+    (mean and RMS radius of those) unless ``centre`` and ``scale`` are given (e.g. a
+    previous offset and the nominal field magnitude, §4.7 rule 1).
+Gating (``gating=True``, §4.7 rule 4)
+    Directions ``u/|u|`` from the fixed pre-conditioning centre are binned on an
+    equal-area grid (:data:`GATE_BANDS` bands of equal height in the direction's z
+    component × :data:`GATE_SECTORS` longitude sectors). A sample is accepted only when
+    its bin is empty, or — with ``λ < 1`` — when the bin's last accepted sample was seen
+    at least ``N_eff = 1/(1 − λ)`` samples ago. Long holds in one orientation therefore
+    stop dominating the sums (dwell bias). With ``λ = 1`` at most
+    ``GATE_BANDS·GATE_SECTORS`` samples are used. Any centre inside the ellipsoid maps
+    distinct surface points to distinct directions, so a fixed centre (the mean of the
+    first samples is inside the convex hull of the data) partitions the data without
+    depending on the estimate; binning around the running estimate's centre instead
+    locked up on hand-held data in trials (a poor early centre sent every new sample
+    into a few full bins). With gating the batch method centres on a sphere fit of all
+    samples (a dwell-robust centre) instead of their mean.
+Minimum data
+    9 samples with 3-D coverage.
+Cost
+    O(9²) per sample in Python (11–17 µs per sample measured: 2300 samples in 25–40 ms).
+Order invariance
+    With the defaults (``λ = 1``, no gating) the result is order invariant to rounding;
+    forgetting and gating make it depend on the order.
+
+Status: the recursion is standard RLS [confirmed textbook form, §4.7]; the exact start,
+the gating rule and the pre-conditioning choices are magfit's [proposed].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.linear import precondition as _precondition
+from magfit.methods.online.ekf import reference_sphere
+from magfit.methods.registry import FitProblem, register
+
+__all__ = [
+    "GATE_BANDS",
+    "GATE_SECTORS",
+    "RESYMMETRISE",
+    "check_forgetting",
+    "fit_rls",
+    "rls_update",
+]
+
+#: Equal-height bands in the direction's z component (gating grid).
+GATE_BANDS = 12
+#: Longitude sectors (gating grid).
+GATE_SECTORS = 24
+#: Updates between re-symmetrisations of ``P``.
+RESYMMETRISE = 100
+
+
+def rls_update(
+    theta: np.ndarray, cov: np.ndarray, phi: np.ndarray, forgetting: float
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""One RLS step for the row ``φ`` (9,) with target −1 (§4.7 rule 5).
+
+    Returns the updated ``θ`` (9,) and ``P`` (9, 9).
+    """
+    pphi = cov @ phi
+    gain = pphi / (forgetting + phi @ pphi)
+    theta = theta + gain * (-1.0 - phi @ theta)
+    cov = cov - np.outer(gain, pphi)
+    if forgetting != 1.0:
+        cov /= forgetting
+    return theta, cov
+
+
+def check_forgetting(value: float) -> float:
+    """Validate the forgetting factor λ ∈ (0, 1]; raise :class:`InputError` naming it."""
+    ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+    if not (ok and math.isfinite(float(value)) and 0.0 < float(value) <= 1.0):
+        raise InputError(f"option `forgetting` must be in (0, 1], got {value!r}")
+    return float(value)
+
+
+@register(
+    "rls",
+    summary="recursive least squares form of Method A (streaming quadric, forgetting, gating)",
+    defaults={"forgetting": 1.0, "gating": False},
+    min_samples=9,
+    order_invariant=True,
+)
+def fit_rls(problem: FitProblem, forgetting: float = 1.0, gating: bool = False) -> Calibration:
+    r"""Batch form of :class:`~magfit.RLSCalibrator`: feed all samples in order.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        Validated samples (N ≥ 9), in time order.
+    forgetting : float
+        λ in (0, 1] (default 1: every sample weighs the same, result = ``quadric``).
+    gating : bool
+        Direction-binned gating against dwell bias (default ``False``).
+
+    Returns
+    -------
+    Calibration
+        Frame ``"spd"``. ``diagnostics``: ``lambda_over_q``, ``samples_used``,
+        ``samples_seen``, ``bins_filled`` (with gating), ``condition_number`` of the
+        start, ``iterations`` = 0.
+
+    Raises
+    ------
+    InputError
+        ``forgetting`` outside (0, 1].
+    """
+    from magfit.methods.online.streaming import RLSCalibrator, run_batch
+
+    forgetting = check_forgetting(forgetting)
+    if gating:
+        mu, scale = reference_sphere(problem.mag)
+    else:
+        mu, scale = _precondition(problem.mag)
+    calibrator = RLSCalibrator(
+        problem.field_strength,
+        forgetting=forgetting,
+        gating=gating,
+        centre=mu,
+        scale=scale,
+        unit=problem.unit,
+    )
+    run_batch(calibrator, problem.mag, passes=1, label="rls")
+    cal = calibrator.solution()
+    cal.residual_rms = math.nan  # recomputed on all samples by the registry
+    return cal

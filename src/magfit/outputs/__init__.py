@@ -1,0 +1,1 @@
+"""Outputs: exports into firmware formats, plots and the HTML report."""

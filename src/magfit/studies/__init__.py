@@ -1,0 +1,1 @@
+"""Studies: the simulator, the reproduction of Jeon & Lee (2018), method comparisons."""
