@@ -25,6 +25,5 @@
 #include "magfit_apply.h"
 #include "magfit_heading.h"
 #include "magfit_gate.h"
-#include "magfit_linalg.h"
 
 #endif /* MAGFIT_H */

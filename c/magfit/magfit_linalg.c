@@ -2,7 +2,7 @@
  * @file magfit_linalg.c
  * @brief Cholesky and Jacobi eigen-solver (docs/theory.md §4.7 rule 2).
  */
-#include "magfit_linalg.h"
+#include "magfit_internal.h"
 
 #include <stddef.h>
 

@@ -5,7 +5,7 @@
  */
 #include "magfit_solve.h"
 
-#include "magfit_linalg.h"
+#include "magfit_internal.h"
 
 /* Basis of the 10×10 Gram matrix: xx, xy, xz, yy, yz, zz, x, y, z, 1. */
 enum { Q_XX, Q_XY, Q_XZ, Q_YY, Q_YZ, Q_ZZ, Q_X, Q_Y, Q_Z, Q_1 };

@@ -8,6 +8,10 @@
 #include <string.h>
 
 #include "magfit.h"
+#ifdef MAGFIT_INTERNAL_H
+#error "magfit.h must not include the internal header magfit_internal.h"
+#endif
+#include "magfit_internal.h" /* the linear-algebra tests */
 #include "vectors.h"
 
 #ifdef MAGFIT_USE_DOUBLE

@@ -1,10 +1,14 @@
 /**
- * @file magfit_linalg.h
- * @brief Small dense linear algebra on caller buffers (row-major, n ≤ 10): Cholesky,
- * triangular solves, cyclic Jacobi eigen-solver, 3×3 helpers. No heap.
+ * @file magfit_internal.h
+ * @brief Library-internal declarations: small dense linear algebra on caller buffers
+ * (row-major, n ≤ 10): Cholesky, triangular solves, cyclic Jacobi eigen-solver, inverse
+ * iteration, 3×3 helpers. No heap.
+ *
+ * Not part of the public API: magfit.h does not include this header, and its functions
+ * may change between versions. Only the library sources and the C tests include it.
  */
-#ifndef MAGFIT_LINALG_H
-#define MAGFIT_LINALG_H
+#ifndef MAGFIT_INTERNAL_H
+#define MAGFIT_INTERNAL_H
 
 #include "magfit_types.h"
 
@@ -53,4 +57,4 @@ magfit_status magfit_inv3(const magfit_real a[9], magfit_real out[9]);
 }
 #endif
 
-#endif /* MAGFIT_LINALG_H */
+#endif /* MAGFIT_INTERNAL_H */
