@@ -1,7 +1,8 @@
 #!/bin/sh
 # magfit C core CI: configure, build (-Werror) and run CTest in float (firmware
-# configuration, -O2) and double; then, when arm-none-eabi-gcc is installed, cross-compile
-# the library for Cortex-M4F (-Os) and print its code size. Usage: c/ci.sh [build-root]
+# configuration, -O2) and double, each with the tests built with -ffast-math; then, when
+# arm-none-eabi-gcc is installed, cross-compile the library for Cortex-M4F (-Os) and print
+# its code size. Usage: c/ci.sh [build-root]
 set -eu
 HERE=$(cd "$(dirname "$0")" && pwd)
 if [ $# -ge 1 ]; then

@@ -282,15 +282,25 @@ def test_vectors_through_ctypes(core, name):
             assert err_o < TOL[kind] and err_w < TOL[kind], (e["method"], err_o, err_w)
 
 
-@pytest.mark.parametrize("program", ["tests/test_magfit.c", "examples/quickstart.c"])
-def test_c_programs_pass_with_strict_warnings(core, program, tmp_path):
-    """The C unit tests (the vectors in C) and the quickstart, built as firmware would."""
+@pytest.mark.parametrize(
+    ("program", "flags"),
+    [
+        ("tests/test_magfit.c", []),
+        ("examples/quickstart.c", []),
+        ("tests/test_fast_math.c", ["-ffast-math"]),
+    ],
+    ids=["tests", "quickstart", "fast-math"],
+)
+def test_c_programs_pass_with_strict_warnings(core, program, flags, tmp_path):
+    """The C unit tests (the vectors in C), the quickstart, built as firmware would, and the
+    NaN/inf rejection test with library and test compiled with -ffast-math."""
     kind, _ = core
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler (cc) to build the C tests")
     exe = tmp_path / "prog"
-    cmd = [cc, "-std=c99", "-O2", *WARNINGS, f"-I{C_DIR / 'magfit'}", f"-I{C_DIR / 'tests'}"]
+    cmd = [cc, "-std=c99", "-O2", *flags, *WARNINGS]
+    cmd += [f"-I{C_DIR / 'magfit'}", f"-I{C_DIR / 'tests'}"]
     cmd += ["-DMAGFIT_USE_DOUBLE"] if kind == "double" else []
     cmd += [str(C_DIR / program), *(str(C_DIR / "magfit" / s) for s in SOURCES)]
     subprocess.run([*cmd, "-o", str(exe), "-lm"], check=True, capture_output=True)

@@ -4,6 +4,8 @@
  */
 #include "magfit_accumulate.h"
 
+#include "magfit_internal.h"
+
 /* Unroll the short fixed loops (vectorised, no loop overhead) and inline the per-sample
  * body into both entry points; both skipped under -Os (code size first). */
 #if defined(__GNUC__) && !defined(__OPTIMIZE_SIZE__)
@@ -23,17 +25,13 @@ const magfit_settings magfit_settings_default = {
 
 static int settings_valid(const magfit_settings *s)
 {
-    /* Written so that NaN fails every comparison. */
-    if (!(s->field_nominal > MAGFIT_R(0.0) && s->field_nominal < MAGFIT_REAL_MAX)) {
+    /* Finiteness first (bit test), so that the comparisons only ever see finite values. */
+    if (!magfit_is_finite(s->field_nominal) || !magfit_is_finite(s->field_strength) ||
+        !magfit_is_finite(s->forgetting)) {
         return 0;
     }
-    if (!(s->field_strength > MAGFIT_R(0.0) && s->field_strength < MAGFIT_REAL_MAX)) {
-        return 0;
-    }
-    if (!(s->forgetting > MAGFIT_R(0.0) && s->forgetting <= MAGFIT_R(1.0))) {
-        return 0;
-    }
-    return 1;
+    return s->field_nominal > MAGFIT_R(0.0) && s->field_strength > MAGFIT_R(0.0) &&
+           s->forgetting > MAGFIT_R(0.0) && s->forgetting <= MAGFIT_R(1.0);
 }
 
 magfit_status magfit_accum_init(magfit_accumulator *accum, const magfit_settings *settings)
@@ -83,8 +81,8 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magf
     magfit_real *m;
     int i;
     if (accum->count == 0u) {
-        /* (v − v) is 0 for finite v and NaN otherwise. */
-        if (!((y[0] - y[0]) + (y[1] - y[1]) + (y[2] - y[2]) == MAGFIT_R(0.0))) {
+        /* The first sample becomes y_ref, so u = 0 below would hide a NaN: test it here. */
+        if (!magfit_all_finite(y, 3)) {
             return MAGFIT_ERR_NOT_FINITE;
         }
         accum->reference[0] = y[0];
@@ -127,10 +125,10 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magf
     p[34] = z * p[19];
     p[35] = MAGFIT_R(0.0);
     {
-        /* x⁴ + y⁴ + z⁴ is NaN or inf exactly when a coordinate is NaN/inf or a moment
-         * would overflow; reject before touching the state. */
+        /* x⁴ + y⁴ + z⁴ is NaN or inf exactly when a coordinate is NaN/inf or a monomial
+         * overflows; reject before touching the state (bit test: survives -ffast-math). */
         const magfit_real q = p[20] + p[30] + p[34];
-        if (!(q - q == MAGFIT_R(0.0))) {
+        if (!magfit_is_finite(q)) {
             return MAGFIT_ERR_NOT_FINITE;
         }
     }
@@ -238,9 +236,7 @@ magfit_status magfit_accum_recentre(magfit_accumulator *accum, const magfit_real
     if (accum == NULL || reference == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!((reference[0] - reference[0]) + (reference[1] - reference[1]) +
-              (reference[2] - reference[2]) ==
-          MAGFIT_R(0.0))) {
+    if (!magfit_all_finite(reference, 3)) {
         return MAGFIT_ERR_NOT_FINITE;
     }
     if (accum->count == 0u) {

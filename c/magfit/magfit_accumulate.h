@@ -62,7 +62,8 @@ magfit_status magfit_accum_reset(magfit_accumulator *accum);
 
 /**
  * Add one raw sample @p y (raw units). The first sample becomes y_ref.
- * Returns MAGFIT_ERR_NOT_FINITE (and leaves the state untouched) for NaN/inf.
+ * Returns MAGFIT_ERR_NOT_FINITE (and leaves the state untouched) for NaN/inf, or when a
+ * monomial of degree 4 of the scaled sample overflows.
  */
 magfit_status magfit_accum_update(magfit_accumulator *accum, const magfit_real y[3]);
 

@@ -6,6 +6,8 @@
 
 #include <stddef.h>
 
+#include "magfit_internal.h"
+
 magfit_status magfit_apply(const magfit_calibration *cal, const magfit_real y[3], magfit_real m[3])
 {
     magfit_real d[3];
@@ -13,7 +15,7 @@ magfit_status magfit_apply(const magfit_calibration *cal, const magfit_real y[3]
     if (cal == NULL || y == NULL || m == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!((y[0] - y[0]) + (y[1] - y[1]) + (y[2] - y[2]) == MAGFIT_R(0.0))) {
+    if (!magfit_all_finite(y, 3)) {
         return MAGFIT_ERR_NOT_FINITE;
     }
     for (i = 0; i < 3; i++) {

@@ -6,6 +6,8 @@
 
 #include <stddef.h>
 
+#include "magfit_internal.h"
+
 const magfit_gate_settings magfit_gate_settings_default = {
     MAGFIT_R(1.0),  /* field_nominal */
     MAGFIT_R(0.02), /* min_step */
@@ -20,7 +22,8 @@ magfit_status magfit_gate_init(magfit_gate *gate, const magfit_gate_settings *se
     if (gate == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!(s->field_nominal > MAGFIT_R(0.0) && s->field_nominal < MAGFIT_REAL_MAX) ||
+    if (!magfit_is_finite(s->field_nominal) || !magfit_is_finite(s->min_step) ||
+        !(s->field_nominal > MAGFIT_R(0.0)) ||
         !(s->min_step >= MAGFIT_R(0.0) && s->min_step < MAGFIT_R(1e6)) || s->max_per_bin == 0u) {
         return MAGFIT_ERR_ARGUMENT;
     }
@@ -45,8 +48,7 @@ magfit_status magfit_gate_set_centre(magfit_gate *gate, const magfit_real centre
     if (gate == NULL || centre == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!((centre[0] - centre[0]) + (centre[1] - centre[1]) + (centre[2] - centre[2]) ==
-          MAGFIT_R(0.0))) {
+    if (!magfit_all_finite(centre, 3)) {
         return MAGFIT_ERR_NOT_FINITE;
     }
     for (i = 0; i < 3; i++) {
@@ -74,9 +76,14 @@ static int cell(magfit_real r)
 
 int magfit_gate_bin(const magfit_real d[3])
 {
-    const magfit_real ax = MAGFIT_FABS(d[0]), ay = MAGFIT_FABS(d[1]), az = MAGFIT_FABS(d[2]);
+    magfit_real ax, ay, az, big, u, v;
     int face, i, j;
-    magfit_real big, u, v;
+    if (d == NULL || !magfit_all_finite(d, 3)) {
+        return -1;
+    }
+    ax = MAGFIT_FABS(d[0]);
+    ay = MAGFIT_FABS(d[1]);
+    az = MAGFIT_FABS(d[2]);
     if (ax >= ay && ax >= az) {
         big = ax;
         face = d[0] >= MAGFIT_R(0.0) ? 0 : 1;
@@ -107,7 +114,7 @@ magfit_status magfit_gate_check(magfit_gate *gate, const magfit_real y[3], int *
     if (gate == NULL || y == NULL || accept == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!((y[0] - y[0]) + (y[1] - y[1]) + (y[2] - y[2]) == MAGFIT_R(0.0))) {
+    if (!magfit_all_finite(y, 3)) {
         return MAGFIT_ERR_NOT_FINITE;
     }
     *accept = 0;

@@ -55,7 +55,8 @@ magfit_status magfit_gate_init(magfit_gate *gate, const magfit_gate_settings *se
 /** Set the direction origin (raw units) and empty the bins. */
 magfit_status magfit_gate_set_centre(magfit_gate *gate, const magfit_real centre[3]);
 
-/** Bin index (0..MAGFIT_GATE_BINS−1) of direction @p d, or −1 for the zero vector. */
+/** Bin index (0..MAGFIT_GATE_BINS−1) of direction @p d; −1 (sentinel) for the zero vector, a
+ *  NaN/inf component or NULL. */
 int magfit_gate_bin(const magfit_real d[3]);
 
 /** Decide whether to accumulate raw sample @p y; sets *accept to 0/1 and, if 1, records it. */

@@ -6,6 +6,8 @@
 
 #include <stddef.h>
 
+#include "magfit_internal.h"
+
 static void cross(const magfit_real a[3], const magfit_real b[3], magfit_real out[3])
 {
     out[0] = a[1] * b[2] - a[2] * b[1];
@@ -26,10 +28,7 @@ magfit_status magfit_heading(const magfit_real accel[3], const magfit_real m[3],
     if (accel == NULL || m == NULL || forward == NULL || heading == NULL) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    if (!((accel[0] - accel[0]) + (accel[1] - accel[1]) + (accel[2] - accel[2]) + (m[0] - m[0]) +
-              (m[1] - m[1]) + (m[2] - m[2]) + (forward[0] - forward[0]) +
-              (forward[1] - forward[1]) + (forward[2] - forward[2]) ==
-          MAGFIT_R(0.0))) {
+    if (!magfit_all_finite(accel, 3) || !magfit_all_finite(m, 3) || !magfit_all_finite(forward, 3)) {
         return MAGFIT_ERR_NOT_FINITE;
     }
     na = MAGFIT_SQRT(dot(accel, accel));

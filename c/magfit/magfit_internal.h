@@ -10,11 +10,53 @@
 #ifndef MAGFIT_INTERNAL_H
 #define MAGFIT_INTERNAL_H
 
+#include <stdint.h>
+#include <string.h>
+
 #include "magfit_types.h"
 
 #ifdef __cplusplus
 extern "C" {
 #endif
+
+/* The finiteness tests below read the IEEE-754 bit pattern of magfit_real. */
+#ifdef MAGFIT_USE_DOUBLE
+#if DBL_MANT_DIG != 53 || DBL_MAX_EXP != 1024
+#error "magfit needs IEEE-754 binary64 double"
+#endif
+#else
+#if FLT_MANT_DIG != 24 || FLT_MAX_EXP != 128
+#error "magfit needs IEEE-754 binary32 float"
+#endif
+#endif
+
+/**
+ * 1 if @p v is finite, 0 for NaN and ±inf: the exponent bits are not all ones. A test on
+ * the bit pattern (memcpy into an integer) survives -ffast-math / -ffinite-math-only,
+ * under which compilers may fold `v - v == 0`, `v == v` or isfinite() to true.
+ */
+static inline int magfit_is_finite(magfit_real v)
+{
+#ifdef MAGFIT_USE_DOUBLE
+    uint64_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    return (bits & UINT64_C(0x7ff0000000000000)) != UINT64_C(0x7ff0000000000000);
+#else
+    uint32_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    return (bits & UINT32_C(0x7f800000)) != UINT32_C(0x7f800000);
+#endif
+}
+
+/** 1 if all @p n values of @p v are finite (bit-pattern test, see magfit_is_finite()). */
+static inline int magfit_all_finite(const magfit_real *v, int n)
+{
+    int i, ok = 1;
+    for (i = 0; i < n; i++) {
+        ok &= magfit_is_finite(v[i]);
+    }
+    return ok;
+}
 
 /** Largest matrix order the solvers accept. */
 #define MAGFIT_LINALG_MAX_N 10

@@ -360,6 +360,7 @@ magfit_status magfit_solve(const magfit_accumulator *accum, magfit_method method
                            magfit_calibration *out)
 {
     magfit_real mean[3], m[MAGFIT_N_MOMENTS], g[100], o[3], w[9], lam[3], var, scale, inv_w, f;
+    magfit_calibration res;
     magfit_status st;
     uint32_t min_n;
     int i;
@@ -379,6 +380,9 @@ magfit_status magfit_solve(const magfit_accumulator *accum, magfit_method method
         break;
     default:
         return MAGFIT_ERR_ARGUMENT;
+    }
+    if (!magfit_all_finite(accum->moment, MAGFIT_N_MOMENTS)) {
+        return MAGFIT_ERR_NOT_FINITE; /* overflowed sums or a corrupted state */
     }
     if (accum->count < min_n || !(accum->moment[0] > MAGFIT_R(0.0))) {
         return MAGFIT_ERR_TOO_FEW;
@@ -420,16 +424,22 @@ magfit_status magfit_solve(const magfit_accumulator *accum, magfit_method method
         const magfit_real unit = scale * nominal;
         f = accum->field_strength / unit;
         for (i = 0; i < 3; i++) {
-            out->offset[i] = accum->reference[i] + nominal * mean[i] + unit * o[i];
-            out->lambda_over_q[i] = lam[i];
+            res.offset[i] = accum->reference[i] + nominal * mean[i] + unit * o[i];
+            res.lambda_over_q[i] = lam[i];
         }
         for (i = 0; i < 9; i++) {
-            out->matrix[i] = w[i] * f;
+            res.matrix[i] = w[i] * f;
         }
-        out->radius = unit / MAGFIT_CBRT(MAGFIT_SQRT(lam[0] * lam[1] * lam[2]));
+        res.radius = unit / MAGFIT_CBRT(MAGFIT_SQRT(lam[0] * lam[1] * lam[2]));
     }
-    out->field_strength = accum->field_strength;
-    out->n_samples = accum->count;
-    out->method = method;
+    /* Overflow anywhere above (and the last guard under -ffast-math): bit test. */
+    if (!magfit_all_finite(res.offset, 3) || !magfit_all_finite(res.matrix, 9) ||
+        !magfit_is_finite(res.radius) || !magfit_all_finite(res.lambda_over_q, 3)) {
+        return MAGFIT_ERR_NOT_FINITE;
+    }
+    res.field_strength = accum->field_strength;
+    res.n_samples = accum->count;
+    res.method = method;
+    *out = res;
     return MAGFIT_OK;
 }

@@ -40,7 +40,7 @@ typedef float magfit_real;
 typedef enum {
     MAGFIT_OK = 0,               /**< success */
     MAGFIT_ERR_ARGUMENT = 1,     /**< NULL pointer or a setting out of range */
-    MAGFIT_ERR_NOT_FINITE = 2,   /**< a NaN or infinite input value */
+    MAGFIT_ERR_NOT_FINITE = 2,   /**< a NaN or infinite input value (bit-pattern test, also under -ffast-math); magfit_solve(): moments or result not finite */
     MAGFIT_ERR_TOO_FEW = 3,      /**< fewer accumulated samples than the model needs */
     MAGFIT_ERR_SINGULAR = 4,     /**< normal matrix not positive definite (degenerate data) */
     MAGFIT_ERR_NOT_ELLIPSOID = 5,/**< fitted quadric is a hyperboloid or imaginary (some λ/q ≤ 0) */

@@ -197,6 +197,11 @@ static void test_errors(void)
         CHECK(magfit_accum_update(&accum, y) == MAGFIT_OK, "identical samples");
     }
     CHECK(magfit_solve(&accum, MAGFIT_QUADRIC, &cal) == MAGFIT_ERR_SINGULAR, "identical → singular");
+    {
+        magfit_accumulator bad = accum;
+        bad.moment[7] = R(INFINITY);
+        CHECK(magfit_solve(&bad, MAGFIT_SPHERE, &cal) == MAGFIT_ERR_NOT_FINITE, "inf moment");
+    }
     CHECK(magfit_accum_recentre(NULL, y) == MAGFIT_ERR_ARGUMENT, "recentre NULL");
     y[0] = nan;
     CHECK(magfit_accum_recentre(&accum, y) == MAGFIT_ERR_NOT_FINITE, "recentre NaN");
@@ -333,6 +338,8 @@ static void test_gate(void)
     CHECK(magfit_gate_check(&gate, y, &ok) == MAGFIT_ERR_NOT_FINITE, "gate NaN");
     CHECK(magfit_gate_set_centre(&gate, y) == MAGFIT_ERR_NOT_FINITE, "centre NaN");
     CHECK(magfit_gate_bin(zero) == -1, "zero direction");
+    CHECK(magfit_gate_bin(y) == -1, "NaN direction");
+    CHECK(magfit_gate_bin(NULL) == -1, "NULL direction");
     CHECK(magfit_gate_set_centre(&gate, zero) == MAGFIT_OK, "centre");
     y[0] = 1;
     CHECK(magfit_gate_check(&gate, zero, &ok) == MAGFIT_OK && ok == 0, "sample at centre");
