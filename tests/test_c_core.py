@@ -146,6 +146,10 @@ class CCore:
         preal = p(real)
         lib.magfit_ffi_sizeof.restype = ctypes.c_size_t
         lib.magfit_ffi_sizeof.argtypes = [ctypes.c_int]
+        lib.magfit_moment_index.restype = ctypes.c_int
+        lib.magfit_moment_index.argtypes = [ctypes.c_int] * 3
+        lib.magfit_gate_bin.restype = ctypes.c_int
+        lib.magfit_gate_bin.argtypes = [preal]
         for name, args in {
             "magfit_accum_init": [p(Accumulator), p(Settings)],
             "magfit_accum_update": [p(Accumulator), preal],
@@ -401,6 +405,36 @@ def test_error_statuses(core):
     assert c.solve(accum, "sphere")[0] == STATUS["ok"]
     cal = c.Calibration()
     assert c.lib.magfit_solve(ctypes.byref(accum), 7, ctypes.byref(cal)) == STATUS["argument"]
+
+
+def test_index_and_size_bounds(core):
+    _, c = core
+    seen = set()
+    for a in range(5):
+        for b in range(5 - a):
+            for d in range(5 - a - b):
+                seen.add(c.lib.magfit_moment_index(a, b, d))
+    assert seen == set(range(35))
+    for bad in [
+        (-1, 0, 0),
+        (5, 0, 0),
+        (0, 0, 5),
+        (2, 2, 1),
+        (2**31 - 1, 2**31 - 1, 2),
+        (-(2**31), 4, 0),
+    ]:
+        assert c.lib.magfit_moment_index(*bad) == -1, bad
+    accum, _ = c.accumulator()
+    y = c.vec([1.0, 2.0, 3.0])
+    size_max = 2 ** (8 * ctypes.sizeof(ctypes.c_size_t)) - 1
+    assert c.lib.magfit_accum_update_n(ctypes.byref(accum), y, size_max) == STATUS["argument"]
+    assert (
+        c.lib.magfit_accum_update_n(ctypes.byref(accum), y, size_max // 3 + 1) == STATUS["argument"]
+    )
+    assert accum.count == 0
+    assert c.lib.magfit_gate_bin(c.vec([0.0, 0.0, 0.0])) == -1
+    assert c.lib.magfit_gate_bin(c.vec([1.0, math.nan, 0.0])) == -1
+    assert 0 <= c.lib.magfit_gate_bin(c.vec([1.0, 0.2, -0.3])) < 96
 
 
 # --------------------------------------------------------------------------- heading

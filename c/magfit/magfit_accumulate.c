@@ -71,6 +71,10 @@ static inline int moment_index(int a, int b, int c)
 
 int magfit_moment_index(int a, int b, int c)
 {
+    /* Each exponent in 0..4 first, so that the sum cannot overflow. */
+    if (a < 0 || b < 0 || c < 0 || a > 4 || b > 4 || c > 4 || a + b + c > 4) {
+        return -1;
+    }
     return moment_index(a, b, c);
 }
 
@@ -168,7 +172,7 @@ magfit_status magfit_accum_update(magfit_accumulator *accum, const magfit_real y
 magfit_status magfit_accum_update_n(magfit_accumulator *accum, const magfit_real *y, size_t n)
 {
     size_t k;
-    if (accum == NULL || (y == NULL && n > 0u)) {
+    if (accum == NULL || (y == NULL && n > 0u) || n > SIZE_MAX / 3u) {
         return MAGFIT_ERR_ARGUMENT;
     }
     for (k = 0; k < n; k++) {

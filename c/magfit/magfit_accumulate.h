@@ -67,7 +67,11 @@ magfit_status magfit_accum_reset(magfit_accumulator *accum);
  */
 magfit_status magfit_accum_update(magfit_accumulator *accum, const magfit_real y[3]);
 
-/** Add @p n samples stored as consecutive triplets `y[3k..3k+2]`; stops at the first error. */
+/**
+ * Add @p n samples stored as consecutive triplets `y[3k..3k+2]`; stops at the first error
+ * (the samples before it stay added). MAGFIT_ERR_ARGUMENT if @p y is NULL with n > 0 or
+ * 3n overflows size_t.
+ */
 magfit_status magfit_accum_update_n(magfit_accumulator *accum, const magfit_real *y, size_t n);
 
 /**
@@ -76,7 +80,10 @@ magfit_status magfit_accum_update_n(magfit_accumulator *accum, const magfit_real
  */
 magfit_status magfit_accum_recentre(magfit_accumulator *accum, const magfit_real reference[3]);
 
-/** Index of the moment Σ x^a y^b z^c in magfit_accumulator::moment (a + b + c ≤ 4). */
+/**
+ * Index (0..MAGFIT_N_MOMENTS−1) of the moment Σ x^a y^b z^c in magfit_accumulator::moment;
+ * −1 (sentinel) unless a, b, c ≥ 0 and a + b + c ≤ 4.
+ */
 int magfit_moment_index(int a, int b, int c);
 
 /**

@@ -58,7 +58,11 @@ static inline int magfit_all_finite(const magfit_real *v, int n)
     return ok;
 }
 
-/** Largest matrix order the solvers accept. */
+/**
+ * Largest matrix order the functions below accept. Every function taking an order @p n
+ * returns MAGFIT_ERR_ARGUMENT, touching nothing, unless 1 ≤ n ≤ MAGFIT_LINALG_MAX_N and
+ * its pointers are not NULL.
+ */
 #define MAGFIT_LINALG_MAX_N 10
 
 /**
@@ -67,16 +71,17 @@ static inline int magfit_all_finite(const magfit_real *v, int n)
  */
 magfit_status magfit_cholesky(magfit_real *a, int n);
 
-/** Solve `L x = b` in place (L lower triangular n×n). */
-void magfit_forward_subst(const magfit_real *l, int n, magfit_real *b);
+/** Solve `L x = b` in place (L lower triangular n×n, e.g. from magfit_cholesky()). */
+magfit_status magfit_forward_subst(const magfit_real *l, int n, magfit_real *b);
 
 /** Solve `Lᵀ x = b` in place (L lower triangular n×n). */
-void magfit_back_subst(const magfit_real *l, int n, magfit_real *b);
+magfit_status magfit_back_subst(const magfit_real *l, int n, magfit_real *b);
 
 /**
  * Eigen-decomposition of the symmetric n×n @p a by cyclic Jacobi rotations.
  * On return @p eig holds the eigenvalues (ascending) and the columns of @p v the
  * eigenvectors (row-major, v[i*n + k] = component i of eigenvector k); @p a is destroyed.
+ * MAGFIT_ERR_NO_CONVERGENCE after 50 sweeps.
  */
 magfit_status magfit_jacobi_eigen(magfit_real *a, int n, magfit_real *v, magfit_real *eig);
 
@@ -92,7 +97,7 @@ magfit_status magfit_smallest_eigvec(const magfit_real *a, int n, magfit_real *v
 /** Determinant of a 3×3 row-major matrix. */
 magfit_real magfit_det3(const magfit_real a[9]);
 
-/** Inverse of a 3×3 matrix; MAGFIT_ERR_SINGULAR if |det| is not positive. */
+/** Inverse of a 3×3 matrix; MAGFIT_ERR_SINGULAR if |det| is not positive, MAGFIT_ERR_ARGUMENT for NULL. */
 magfit_status magfit_inv3(const magfit_real a[9], magfit_real out[9]);
 
 #ifdef __cplusplus

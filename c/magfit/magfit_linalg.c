@@ -6,9 +6,15 @@
 
 #include <stddef.h>
 
+/* Order and pointers of the public entry points (see MAGFIT_LINALG_MAX_N). */
+#define BAD_ORDER(n) ((n) < 1 || (n) > MAGFIT_LINALG_MAX_N)
+
 magfit_status magfit_cholesky(magfit_real *a, int n)
 {
     int i, j, k;
+    if (a == NULL || BAD_ORDER(n)) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
     for (j = 0; j < n; j++) {
         magfit_real d = a[j * n + j];
         for (k = 0; k < j; k++) {
@@ -31,9 +37,12 @@ magfit_status magfit_cholesky(magfit_real *a, int n)
     return MAGFIT_OK;
 }
 
-void magfit_forward_subst(const magfit_real *l, int n, magfit_real *b)
+magfit_status magfit_forward_subst(const magfit_real *l, int n, magfit_real *b)
 {
     int i, k;
+    if (l == NULL || b == NULL || BAD_ORDER(n)) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
     for (i = 0; i < n; i++) {
         magfit_real s = b[i];
         for (k = 0; k < i; k++) {
@@ -41,11 +50,15 @@ void magfit_forward_subst(const magfit_real *l, int n, magfit_real *b)
         }
         b[i] = s / l[i * n + i];
     }
+    return MAGFIT_OK;
 }
 
-void magfit_back_subst(const magfit_real *l, int n, magfit_real *b)
+magfit_status magfit_back_subst(const magfit_real *l, int n, magfit_real *b)
 {
     int i, k;
+    if (l == NULL || b == NULL || BAD_ORDER(n)) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
     for (i = n - 1; i >= 0; i--) {
         magfit_real s = b[i];
         for (k = i + 1; k < n; k++) {
@@ -53,12 +66,16 @@ void magfit_back_subst(const magfit_real *l, int n, magfit_real *b)
         }
         b[i] = s / l[i * n + i];
     }
+    return MAGFIT_OK;
 }
 
 magfit_status magfit_jacobi_eigen(magfit_real *a, int n, magfit_real *v, magfit_real *eig)
 {
     int i, j, p, q, k, sweep;
     magfit_real norm = MAGFIT_R(0.0), floor_abs;
+    if (a == NULL || v == NULL || eig == NULL || BAD_ORDER(n)) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
     for (i = 0; i < n; i++) {
         for (j = 0; j < n; j++) {
             v[i * n + j] = (i == j) ? MAGFIT_R(1.0) : MAGFIT_R(0.0);
@@ -140,7 +157,7 @@ magfit_status magfit_smallest_eigvec(const magfit_real *a, int n, magfit_real *v
 {
     magfit_real l[MAGFIT_LINALG_MAX_N * MAGFIT_LINALG_MAX_N], trace = MAGFIT_R(0.0), sigma;
     int i, k, attempt, it;
-    if (n < 1 || n > MAGFIT_LINALG_MAX_N) {
+    if (a == NULL || v == NULL || BAD_ORDER(n)) {
         return MAGFIT_ERR_ARGUMENT;
     }
     for (i = 0; i < n; i++) {
@@ -206,8 +223,11 @@ magfit_real magfit_det3(const magfit_real a[9])
 
 magfit_status magfit_inv3(const magfit_real a[9], magfit_real out[9])
 {
-    const magfit_real det = magfit_det3(a);
-    magfit_real inv;
+    magfit_real det, inv;
+    if (a == NULL || out == NULL) {
+        return MAGFIT_ERR_ARGUMENT;
+    }
+    det = magfit_det3(a);
     if (!(MAGFIT_FABS(det) > MAGFIT_R(0.0))) {
         return MAGFIT_ERR_SINGULAR;
     }

@@ -3,7 +3,9 @@
  * @brief C tests (CTest): shared vectors from the Python reference (vectors.h) and every
  * error branch. Uses stdio (tests only; the library does not).
  */
+#include <limits.h>
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -182,6 +184,10 @@ static void test_errors(void)
     CHECK(magfit_accum_update(&accum, NULL) == MAGFIT_ERR_ARGUMENT, "update NULL y");
     CHECK(magfit_accum_update_n(&accum, NULL, 3) == MAGFIT_ERR_ARGUMENT, "update_n NULL");
     CHECK(magfit_accum_update_n(&accum, NULL, 0) == MAGFIT_OK, "update_n empty");
+    CHECK(magfit_accum_update_n(&accum, y, SIZE_MAX) == MAGFIT_ERR_ARGUMENT, "update_n 3n overflows");
+    CHECK(magfit_accum_update_n(&accum, y, SIZE_MAX / 3u + 1u) == MAGFIT_ERR_ARGUMENT,
+          "update_n 3n overflows (edge)");
+    CHECK(accum.count == 0u, "rejected update_n added nothing");
     y[1] = nan;
     CHECK(magfit_accum_update(&accum, y) == MAGFIT_ERR_NOT_FINITE, "update NaN");
     y[1] = R(INFINITY);
@@ -248,6 +254,33 @@ static void test_linalg(void)
           "jacobi eigenvalues %g %g %g", (double)e[0], (double)e[1], (double)e[2]);
     CHECK(fabs(fabs((double)v[3]) - sqrt(0.5)) < 1e-6, "jacobi eigenvector");
     CHECK(magfit_inv3(sing, inv) == MAGFIT_ERR_SINGULAR, "inv3 singular");
+    CHECK(magfit_inv3(NULL, inv) == MAGFIT_ERR_ARGUMENT && magfit_inv3(sing, NULL) == MAGFIT_ERR_ARGUMENT,
+          "inv3 NULL");
+    {
+        /* Orders outside 1..MAGFIT_LINALG_MAX_N and NULL buffers: MAGFIT_ERR_ARGUMENT, and
+         * nothing is written. */
+        static const int bad_n[4] = {0, -1, MAGFIT_LINALG_MAX_N + 1, 1 << 30};
+        magfit_real buf[4] = {4, 2, 2, 3}, vv[4] = {7, 7, 7, 7}, ee[2] = {7, 7};
+        int k, untouched = 1;
+        for (k = 0; k < 4; k++) {
+            const int n = bad_n[k];
+            CHECK(magfit_cholesky(buf, n) == MAGFIT_ERR_ARGUMENT, "cholesky n = %d", n);
+            CHECK(magfit_forward_subst(buf, n, vv) == MAGFIT_ERR_ARGUMENT, "forward n = %d", n);
+            CHECK(magfit_back_subst(buf, n, vv) == MAGFIT_ERR_ARGUMENT, "back n = %d", n);
+            CHECK(magfit_jacobi_eigen(buf, n, vv, ee) == MAGFIT_ERR_ARGUMENT, "jacobi n = %d", n);
+            CHECK(magfit_smallest_eigvec(buf, n, vv) == MAGFIT_ERR_ARGUMENT, "eigvec n = %d", n);
+        }
+        CHECK(magfit_cholesky(NULL, 2) == MAGFIT_ERR_ARGUMENT, "cholesky NULL");
+        CHECK(magfit_forward_subst(NULL, 2, vv) == MAGFIT_ERR_ARGUMENT, "forward NULL l");
+        CHECK(magfit_back_subst(buf, 2, NULL) == MAGFIT_ERR_ARGUMENT, "back NULL b");
+        CHECK(magfit_jacobi_eigen(buf, 2, NULL, ee) == MAGFIT_ERR_ARGUMENT, "jacobi NULL v");
+        CHECK(magfit_jacobi_eigen(buf, 2, vv, NULL) == MAGFIT_ERR_ARGUMENT, "jacobi NULL eig");
+        CHECK(magfit_smallest_eigvec(NULL, 2, vv) == MAGFIT_ERR_ARGUMENT, "eigvec NULL");
+        for (k = 0; k < 4; k++) {
+            untouched = untouched && vv[k] == 7;
+        }
+        CHECK(untouched && buf[0] == 4 && buf[3] == 3 && ee[0] == 7, "rejected calls wrote nothing");
+    }
     {
         /* Smallest eigenvector of tridiag(1, 2, 1): ±[1/2, −1/√2, 1/2]. */
         const magfit_real t[9] = {2, 1, 0, 1, 2, 1, 0, 1, 2};
@@ -311,6 +344,16 @@ static void test_moments_and_recentre(void)
         }
     }
     CHECK(ok, "moment index bijective");
+    /* Out of range: the sentinel −1, also where a + b + c would overflow int. */
+    CHECK(magfit_moment_index(-1, 0, 0) == -1 && magfit_moment_index(0, -1, 2) == -1 &&
+              magfit_moment_index(0, 0, -1) == -1, "negative exponent");
+    CHECK(magfit_moment_index(5, 0, 0) == -1 && magfit_moment_index(0, 5, 0) == -1 &&
+              magfit_moment_index(0, 0, 5) == -1 && magfit_moment_index(2, 2, 1) == -1 &&
+              magfit_moment_index(1, 1, 3) == -1, "degree > 4");
+    CHECK(magfit_moment_index(INT_MAX, INT_MAX, 2) == -1 && magfit_moment_index(INT_MIN, 4, 0) == -1,
+          "extreme exponents");
+    CHECK(magfit_moment_index(0, 0, 0) == 0 && magfit_moment_index(0, 0, 4) == MAGFIT_N_MOMENTS - 1,
+          "first and last index");
 }
 
 static void test_gate(void)
