@@ -106,7 +106,7 @@ def test_failures_are_counted_not_dropped(monkeypatch):
     def failing_fit(data, method, **kw):
         return Calibration(np.zeros(3), np.eye(3), success=False, message="nope")
 
-    monkeypatch.setattr(magfit.methods.registry, "fit", failing_fit)
+    monkeypatch.setattr(experiments, "fit", failing_fit)
     values, why = _fit_and_test("quadric", same, {"test1": None})
     assert math.isnan(values["test1"]) and why == "nope"
 

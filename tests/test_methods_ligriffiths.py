@@ -13,7 +13,6 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
-from magfit.core.errors import InputError
 from magfit.methods.ligriffiths import constraint_matrix
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
@@ -118,18 +117,6 @@ def test_elongated_ellipsoid_searches_larger_k():
     # a cap on k below the needed value gives the largest admissible k
     capped = magfit.fit(y, "li-griffiths", field_strength=F_MG, k_max=4.5)
     assert capped.diagnostics["k"] == pytest.approx(4.5)
-
-
-@pytest.mark.parametrize(
-    "options, match",
-    [
-        ({"k": 3.0}, "option 'k' must be a number >= 4"),
-        ({"k": 5.0, "k_max": 4.5}, "option 'k_max' must be a number >= k"),
-    ],
-)
-def test_option_errors(options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), "li-griffiths", **options)
 
 
 def test_real_recording_tyrex(data_dir):

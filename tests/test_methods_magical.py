@@ -12,7 +12,6 @@ import pytest
 
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
-from magfit.core.errors import InputError
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
 
@@ -69,15 +68,6 @@ def test_not_converged():
     assert not cal.success
     assert "no convergence in 3 iterations" in cal.message
     assert cal.diagnostics["iterations"] == 3
-
-
-@pytest.mark.parametrize(
-    "options, match",
-    [({"max_iter": 0}, "option 'max_iter' must be positive"), ({"tol": -1.0}, "option 'tol'")],
-)
-def test_option_errors(options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), "magical", **options)
 
 
 def test_real_recording_tyrex(data_dir):

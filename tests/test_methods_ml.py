@@ -17,7 +17,6 @@ import magfit
 from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
 from magfit import Calibration
 from magfit.analysis.uncertainty import attitude_set, parameter_covariance, predicted_heading_error
-from magfit.core.errors import InputError
 from magfit.methods.ml import ml_jacobian, ml_residuals
 
 T_SYM = 0.5 * (T_GEN + T_GEN.T)
@@ -205,21 +204,6 @@ def test_rotation_equivariance():
     b = magfit.fit(y @ rot.T, "ml", field_strength=F_MG)
     np.testing.assert_allclose(b.hard_iron_offset, rot @ a.hard_iron_offset, atol=1e-6)
     np.testing.assert_allclose(b.soft_iron_matrix, rot @ a.soft_iron_matrix @ rot.T, atol=1e-9)
-
-
-@pytest.mark.parametrize(
-    "options, match",
-    [
-        ({"loss": "l2"}, "option 'loss' must be one of"),
-        ({"noise": -1.0}, "option 'noise' must be >= 0"),
-        ({"f_scale": 0.0}, "option 'f_scale' must be positive"),
-        ({"max_nfev": 0}, "option 'max_nfev' must be positive"),
-        ({"tol": 0.0}, "option 'tol' must be positive"),
-    ],
-)
-def test_option_errors(options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), "ml", **options)
 
 
 def test_not_converged_reports_failure():

@@ -20,7 +20,7 @@ from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
 from magfit.core.recording import Recording
 from magfit.io import write_csv
 from magfit.methods import nls
-from magfit.methods.registry import FitProblem
+from magfit.methods.problem import FitProblem
 
 TIGHT = 1e-8
 
@@ -256,7 +256,7 @@ def test_published_d_moves_onto_the_constraint_from_another_start():
 
 
 def test_published_d_rejects_lm():
-    with pytest.raises(InputError, match="`solver`"):
+    with pytest.raises(InputError, match="'solver'"):
         magfit.fit(ellipsoid_data(100), "D", solver="lm")
 
 
@@ -334,32 +334,6 @@ def test_quadric_start_falls_back_to_sphere():
     norm = nls.normalise(FitProblem(mag=u))
     _, _, used = nls.initial_guess(norm, "quadric")
     assert used == "sphere"
-
-
-@pytest.mark.parametrize(
-    "options, match",
-    [
-        ({"residual": "cubed"}, "`residual`"),
-        ({"init": "zero"}, "`init`"),
-        ({"loss": "arctan"}, "`loss`"),
-        ({"f_scale": -1.0}, "`f_scale`"),
-        ({"tol": 0.0}, "`tol`"),
-        ({"max_nfev": 0}, "`max_nfev`"),
-        ({"max_nfev": 2.5}, "integer"),
-        ({"gauge": "fixed"}, "`gauge`|no option"),
-    ],
-)
-@pytest.mark.parametrize("method", ["nls-full", "nls-tri"])
-def test_option_errors(method, options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), method, **options)
-
-
-@pytest.mark.parametrize("options, match", [({"init": "x"}, "`init`"), ({"tol": -1.0}, "`tol`")])
-def test_sum_option_errors(options, match):
-    for method in ("D", "Dp"):
-        with pytest.raises(InputError, match=match):
-            magfit.fit(ellipsoid_data(100), method, **options)
 
 
 # ---------------------------------------------------------------------- planar data

@@ -143,21 +143,6 @@ def test_hyperboloid_is_reported():
     assert not cal.success and "hyperboloid" in cal.message
 
 
-@pytest.mark.parametrize(
-    "options, match",
-    [
-        ({"loss": "cauchy"}, "option 'loss' must be one of"),
-        ({"tuning": -1.0}, "option 'tuning' must be >= 0"),
-        ({"max_iter": 0}, "option 'max_iter' must be positive"),
-        ({"tol": 0.0}, "option 'tol' must be positive"),
-        ({"weight_threshold": 0.0}, r"option 'weight_threshold' must be in \(0, 1\]"),
-    ],
-)
-def test_option_errors(options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), "robust-quadric", **options)
-
-
 def test_real_recording_tyrex(data_dir):
     rec = magfit.read_csv(data_dir / "tyrex/calib_mag_Nexus5_d1.csv.gz", unit="uT")
     q = magfit.fit(rec, "quadric")

@@ -17,7 +17,7 @@ from scipy.linalg import sqrtm
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product, unit_vectors
 from magfit.cli.main import main
-from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.core.errors import DegenerateDataError, MagfitWarning
 from magfit.core.recording import Recording
 from magfit.io import write_csv
 from magfit.methods import twostep
@@ -134,7 +134,7 @@ def test_noisy_fit_close_to_quadric_and_noise_estimated():
     assert c.success
     assert np.abs(c.hard_iron_offset - a.hard_iron_offset).max() < 0.5  # mG, σ = 2 mG
     assert c.diagnostics["noise_std"] == pytest.approx(2.0, rel=0.1)
-    given = magfit.fit(y, "C", noise_std=2.0)
+    given = magfit.fit(y, "C", noise=2.0)
     np.testing.assert_allclose(given.hard_iron_offset, c.hard_iron_offset, atol=1e-3)
 
 
@@ -180,7 +180,7 @@ def test_chunked_statistics_equal_single_pass(monkeypatch):
 
 # ---------------------------------------------------------------------- failures
 def test_non_convergence_is_a_failure():
-    cal = magfit.fit(ellipsoid_data(900, noise=2.0), "C", max_iterations=1, tol=1e-30)
+    cal = magfit.fit(ellipsoid_data(900, noise=2.0), "C", max_iter=1, tol=1e-30)
     assert not cal.success
     assert "did not converge" in cal.message
 
@@ -198,43 +198,13 @@ def test_linear_algebra_failure_becomes_message(method, monkeypatch):
 def test_step2_singular_start_is_reported():
     """A start with I + E singular stops step 2 with a message instead of raising."""
     from magfit.methods.nls import normalise
-    from magfit.methods.registry import FitProblem
+    from magfit.methods.problem import FitProblem
 
     norm = normalise(FitProblem(mag=ellipsoid_data(200)))
     stats = twostep._Step1(norm.u, 1.0, np.ones(200))
     theta = np.r_[0.0, 0.0, 0.0, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0]
     _, converged, _, _, error = twostep._gauss_newton(theta, stats, 0.0, 5, 1e-12)
     assert not converged and "singular" in error
-
-
-@pytest.mark.parametrize(
-    "options, match",
-    [
-        ({"init": "mean"}, "`init`"),
-        ({"noise_std": -1.0}, "`noise_std`"),
-        ({"noise_std": "a"}, "`noise_std`"),
-        ({"max_iterations": 0}, "`max_iterations`"),
-        ({"tol": -1.0}, "`tol`"),
-    ],
-)
-def test_twostep_option_errors(options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), "C", **options)
-
-
-@pytest.mark.parametrize(
-    "options, match",
-    [
-        ({"twostep_init": "x"}, "`twostep_init`"),
-        ({"residual": "x"}, "`residual`"),
-        ({"max_nfev": -3}, "`max_nfev`"),
-        ({"noise_std": True}, "`noise_std`"),
-        ({"gauge": "x"}, "`gauge`"),
-    ],
-)
-def test_twostep_full_option_errors(options, match):
-    with pytest.raises(InputError, match=match):
-        magfit.fit(ellipsoid_data(100), "Cp", **options)
 
 
 def _ring(n=1500, tilt_deg=0.0, noise=0.0, seed=0):

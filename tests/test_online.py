@@ -91,7 +91,7 @@ def test_ekf_offset_std_matches_its_errors():
     for seed in range(6):
         y = ellipsoid_data(800, seed=20 + seed, noise=2.0)
         radius = reference_sphere(y)[1]
-        cal = magfit.fit(y, "ekf", field_strength=F_MG, noise=2.0 / radius)
+        cal = magfit.fit(y, "ekf", field_strength=F_MG, noise_fraction=2.0 / radius)
         z.append((cal.hard_iron_offset - O_GEN) / np.array(cal.diagnostics["offset_std"]))
     rms = float(np.sqrt(np.mean(np.square(z))))
     assert 0.5 < rms < 2.0

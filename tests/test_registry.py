@@ -10,7 +10,8 @@ import pytest
 import magfit
 from helpers import ellipsoid_data, unit_vectors
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
-from magfit.methods.registry import describe, planarity_index, resolve
+from magfit.methods.problem import planarity_index
+from magfit.methods.registry import describe, resolve
 
 
 def test_keys_and_aliases_listed():
@@ -42,7 +43,7 @@ def test_alias_presets_and_user_override():
     "options, match",
     [
         ({"bogus": 1}, "has no option 'bogus'; valid options: precondition"),
-        ({"precondition": "yes"}, "expects true or false"),
+        ({"precondition": "yes"}, "must be true or false"),
     ],
 )
 def test_option_validation(options, match):

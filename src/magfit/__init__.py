@@ -26,7 +26,8 @@ from magfit.core.version import __version__
 from magfit.io.ros import read_rosbag
 from magfit.io.tables import read_any, read_csv, write_csv
 from magfit.io.ulog import read_ulog
-from magfit.methods.registry import available, describe, fit
+from magfit.methods.fitting import fit
+from magfit.methods.registry import available, describe
 from magfit.outputs.export import export_calibration
 
 #: Public names loaded on first use (importing them loads every method module).

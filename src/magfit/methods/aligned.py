@@ -27,49 +27,90 @@ from magfit.attitude.align import (
 )
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.methods.registry import FitProblem, _check_options, register, resolve
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import check_options, register, resolve
 
 __all__ = ["fit_aligned"]
 
 
+def _check_base(base: str) -> str | None:
+    """Error text when ``base`` is not a registered fitting method, else ``None``."""
+    if base in ("aligned", "auto"):
+        return f"cannot be {base!r}; use a fitting method"
+    try:
+        resolve(base)
+    except InputError as exc:
+        return str(exc)
+    return None
+
+
 def run_base(problem: FitProblem, base: str) -> Calibration:
     """Run registered method ``base`` with its default options on ``problem``."""
-    if base in ("aligned", "auto"):
-        raise InputError(f"option 'base' cannot be {base!r}; use a fitting method")
     spec, preset = resolve(base)
     for name in spec.needs:
         if getattr(problem, name) is None:
             raise InputError(f"base method {spec.key!r} needs `{name}` data")
-    cal = spec.func(problem, **_check_options(spec, preset))
+    cal = spec.func(problem, **check_options(spec, preset))
     cal.diagnostics["base_method"] = base
     return cal
+
+
+OPTIONS = (
+    Option("base", "quadric", str, "registry key of the magnitude fit", check=_check_base),
+    Option("source", "auto", str, "where the rotation comes from", choices=("auto", "acc", "gyro")),
+    Option("min_static", MIN_STATIC, int, "fewest quasi-static samples", low=1, unit="samples"),
+    Option(
+        "min_diversity", MIN_DIVERSITY, float, "smallest spread of the down directions", low=0.0
+    ),
+    Option(
+        "max_rotation_std_deg",
+        MAX_ROTATION_STD_DEG,
+        float,
+        "largest standard deviation of the rotation",
+        low=0,
+        low_open=True,
+        unit="deg",
+    ),
+    Option(
+        "max_residual_deg",
+        MAX_RESIDUAL_DEG,
+        float,
+        "largest RMS residual of the fit",
+        low=0,
+        low_open=True,
+        unit="deg",
+    ),
+    Option(
+        "max_inclination_diff_deg",
+        MAX_INCLINATION_DIFF_DEG,
+        float,
+        "largest inclination change against the pre-rotation estimate",
+        low=0,
+        low_open=True,
+        unit="deg",
+    ),
+    Option("lag_s", 0.5, float, "largest gyro–magnetometer lag searched", low=0.0, unit="s"),
+)
 
 
 @register(
     "aligned",
     summary="base fit (quadric) rotated into the accelerometer/gyro frame when well determined",
-    defaults={
-        "base": "quadric",
-        "source": "auto",
-        "min_static": MIN_STATIC,
-        "min_diversity": MIN_DIVERSITY,
-        "max_rotation_std_deg": MAX_ROTATION_STD_DEG,
-        "max_residual_deg": MAX_RESIDUAL_DEG,
-        "max_inclination_diff_deg": MAX_INCLINATION_DIFF_DEG,
-        "lag_s": 0.5,
-    },
+    options=OPTIONS,
     min_samples=9,
 )
 def fit_aligned(
     problem: FitProblem,
-    base: str = "quadric",
-    source: str = "auto",
-    min_static: int = MIN_STATIC,
-    min_diversity: float = MIN_DIVERSITY,
-    max_rotation_std_deg: float = MAX_ROTATION_STD_DEG,
-    max_residual_deg: float = MAX_RESIDUAL_DEG,
-    max_inclination_diff_deg: float = MAX_INCLINATION_DIFF_DEG,
-    lag_s: float = 0.5,
+    *,
+    base: str,
+    source: str,
+    min_static: int,
+    min_diversity: float,
+    max_rotation_std_deg: float,
+    max_residual_deg: float,
+    max_inclination_diff_deg: float,
+    lag_s: float,
 ) -> Calibration:
     r"""Base fit, then :func:`magfit.attitude.align.align_calibration`.
 
@@ -92,8 +133,6 @@ def fit_aligned(
         reason in ``message``; ``diagnostics["alignment"]`` holds R (rotation vector,
         degrees), κ, the inclination and their standard deviations.
     """
-    if source not in ("auto", "acc", "gyro"):
-        raise InputError(f"option 'source' must be 'auto', 'acc' or 'gyro', got {source!r}")
     cal = run_base(problem, base)
     if not cal.success:
         return cal

@@ -48,17 +48,13 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from magfit.analysis.diagnostics import _directions, coverage_fraction
-from magfit.attitude.align import align_calibration, down_vectors, static_mask
+from magfit.attitude.align import align_calibration, down_vectors
+from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import MagfitWarning
-from magfit.methods.registry import (
-    PLANAR_WARN,
-    FitProblem,
-    _check_options,
-    planarity_index,
-    register,
-    resolve,
-)
+from magfit.methods.options import Option
+from magfit.methods.problem import PLANAR_WARN, FitProblem, planarity_index
+from magfit.methods.registry import check_options, register, resolve
 
 __all__ = ["fit_auto", "plane_ellipse_fit", "tilt_aided_fit"]
 
@@ -84,7 +80,7 @@ def _run(problem: FitProblem, key: str, mask: np.ndarray | None = None) -> Calib
         )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MagfitWarning)
-        return spec.func(sub, **_check_options(spec, preset))
+        return spec.func(sub, **check_options(spec, preset))
 
 
 def _outliers(cal: Calibration, mag: np.ndarray) -> np.ndarray:
@@ -252,23 +248,28 @@ def tilt_aided_fit(
     )
 
 
+OPTIONS = (Option("robust", True, bool, "refit on the inliers when disturbed samples are found"),)
+
+
 @register(
     "auto",
     summary="picks the model the data support (ellipsoid/2-D/tilt-aided, robust, aligned)",
-    defaults={"align": True, "robust": True},
+    options=OPTIONS,
+    handles_align=True,
     min_samples=9,
     full_matrix=False,
     allow_planar=True,
 )
-def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Calibration:
+def fit_auto(problem: FitProblem, *, robust: bool) -> Calibration:
     r"""Choose and run the model the data can determine.
 
     Parameters
     ----------
     problem : FitProblem
         Samples; ``acc``, ``gyr``, ``t`` and ``inclination`` are used when present.
-    align : bool
-        Rotate into the accelerometer/gyro frame when well determined (default ``True``).
+        ``problem.align`` (the ``align`` argument of :func:`magfit.fit`): ``None`` or
+        true rotates into the accelerometer/gyro frame when well determined, false
+        never does; ``"acc"``/``"gyro"`` choose the source.
     robust : bool
         Refit without outliers when the residuals have heavy tails (default ``True``).
 
@@ -277,6 +278,8 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
     Calibration
         ``diagnostics["auto"]`` records the choice and the reasons.
     """
+    align = problem.align is not False
+    source = problem.align if isinstance(problem.align, str) else "auto"
     mag = problem.mag
     kp = planarity_index(mag)
     reasons: list = []
@@ -333,6 +336,7 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
                 gyr=None if problem.gyr is None else problem.gyr[sel],
                 t=None if problem.t is None else problem.t[sel],
                 inclination=problem.inclination,
+                source=source,
             )
             al = aligned.diagnostics.get("alignment", {})
             if aligned.frame == "aligned":
@@ -361,7 +365,7 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
             pass
         plane = plane_ellipse_fit(mag, problem.field_strength)
         if problem.acc is not None and plane.success:
-            keep = static_mask(problem.acc, problem.gyr, problem.t, acc_tol=0.05)
+            keep = static_mask(problem.acc, problem.gyr, problem.t)
             if keep.sum() < 30:
                 keep = np.ones(len(mag), bool)
             cal = tilt_aided_fit(
@@ -384,6 +388,10 @@ def fit_auto(problem: FitProblem, align: bool = True, robust: bool = True) -> Ca
             if not cal.success:
                 reasons.append(f"tilt-aided fit failed ({cal.message}): 2-D ellipse kept")
                 cal, choice["model"], choice["aligned"] = plane, "plane-ellipse", False
+            elif not align:
+                cal = cal.as_frame("spd")
+                choice["aligned"] = False
+                reasons.append("align=false: the tilt-aided result is given in the spd frame")
         else:
             cal = plane
             choice["model"] = "plane-ellipse"

@@ -47,7 +47,9 @@ from scipy.optimize import differential_evolution, least_squares
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.methods.nls import full_jacobian, full_residual, normalise
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register
 
 __all__ = ["MAX_SEARCH_SAMPLES", "fit_de"]
 
@@ -131,26 +133,36 @@ def _check_int(name: str, value: object, low: int) -> int:
     return int(value)
 
 
+OPTIONS = (
+    Option("seed", 0, int, "seed of the search (same seed, same result)", low=0),
+    Option("popsize", 10, int, "population = popsize × 9 members", low=1, unit="× 9 members"),
+    Option("maxiter", 100, int, "maximum number of generations", low=1, unit="generations"),
+    Option(
+        "residual",
+        "distance",
+        str,
+        "|D(y−b)| − F or its squared form (eq. B1)",
+        choices=("distance", "squared"),
+    ),
+    Option("polish", True, bool, "polish the best member by Levenberg–Marquardt"),
+)
+
+
 @register(
     "de",
     summary="differential evolution over a data-derived box, polished by least_squares "
     "(no initial value)",
-    defaults={
-        "seed": 0,
-        "popsize": 10,
-        "maxiter": 100,
-        "residual": "distance",
-        "polish": True,
-    },
+    options=OPTIONS,
     min_samples=12,
 )
 def fit_de(
     problem: FitProblem,
-    seed: int = 0,
-    popsize: int = 10,
-    maxiter: int = 100,
-    residual: str = "distance",
-    polish: bool = True,
+    *,
+    seed: int,
+    popsize: int,
+    maxiter: int,
+    residual: str,
+    polish: bool,
 ) -> Calibration:
     r"""Global ellipsoid search by differential evolution, then a least-squares polish.
 

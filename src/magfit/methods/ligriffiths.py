@@ -40,7 +40,9 @@ from magfit.core.errors import InputError
 from magfit.core.linear import precondition as _precondition
 from magfit.core.linear import quadric_to_ellipsoid
 from magfit.methods.nxp import GRAM_CONDITION_LIMIT, design_gram, design_r_factor
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register
 
 __all__ = ["constraint_matrix", "fit_li_griffiths", "li_griffiths_vector"]
 
@@ -129,15 +131,20 @@ def _ij(v1: np.ndarray) -> tuple[float, float]:
     return a + b + c, a * b + b * c + c * a - f * f - g * g - h * h
 
 
+OPTIONS = (
+    Option("k", 4.0, float, "constraint parameter (4: every solution is an ellipsoid)", low=4.0),
+    Option("k_search", True, bool, "search a larger k for elongated ellipsoids"),
+    Option("k_max", 16.0, float, "largest k the search may use (must be >= k)", low=4.0),
+)
+
+
 @register(
     "li-griffiths",
     summary="Li & Griffiths ellipsoid-specific LS (never a hyperboloid), pre-conditioned",
-    defaults={"k": 4.0, "k_search": True, "k_max": 16.0},
+    options=OPTIONS,
     min_samples=10,
 )
-def fit_li_griffiths(
-    problem: FitProblem, k: float = 4.0, k_search: bool = True, k_max: float = 16.0
-) -> Calibration:
+def fit_li_griffiths(problem: FitProblem, *, k: float, k_search: bool, k_max: float) -> Calibration:
     r"""Ellipsoid-specific least-squares fit.
 
     Parameters

@@ -33,7 +33,9 @@ from scipy.spatial.transform import Rotation
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.linear import precondition as _precondition
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option, max_iter
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register
 
 __all__ = ["fit_magical", "magical_iterations"]
 
@@ -79,13 +81,27 @@ def magical_iterations(
     return t, o, max_iter, False
 
 
+OPTIONS = (
+    max_iter(2000),
+    Option(
+        "tol",
+        1e-12,
+        float,
+        "relative change of T that ends the iteration",
+        low=0,
+        low_open=True,
+        unit="relative",
+    ),
+)
+
+
 @register(
     "magical",
     summary="MAG.I.C.AL alternating least squares (full T), reported in the SPD frame",
-    defaults={"max_iter": 2000, "tol": 1e-12},
+    options=OPTIONS,
     min_samples=12,
 )
-def fit_magical(problem: FitProblem, max_iter: int = 2000, tol: float = 1e-12) -> Calibration:
+def fit_magical(problem: FitProblem, *, max_iter: int, tol: float) -> Calibration:
     r"""MAG.I.C.AL alternating least-squares calibration.
 
     Parameters

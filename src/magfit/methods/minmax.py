@@ -43,7 +43,9 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitWarning
-from magfit.methods.registry import FitProblem, add_alias, register
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import add_alias, register
 
 __all__ = ["GAP_WARN_DEG", "MISFIT_WARN", "extreme_gaps", "fit_minmax"]
 
@@ -82,15 +84,30 @@ def extreme_gaps(mag: np.ndarray, offset: np.ndarray, radii: np.ndarray) -> np.n
     return np.degrees(np.arccos(np.clip(cosines, -1.0, 1.0)))
 
 
+OPTIONS = (
+    Option("scale", False, bool, "also equalise the axis half-ranges"),
+    Option(
+        "percentile",
+        0.0,
+        float,
+        "use the p-th and (100-p)-th percentiles, not the extremes",
+        low=0.0,
+        high=50.0,
+        high_open=True,
+        unit="percent",
+    ),
+)
+
+
 @register(
     "minmax",
     summary="swing / min-max: per-axis midpoint offset (+ axis scale), hobbyist baseline",
-    defaults={"scale": False, "percentile": 0.0},
+    options=OPTIONS,
     min_samples=6,
     full_matrix=False,
     recovers="sphere",
 )
-def fit_minmax(problem: FitProblem, scale: bool = False, percentile: float = 0.0) -> Calibration:
+def fit_minmax(problem: FitProblem, *, scale: bool, percentile: float) -> Calibration:
     r"""Per-axis midpoint (min–max) calibration.
 
     Parameters

@@ -50,7 +50,9 @@ from magfit.analysis import uncertainty
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.linear import precondition as _precondition
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option, max_nfev, noise, tol
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register, run
 
 __all__ = ["LOSSES", "fit_ml", "ml_jacobian", "ml_residuals"]
 
@@ -138,16 +140,12 @@ def ml_jacobian(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) ->
 
 def _initial(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """Initial (o, W) in pre-conditioned units from quadric, else Li–Griffiths, else sphere."""
-    from magfit.methods.ligriffiths import fit_li_griffiths
-    from magfit.methods.quadric import fit_quadric
-    from magfit.methods.sphere import fit_sphere
-
     sub = FitProblem(mag=u, field_strength=1.0)
-    for name, func in (("quadric", fit_quadric), ("li-griffiths", fit_li_griffiths)):
-        cal = func(sub)
+    for name in ("quadric", "li-griffiths"):
+        cal = run(name, sub)
         if cal.success and np.all(np.isfinite(cal.soft_iron_matrix)):
             return cal.hard_iron_offset, cal.soft_iron_matrix, name
-    cal = fit_sphere(sub)
+    cal = run("sphere", sub)
     return cal.hard_iron_offset, cal.soft_iron_matrix, "sphere"
 
 
@@ -163,26 +161,36 @@ def _rms_sigma(theta: np.ndarray, u: np.ndarray) -> float:
     return float(np.sqrt(np.dot(r, r) / dof))
 
 
+OPTIONS = (
+    noise(None, "per-axis noise σ; null = estimate it from the residuals"),
+    Option(
+        "loss",
+        "linear",
+        str,
+        "loss of the solver; non-linear losses down-weight outliers",
+        choices=("linear", "huber", "soft_l1", "cauchy"),
+    ),
+    Option("f_sigma", 2.0, float, "soft margin of the robust loss", low=0, low_open=True, unit="σ"),
+    max_nfev(200),
+    tol(1e-12),
+)
+
+
 @register(
     "ml",
     summary="maximum likelihood (Sampson ML2) with covariance, predicted heading error, "
     "optional robust loss",
-    defaults={
-        "noise": 0.0,
-        "loss": "linear",
-        "f_scale": 2.0,
-        "max_nfev": 200,
-        "tol": 1e-12,
-    },
+    options=OPTIONS,
     min_samples=9,
 )
 def fit_ml(
     problem: FitProblem,
-    noise: float = 0.0,
-    loss: str = "linear",
-    f_scale: float = 2.0,
-    max_nfev: int = 200,
-    tol: float = 1e-12,
+    *,
+    noise: float | None,
+    loss: str,
+    f_sigma: float,
+    max_nfev: int,
+    tol: float,
 ) -> Calibration:
     r"""Maximum-likelihood (ML2) fit of ``o`` and symmetric ``W``.
 
@@ -208,6 +216,8 @@ def fit_ml(
     Calibration
         Frame ``"spd"``; diagnostics as in the module docstring.
     """
+    noise = 0.0 if noise is None else noise
+    f_scale = f_sigma
     if loss not in LOSSES:
         raise InputError(f"option 'loss' must be one of {', '.join(LOSSES)}, got {loss!r}")
     if not (math.isfinite(noise) and noise >= 0):

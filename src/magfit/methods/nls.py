@@ -88,7 +88,9 @@ from scipy.optimize import least_squares
 from magfit.core.calibration import Calibration, lower_triangular_part
 from magfit.core.errors import InputError, MagfitWarning
 from magfit.core.numeric import CHUNK
-from magfit.methods.registry import FitProblem, add_alias, register
+from magfit.methods.options import Option, f_scale, max_nfev, tol
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import add_alias, register, run
 
 __all__ = [
     "fit_nls_full",
@@ -468,18 +470,14 @@ def initial_guess(norm: Normalised, init: str) -> tuple[np.ndarray, np.ndarray, 
     used : str
         The start actually used.
     """
-    from magfit.methods.quadric import fit_quadric
-    from magfit.methods.sphere import fit_sphere
-
     sub = FitProblem(mag=norm.u, field_strength=1.0)
     order = INITS[INITS.index(init) :]
     rms_ref = float(np.sqrt(np.mean(norm.ref2)))
     for name in order:
         if name == "mean":
             break
-        fitter = fit_quadric if name == "quadric" else fit_sphere
         try:
-            cal = fitter(sub, precondition=False)
+            cal = run(name, sub, precondition=False)
         except (np.linalg.LinAlgError, ValueError):
             continue
         w, o = cal.soft_iron_matrix, cal.hard_iron_offset
@@ -747,35 +745,66 @@ def never_raises(frame: str) -> Callable[[Callable[..., Calibration]], Callable[
     return decorator
 
 
-_COMMON_DEFAULTS = {
-    "residual": "squared",
-    "init": "quadric",
-    "loss": "linear",
-    "f_scale": 0.05,
-    "tol": 1e-12,
-    "max_nfev": 200,
-}
+#: Options of B and nls-tri (and, with the gauge and limit rule, of C′).
+COMMON_OPTIONS = (
+    Option(
+        "residual",
+        "squared",
+        str,
+        "|D(y−b)|² − F² (B1, compressed) or |D(y−b)| − F",
+        choices=RESIDUALS,
+    ),
+    Option(
+        "init", "quadric", str, "starting point (mean = the paper's crude guess)", choices=INITS
+    ),
+    Option(
+        "loss", "linear", str, "solver loss; a robust loss switches from LM to trf", choices=LOSSES
+    ),
+    f_scale(0.05),
+    tol(1e-12),
+    max_nfev(200),
+)
+#: B's rotation gauge: pinned to the start's rotation, or free.
+GAUGE = Option(
+    "gauge",
+    "pin",
+    str,
+    "pin the rotation gauge of W to the start, or leave it free",
+    choices=("pin", "free"),
+)
+#: What to do at the evaluation limit: fail, or accept the last iterate as fsolve does.
+ON_LIMIT = Option(
+    "on_limit",
+    "fail",
+    str,
+    "at the evaluation limit: fail, or accept the last iterate (fsolve-like)",
+    choices=("fail", "accept"),
+)
 
 
 # ---------------------------------------------------------------------- nls-full (B)
+FULL_OPTIONS = (*COMMON_OPTIONS, GAUGE, ON_LIMIT)
+
+
 @register(
     "nls-full",
     summary="paper Method B: 12-parameter full-matrix NLS (LM), analytic Jacobian",
-    defaults={**_COMMON_DEFAULTS, "gauge": "pin", "on_limit": "fail"},
+    options=FULL_OPTIONS,
     min_samples=12,
     paper="B",
 )
 @never_raises("full")
 def fit_nls_full(
     problem: FitProblem,
-    residual: str = "squared",
-    init: str = "quadric",
-    loss: str = "linear",
-    f_scale: float = 0.05,
-    tol: float = 1e-12,
-    max_nfev: int = 200,
-    gauge: str = "pin",
-    on_limit: str = "fail",
+    *,
+    residual: str,
+    init: str,
+    loss: str,
+    f_scale: float,
+    tol: float,
+    max_nfev: int,
+    gauge: str,
+    on_limit: str,
 ) -> Calibration:
     r"""Full-matrix nonlinear least squares ``h = D (y − b)`` (Method B, §3.2).
 
@@ -819,9 +848,6 @@ def fit_nls_full(
         with a robust loss ``downweighted`` (count), ``downweighted_fraction``,
         ``downweighted_indices``, ``min_weight``.
     """
-    _check_common(residual, init, loss, f_scale, tol, max_nfev)
-    check_choice("gauge", gauge, GAUGES)
-    check_choice("on_limit", on_limit, ("fail", "accept"))
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
     diagnostics: dict = {"init_used": used}
@@ -852,18 +878,19 @@ add_alias(
 @register(
     "nls-tri",
     summary="corrected Method D: 9-parameter lower-triangular NLS (sum of squares)",
-    defaults=dict(_COMMON_DEFAULTS),
+    options=COMMON_OPTIONS,
     min_samples=9,
 )
 @never_raises("sensor")
 def fit_nls_tri(
     problem: FitProblem,
-    residual: str = "squared",
-    init: str = "quadric",
-    loss: str = "linear",
-    f_scale: float = 0.05,
-    tol: float = 1e-12,
-    max_nfev: int = 200,
+    *,
+    residual: str,
+    init: str,
+    loss: str,
+    f_scale: float,
+    tol: float,
+    max_nfev: int,
 ) -> Calibration:
     r"""Lower-triangular nonlinear least squares ``h = L (y − b)`` (§3.4.2, D-correct).
 
@@ -880,7 +907,6 @@ def fit_nls_tri(
         Frame ``"sensor"`` (``W`` lower triangular, positive diagonal). Diagnostics as for
         :func:`fit_nls_full` without the gauge entries (this model has none).
     """
-    _check_common(residual, init, loss, f_scale, tol, max_nfev)
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
     diagnostics: dict = {"init_used": used}
@@ -947,7 +973,19 @@ def fit_nls_tri(
 
 
 # ---------------------------------------------------------------------- nls-sum (D), D′
-_SUM_DEFAULTS = {"init": "mean", "solver": "trf", "tol": 1e-8, "max_nfev": 200}
+#: Options of the paper's D and D′.
+SUM_OPTIONS = (
+    Option("init", "mean", str, "starting point", choices=INITS),
+    Option(
+        "solver",
+        "trf",
+        str,
+        "least_squares method for the one summed equation",
+        choices=SUM_SOLVERS,
+    ),
+    tol(1e-8),
+    max_nfev(200),
+)
 
 _D_NOTE = (
     "Method {name} as published minimises the signed sum of the per-sample errors: one "
@@ -959,10 +997,6 @@ _D_NOTE = (
 def _sum_common(
     problem: FitProblem, init: str, solver: str, tol: Any, max_nfev: Any
 ) -> tuple[Normalised, np.ndarray, np.ndarray, dict]:
-    check_choice("init", init, INITS)
-    check_choice("solver", solver, SUM_SOLVERS)
-    check_positive("tol", tol)
-    check_positive("max_nfev", max_nfev, integer=True)
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
     return norm, matrix0, offset0, {"init_used": used}
@@ -1015,7 +1049,7 @@ def _sum_finish(
 @register(
     "nls-sum",
     summary="paper Method D as published: signed summed error, 9 parameters (ill-posed)",
-    defaults=dict(_SUM_DEFAULTS),
+    options=SUM_OPTIONS,
     min_samples=9,
     paper="D",
     recovers="none",
@@ -1023,10 +1057,11 @@ def _sum_finish(
 @never_raises("sensor")
 def fit_nls_sum(
     problem: FitProblem,
-    init: str = "mean",
-    solver: str = "trf",
-    tol: float = 1e-8,
-    max_nfev: int = 200,
+    *,
+    init: str,
+    solver: str,
+    tol: float,
+    max_nfev: int,
 ) -> Calibration:
     r"""Method D as published: ``E(p) = Σ_k F_k(p)`` solved as one equation (§3.4.3).
 
@@ -1104,7 +1139,7 @@ add_alias("D", "nls-sum", {}, "paper Method D as published (signed summed error;
 @register(
     "nls-sum-full",
     summary="paper Method D': full-matrix model with D's signed summed error (ill-posed)",
-    defaults=dict(_SUM_DEFAULTS),
+    options=SUM_OPTIONS,
     min_samples=12,
     paper="D'",
     recovers="none",
@@ -1112,10 +1147,11 @@ add_alias("D", "nls-sum", {}, "paper Method D as published (signed summed error;
 @never_raises("full")
 def fit_nls_sum_full(
     problem: FitProblem,
-    init: str = "mean",
-    solver: str = "trf",
-    tol: float = 1e-8,
-    max_nfev: int = 200,
+    *,
+    init: str,
+    solver: str,
+    tol: float,
+    max_nfev: int,
 ) -> Calibration:
     r"""Method D′ (§3.5): ``E(p) = Σ_k (|D(y_k − b)|² − |H_k|²)`` with a full ``D``.
 

@@ -35,7 +35,8 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.linear import CHUNK
 from magfit.core.linear import precondition as _precondition
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register
 
 __all__ = [
     "design_gram",

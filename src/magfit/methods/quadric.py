@@ -1,4 +1,4 @@
-r"""Algebraic quadric fit — the paper's Method A (``ALGORITHMS.md`` §3.1).
+r"""Algebraic quadric fit — the paper's Method A (docs/theory.md §3.1).
 
 Model
     General quadric ``a x² + b y² + c z² + d xy + e xz + f yz + g x + h y + k z + j = 0``
@@ -25,43 +25,52 @@ from __future__ import annotations
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.linear import gram_lstsq, quadric_to_ellipsoid
-from magfit.methods.registry import FitProblem, add_alias, register
+from magfit.core.linear import (
+    gram_lstsq,
+    quadric_design,
+    quadric_design_t,
+    quadric_parts,
+    quadric_to_ellipsoid,
+)
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import add_alias, register
 
-__all__ = ["fit_quadric", "quadric_columns", "quadric_rows"]
+__all__ = ["AUGMENTED", "fit_quadric", "quadric_columns", "quadric_rows"]
+
+#: Column scaling of :data:`~magfit.core.linear.QUADRIC_TERMS` to the augmented design
+#: ``[φ | −1]`` of eq. (A2): with ``j = 1`` the constant column is the right-hand side −1.
+AUGMENTED = np.r_[np.ones(9), -1.0]
 
 
 def quadric_rows(u: np.ndarray) -> np.ndarray:
     """Augmented design block ``[x², y², z², xy, xz, yz, x, y, z | −1]``; shape (n, 10)."""
-    out = np.empty((len(u), 10))
-    x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    np.multiply(u, u, out=out[:, 0:3])
-    np.multiply(x, y, out=out[:, 3])
-    np.multiply(x, z, out=out[:, 4])
-    np.multiply(y, z, out=out[:, 5])
-    out[:, 6:9] = u
-    out[:, 9] = -1.0
-    return out
+    return quadric_design(u, scale=AUGMENTED)
 
 
 def quadric_columns(ut: np.ndarray, out: np.ndarray) -> None:
-    """Column-major design block: fills ``out`` (10, n) from ``ut`` (3, n)."""
-    np.multiply(ut, ut, out=out[0:3])
-    np.multiply(ut[0], ut[1], out=out[3])
-    np.multiply(ut[0], ut[2], out=out[4])
-    np.multiply(ut[1], ut[2], out=out[5])
-    out[6:9] = ut
-    out[9] = -1.0
+    """Column-major :func:`quadric_rows`: fills ``out`` (10, n) from ``ut`` (3, n)."""
+    quadric_design_t(ut, out, scale=AUGMENTED)
+
+
+OPTIONS = (
+    Option(
+        "precondition",
+        True,
+        bool,
+        "centre and scale before solving; false is the paper's raw-data form (alias A)",
+    ),
+)
 
 
 @register(
     "quadric",
     summary="paper Method A: algebraic quadric LS + eigendecomposition (pre-conditioned)",
-    defaults={"precondition": True},
+    options=OPTIONS,
     min_samples=9,
     paper="A",
 )
-def fit_quadric(problem: FitProblem, precondition: bool = True) -> Calibration:
+def fit_quadric(problem: FitProblem, *, precondition: bool) -> Calibration:
     r"""Closed-form quadric (ellipsoid) fit.
 
     Parameters
@@ -88,9 +97,7 @@ def fit_quadric(problem: FitProblem, precondition: bool = True) -> Calibration:
         quadric_rows,
         problem.centred_t() if precondition else None,
     )
-    a, b, c, d, e, f, g, h, k = theta
-    a_q = np.array([[a, d / 2, e / 2], [d / 2, b, f / 2], [e / 2, f / 2, c]])
-    offset_u, w_u, ratios, message = quadric_to_ellipsoid(a_q, np.array([g, h, k]), 1.0)
+    offset_u, w_u, ratios, message = quadric_to_ellipsoid(*quadric_parts(theta), 1.0)
     diagnostics = {
         "condition_number": cond,
         "lambda_over_q": ratios.tolist(),

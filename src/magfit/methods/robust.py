@@ -44,8 +44,10 @@ from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.linear import lstsq_rows, quadric_to_ellipsoid
 from magfit.core.linear import precondition as _precondition
+from magfit.methods.options import Option, max_iter
+from magfit.methods.problem import FitProblem
 from magfit.methods.quadric import quadric_rows
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.registry import register
 
 __all__ = ["ROBUST_LOSSES", "IrlsResult", "fit_robust_quadric", "irls", "weight_function"]
 
@@ -200,25 +202,53 @@ def _distances(u: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> np.ndar
     return (norm - 1.0) / np.linalg.norm(hat @ matrix, axis=1)
 
 
+OPTIONS = (
+    Option("loss", "tukey", str, "weight function", choices=("tukey", "huber")),
+    Option(
+        "tuning",
+        0.0,
+        float,
+        "tuning constant c; 0 = the loss's default (4.685 / 1.345)",
+        low=0.0,
+        unit="robust scales",
+    ),
+    max_iter(100),
+    Option(
+        "tol",
+        1e-8,
+        float,
+        "fixed point when the weights change by less than this",
+        low=0,
+        low_open=True,
+        unit="weight",
+    ),
+    Option(
+        "weight_threshold",
+        0.1,
+        float,
+        "final weight below which a sample is reported",
+        low=0,
+        low_open=True,
+        high=1.0,
+        unit="weight",
+    ),
+)
+
+
 @register(
     "robust-quadric",
     summary="quadric fit with IRLS (Tukey/Huber) weights: ignores magnetically disturbed samples",
-    defaults={
-        "loss": "tukey",
-        "tuning": 0.0,
-        "max_iter": 100,
-        "tol": 1e-8,
-        "weight_threshold": 0.1,
-    },
+    options=OPTIONS,
     min_samples=9,
 )
 def fit_robust_quadric(
     problem: FitProblem,
-    loss: str = "tukey",
-    tuning: float = 0.0,
-    max_iter: int = 100,
-    tol: float = 1e-8,
-    weight_threshold: float = 0.1,
+    *,
+    loss: str,
+    tuning: float,
+    max_iter: int,
+    tol: float,
+    weight_threshold: float,
 ) -> Calibration:
     r"""Iteratively reweighted quadric fit.
 

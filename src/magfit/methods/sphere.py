@@ -19,7 +19,9 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.linear import gram_lstsq
 from magfit.core.numeric import calibrated_norms
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register
 
 __all__ = ["fit_sphere"]
 
@@ -38,15 +40,18 @@ def _columns(ut: np.ndarray, out: np.ndarray) -> None:
     out[4] = np.einsum("ij,ij->j", ut, ut)
 
 
+OPTIONS = (Option("precondition", True, bool, "centre and scale the samples before solving"),)
+
+
 @register(
     "sphere",
     summary="hard iron only: offset and one radius (NXP 4-element)",
-    defaults={"precondition": True},
+    options=OPTIONS,
     min_samples=4,
     full_matrix=False,
     recovers="sphere",
 )
-def fit_sphere(problem: FitProblem, precondition: bool = True) -> Calibration:
+def fit_sphere(problem: FitProblem, *, precondition: bool) -> Calibration:
     r"""Closed-form sphere fit.
 
     Parameters

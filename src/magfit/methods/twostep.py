@@ -59,19 +59,21 @@ import math
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.errors import InputError
 from magfit.core.numeric import CHUNK
 from magfit.methods.nls import (
+    GAUGE,
+    ON_LIMIT,
+    RESIDUALS,
     Normalised,
-    check_choice,
-    check_positive,
     fit_full_normalised,
     initial_guess,
     never_raises,
     normalise,
 )
 from magfit.methods.nls import _failed as _failed_nls
-from magfit.methods.registry import FitProblem, add_alias, register
+from magfit.methods.options import Option, max_iter, max_nfev, noise, tol
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import add_alias, register
 
 __all__ = ["beta_and_gradient", "extract", "fit_twostep", "fit_twostep_full", "linear_rows"]
 
@@ -355,29 +357,35 @@ def twostep_normalised(
     return offset, q, True, "", diagnostics
 
 
-def _check_twostep(init: str, noise_std: object, name: str = "init") -> None:
-    check_choice(name, init, TWOSTEP_INITS)
-    if noise_std is not None:
-        if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float, np.number)):
-            raise InputError(f"option `noise_std` must be null or a number >= 0, got {noise_std!r}")
-        if not (math.isfinite(float(noise_std)) and float(noise_std) >= 0):
-            raise InputError(f"option `noise_std` must be null or a number >= 0, got {noise_std!r}")
+OPTIONS = (
+    Option(
+        "init",
+        "quadric",
+        str,
+        "start of step 2: Method A, or the centred step-1 estimate",
+        choices=TWOSTEP_INITS,
+    ),
+    noise(None, "per-axis noise σ; null = estimate it from a first σ = 0 pass"),
+    max_iter(50),
+    Option("tol", 1e-12, float, "threshold on the Fisher-weighted step ΔᵀFΔ", low=0, low_open=True),
+)
 
 
 @register(
     "twostep",
     summary="paper Method C: TWOSTEP (Alonso & Shuster), symmetric Q, quadric start",
-    defaults={"init": "quadric", "noise_std": None, "max_iterations": 50, "tol": 1e-12},
+    options=OPTIONS,
     min_samples=9,
     paper="C",
 )
 @never_raises("spd")
 def fit_twostep(
     problem: FitProblem,
-    init: str = "quadric",
-    noise_std: float | None = None,
-    max_iterations: int = 50,
-    tol: float = 1e-12,
+    *,
+    init: str,
+    noise: float | None,
+    max_iter: int,
+    tol: float,
 ) -> Calibration:
     r"""TWOSTEP calibration ``h = Q (y − b)``, ``Q`` SPD (§3.3).
 
@@ -405,9 +413,8 @@ def fit_twostep(
         ``centred_estimate_offset`` (its offset, raw units; NaN when ``I + E`` is singular),
         ``noise_std`` (raw units), ``cost``, ``init_used``.
     """
-    _check_twostep(init, noise_std)
-    check_positive("max_iterations", max_iterations, integer=True)
-    check_positive("tol", tol)
+    noise_std = noise
+    max_iterations = max_iter
     norm = normalise(problem)
     sigma = None if noise_std is None else float(noise_std) / norm.scale
     offset_u, q_u, ok, message, diagnostics = twostep_normalised(
@@ -434,31 +441,35 @@ def fit_twostep(
 add_alias("C", "twostep", {}, "paper Method C: TWOSTEP (Alonso & Shuster), symmetric Q")
 
 
+FULL_OPTIONS = (
+    Option("twostep_init", "quadric", str, "init of the TWOSTEP stage", choices=TWOSTEP_INITS),
+    noise(None, "per-axis noise σ; null = estimate it from a first σ = 0 pass"),
+    Option("residual", "squared", str, "B's residual (B1) or the distance form", choices=RESIDUALS),
+    tol(1e-12),
+    max_nfev(200),
+    GAUGE,
+    ON_LIMIT,
+)
+
+
 @register(
     "twostep-full",
     summary="paper Method C': TWOSTEP estimate refined by Method B's 12-parameter LM",
-    defaults={
-        "twostep_init": "quadric",
-        "noise_std": None,
-        "residual": "squared",
-        "tol": 1e-12,
-        "max_nfev": 200,
-        "gauge": "pin",
-        "on_limit": "fail",
-    },
+    options=FULL_OPTIONS,
     min_samples=12,
     paper="C'",
 )
 @never_raises("full")
 def fit_twostep_full(
     problem: FitProblem,
-    twostep_init: str = "quadric",
-    noise_std: float | None = None,
-    residual: str = "squared",
-    tol: float = 1e-12,
-    max_nfev: int = 200,
-    gauge: str = "pin",
-    on_limit: str = "fail",
+    *,
+    twostep_init: str,
+    noise: float | None,
+    residual: str,
+    tol: float,
+    max_nfev: int,
+    gauge: str,
+    on_limit: str,
 ) -> Calibration:
     r"""Method C′ (§3.5): TWOSTEP ``(Q, b)`` as the start of Method B's LM.
 
@@ -483,14 +494,7 @@ def fit_twostep_full(
         ``twostep`` (the TWOSTEP stage's diagnostics and message) and ``init_used``
         (``"twostep"``, or the fallback start when TWOSTEP failed).
     """
-    from magfit.methods.nls import GAUGES, RESIDUALS
-
-    _check_twostep(twostep_init, noise_std, "twostep_init")
-    check_choice("residual", residual, RESIDUALS)
-    check_positive("tol", tol)
-    check_positive("max_nfev", max_nfev, integer=True)
-    check_choice("gauge", gauge, GAUGES)
-    check_choice("on_limit", on_limit, ("fail", "accept"))
+    noise_std = noise
     norm = normalise(problem)
     sigma = None if noise_std is None else float(noise_std) / norm.scale
     offset_u, q_u, ok, message, stage = twostep_normalised(norm, init=twostep_init, noise_std=sigma)

@@ -42,10 +42,15 @@ from typing import Any
 
 import numpy as np
 
+from magfit.analysis.evaluate import MAX_FORWARD_PITCH_DEG, evaluate, static_mask
+from magfit.attitude.heading import forward_vector, tilt_compensated_heading
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitError
+from magfit.core.progress import progress
 from magfit.core.recording import Recording, parse_range
 from magfit.io.tables import parse_columns, read_any
+from magfit.methods.fitting import fit
+from magfit.methods.registry import available, describe, resolve
 
 __all__ = [
     "BEFORE",
@@ -246,7 +251,6 @@ def default_methods() -> list[str]:
     Names that fit the same key with the same options are fitted once; the others are
     listed as that row's ``aliases`` in the result.
     """
-    from magfit.methods.registry import available, describe
 
     rows = describe()
     names = [k for k in available() if k not in SLOW_METHODS]
@@ -265,7 +269,6 @@ def default_methods() -> list[str]:
 
 def _same_option_aliases(name: str, requested: Sequence[str]) -> list[str]:
     """Other names (not requested themselves) that fit what ``name`` fits."""
-    from magfit.methods.registry import describe
 
     rows = describe()
     this = next((r for r in rows if r["name"] == name), None)
@@ -291,8 +294,6 @@ def _heading_track_stats(mag: np.ndarray, rec: Recording, eval_opts: dict) -> tu
     Samples whose forward axis is steeper than ``MAX_FORWARD_PITCH_DEG`` (by the
     accelerometer) are left out, and with ``static_only`` the non-static ones.
     """
-    from magfit.analysis.evaluate import MAX_FORWARD_PITCH_DEG, static_mask
-    from magfit.attitude.heading import forward_vector, tilt_compensated_heading
 
     if rec.acc is None or len(mag) < 2:
         return None, None, None
@@ -323,7 +324,6 @@ def _heading_track_stats(mag: np.ndarray, rec: Recording, eval_opts: dict) -> tu
 def _evaluate_one(
     cal: Calibration | None, rec: Recording, path: str, eval_opts: dict
 ) -> TestResult:
-    from magfit.analysis.evaluate import evaluate
 
     out = TestResult(path=path)
     try:
@@ -404,8 +404,6 @@ def compare(
         ``forward`` or ``gravity_sign``. Errors of one method's fit are not raised: they
         become that row's ``success = False`` and ``message``.
     """
-    from magfit.core.progress import progress
-    from magfit.methods.registry import resolve
 
     if world not in ("enu", "ned"):
         raise InputError(f"`world` must be 'enu' or 'ned', got {world!r}")
@@ -512,7 +510,6 @@ def compare(
 def _fit_one(
     rec: Recording, name: str, field_strength: float
 ) -> tuple[Calibration | None, float, str, list[str]]:
-    from magfit.methods.registry import fit
 
     caught: list[str] = []
     start = time.perf_counter()

@@ -36,7 +36,9 @@ import numpy as np
 
 from magfit.analysis.evaluate import evaluate
 from magfit.core.errors import InputError
-from magfit.methods.registry import planarity_index, resolve
+from magfit.methods.fitting import fit
+from magfit.methods.problem import planarity_index
+from magfit.methods.registry import available, resolve
 from magfit.studies.simulate import (
     PLANAR_TAUS_DEG,
     SensorModel,
@@ -190,7 +192,6 @@ def _fit_and_test(
     ``inclination`` (radians) is the lab's, as a user who gives ``--lat/--lon`` (the World
     Magnetic Model) would supply it; only methods that use it (``auto``, ``aligned``) do.
     """
-    from magfit.methods.registry import fit
 
     try:
         with warnings.catch_warnings():
@@ -420,7 +421,6 @@ def _conclusions(result: dict, runs: list, present: list) -> list:
 
 # ====================================================================== driver
 def _method_list(methods: str | Sequence[str] | None, quick: bool = False) -> list[str]:
-    from magfit.methods.registry import available
 
     names = available()
     if methods is None:

@@ -50,6 +50,7 @@ from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.files import atomic_write_text
 from magfit.core.recording import Recording
+from magfit.io.tables import write_csv
 
 __all__ = [
     "B_SOFT",
@@ -615,7 +616,6 @@ def write_scenario(name: str, prefix: str | os.PathLike, *, seed: int = 0) -> li
     list of str
         The paths written.
     """
-    from magfit.io.tables import write_csv
 
     scenario = simulate_scenario(name, seed)
     prefix = os.fspath(prefix)

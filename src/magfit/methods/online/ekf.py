@@ -72,7 +72,9 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import calibrated_norms
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register, run
 from magfit.methods.twostep import beta_and_gradient, extract, linear_rows
 
 #: Relative rms residual above which a batch EKF result is reported as diverged.
@@ -134,9 +136,7 @@ def start_state(u: np.ndarray) -> tuple[np.ndarray | None, float]:
     quadric is no ellipsoid. The caller compares the condition number with
     :data:`START_CONDITION`.
     """
-    from magfit.methods.quadric import fit_quadric
-
-    cal = fit_quadric(FitProblem(mag=u), precondition=True)
+    cal = run("quadric", FitProblem(mag=u), precondition=True)
     cond = float(cal.diagnostics.get("condition_number", math.inf))
     if not cal.success:
         return None, cond
@@ -269,9 +269,7 @@ def reference_sphere(mag: np.ndarray) -> tuple[np.ndarray, float]:
     method) or from the first samples (streaming); exactly translation and scale
     equivariant.
     """
-    from magfit.methods.sphere import fit_sphere
-
-    cal = fit_sphere(FitProblem(mag=mag), precondition=True)
+    cal = run("sphere", FitProblem(mag=mag), precondition=True)
     radius = cal.diagnostics.get("radius")
     if cal.success and radius is not None and math.isfinite(radius) and radius > 0:
         return cal.hard_iron_offset, float(radius)
@@ -280,19 +278,43 @@ def reference_sphere(mag: np.ndarray) -> tuple[np.ndarray, float]:
     return mu, float(np.sqrt(np.einsum("ij,ij->", d, d) / len(mag)))
 
 
+OPTIONS = (
+    Option(
+        "noise_fraction",
+        0.01,
+        float,
+        "measurement noise std",
+        low=0,
+        low_open=True,
+        unit="fraction of F",
+    ),
+    Option(
+        "process_noise",
+        0.0,
+        float,
+        "random-walk variance q per sample (0 = constant)",
+        low=0.0,
+        unit="normalised state² per sample",
+    ),
+    Option("passes", 1, int, "passes over the data", low=1, unit="passes"),
+    Option("warmup", 50, int, "samples that fix the starting state", low=9, unit="samples"),
+)
+
+
 @register(
     "ekf",
     summary="real-time attitude-independent EKF (Crassidis et al.), one pass, streaming",
-    defaults={"noise": 0.01, "process_noise": 0.0, "passes": 1, "warmup": 50},
+    options=OPTIONS,
     min_samples=9,
     order_invariant=False,
 )
 def fit_ekf(
     problem: FitProblem,
-    noise: float = 0.01,
-    process_noise: float = 0.0,
-    passes: int = 1,
-    warmup: int = 50,
+    *,
+    noise_fraction: float,
+    process_noise: float,
+    passes: int,
+    warmup: int,
 ) -> Calibration:
     r"""Batch form of :class:`~magfit.EKFCalibrator`: feed all samples in order.
 
@@ -326,6 +348,7 @@ def fit_ekf(
     InputError
         Negative ``noise``/``process_noise``, ``passes`` < 1, ``warmup`` < 9.
     """
+    noise = noise_fraction
     from magfit.methods.online.streaming import EKFCalibrator, run_batch
 
     passes = check_count("passes", passes)
@@ -357,9 +380,7 @@ def fit_ekf(
         else:
             # compare with the batch algebraic fit of the same data (cheap): a filter that
             # settled on another ellipsoid leaves clearly larger magnitude residuals
-            from magfit.methods.quadric import fit_quadric
-
-            ref = fit_quadric(problem)
+            ref = run("quadric", problem)
             if ref.success:
                 ref_norms = calibrated_norms(
                     problem.mag, ref.hard_iron_offset, ref.soft_iron_matrix

@@ -24,18 +24,19 @@ Pre-conditioning
     (mean and RMS radius of those) unless ``centre`` and ``scale`` are given (e.g. a
     previous offset and the nominal field magnitude, §4.7 rule 1).
 Gating (``gating=True``, §4.7 rule 4)
-    Directions ``u/|u|`` from the fixed pre-conditioning centre are binned on an
-    equal-area grid (:data:`GATE_BANDS` bands of equal height in the direction's z
-    component × :data:`GATE_SECTORS` longitude sectors). A sample is accepted only when
-    its bin is empty, or — with ``λ < 1`` — when the bin's last accepted sample was seen
-    at least ``N_eff = 1/(1 − λ)`` samples ago. Long holds in one orientation therefore
-    stop dominating the sums (dwell bias). With ``λ = 1`` at most
-    ``GATE_BANDS·GATE_SECTORS`` samples are used. Any centre inside the ellipsoid maps
-    distinct surface points to distinct directions, so a fixed centre (the mean of the
-    first samples is inside the convex hull of the data) partitions the data without
-    depending on the estimate; binning around the running estimate's centre instead
-    locked up on hand-held data in trials (a poor early centre sent every new sample
-    into a few full bins). With gating the batch method centres on a sphere fit of all
+    Directions ``u/|u|`` from the fixed pre-conditioning centre are binned on the
+    equal-area grid :data:`GATE_GRID` — the coverage grid
+    :data:`magfit.core.grid.COVERAGE_GRID` of the diagnostics: :data:`GATE_BANDS` bands of
+    equal height in the direction's z component × :data:`GATE_SECTORS` longitude
+    sectors. A sample is accepted only when its bin is empty, or — with ``λ < 1`` — when
+    the bin's last accepted sample was seen at least ``N_eff = 1/(1 − λ)`` samples ago.
+    Long holds in one orientation therefore stop dominating the sums (dwell bias). With
+    ``λ = 1`` at most ``GATE_BANDS·GATE_SECTORS`` samples are used. Any centre inside the
+    ellipsoid maps distinct surface points to distinct directions, so a fixed centre (the
+    mean of the first samples is inside the convex hull of the data) partitions the data
+    without depending on the estimate; binning around the running estimate's centre
+    instead locked up on hand-held data in trials (a poor early centre sent every new
+    sample into a few full bins). With gating the batch method centres on a sphere fit of all
     samples (a dwell-robust centre) instead of their mean.
 Minimum data
     9 samples with 3-D coverage.
@@ -57,12 +58,16 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
+from magfit.core.grid import COVERAGE_GRID, EqualAreaGrid
 from magfit.core.linear import precondition as _precondition
 from magfit.methods.online.ekf import reference_sphere
-from magfit.methods.registry import FitProblem, register
+from magfit.methods.options import Option
+from magfit.methods.problem import FitProblem
+from magfit.methods.registry import register
 
 __all__ = [
     "GATE_BANDS",
+    "GATE_GRID",
     "GATE_SECTORS",
     "RESYMMETRISE",
     "check_forgetting",
@@ -70,10 +75,13 @@ __all__ = [
     "rls_update",
 ]
 
+#: Direction grid of the gating: the coverage grid of the diagnostics (12 × 24 equal-area
+#: cells, docs/theory.md §2.4 item 2).
+GATE_GRID: EqualAreaGrid = COVERAGE_GRID
 #: Equal-height bands in the direction's z component (gating grid).
-GATE_BANDS = 12
+GATE_BANDS = GATE_GRID.n_bands
 #: Longitude sectors (gating grid).
-GATE_SECTORS = 24
+GATE_SECTORS = GATE_GRID.n_sectors
 #: Updates between re-symmetrisations of ``P``.
 RESYMMETRISE = 100
 
@@ -102,14 +110,28 @@ def check_forgetting(value: float) -> float:
     return float(value)
 
 
+OPTIONS = (
+    Option(
+        "forgetting",
+        1.0,
+        float,
+        "forgetting factor λ (1: every sample weighs the same)",
+        low=0.0,
+        low_open=True,
+        high=1.0,
+    ),
+    Option("gating", False, bool, "direction-binned gating against dwell bias"),
+)
+
+
 @register(
     "rls",
     summary="recursive least squares form of Method A (streaming quadric, forgetting, gating)",
-    defaults={"forgetting": 1.0, "gating": False},
+    options=OPTIONS,
     min_samples=9,
     order_invariant=True,
 )
-def fit_rls(problem: FitProblem, forgetting: float = 1.0, gating: bool = False) -> Calibration:
+def fit_rls(problem: FitProblem, *, forgetting: float, gating: bool) -> Calibration:
     r"""Batch form of :class:`~magfit.RLSCalibrator`: feed all samples in order.
 
     Parameters

@@ -76,14 +76,13 @@ from magfit.methods.online.ekf import (
     symmetric_from_state,
 )
 from magfit.methods.online.rls import (
-    GATE_BANDS,
-    GATE_SECTORS,
+    GATE_GRID,
     RESYMMETRISE,
     check_forgetting,
     rls_update,
 )
+from magfit.methods.problem import planarity_index
 from magfit.methods.quadric import quadric_rows
-from magfit.methods.registry import planarity_index
 
 __all__ = [
     "WARMUP_PLANARITY",
@@ -592,25 +591,14 @@ class RLSCalibrator(_Streaming):
         self.coefficients = np.zeros(9)
         self.covariance = np.full((9, 9), np.nan)
         self.start_condition = math.nan
-        self._bins = np.full(GATE_BANDS * GATE_SECTORS, -1, dtype=np.int64)
+        self._bins = np.full(GATE_GRID.n_cells, -1, dtype=np.int64)
         self._reopen = math.inf if self.forgetting == 1.0 else 1.0 / (1.0 - self.forgetting)
         self._since_sym = 0
         self._now = 0
 
     # ------------------------------------------------------------ helpers
-    def _bin(self, u: np.ndarray) -> int:
-        d = u  # direction from the fixed reference centre (u = 0)
-        norm = math.sqrt(float(d @ d))
-        if norm == 0.0:
-            return -1
-        z = min(max(d[2] / norm, -1.0), 1.0)
-        band = min(int((z + 1.0) * 0.5 * GATE_BANDS), GATE_BANDS - 1)
-        sector = int((math.atan2(d[1], d[0]) + math.pi) / (2 * math.pi) * GATE_SECTORS)
-        return band * GATE_SECTORS + min(sector, GATE_SECTORS - 1)
-
-    def _accept(self, u: np.ndarray) -> bool:
-        """Gate: is the sample's direction bin open? (Marks it when it is.)"""
-        b = self._bin(u)
+    def _accept(self, b: int) -> bool:
+        """Gate: is direction cell ``b`` (of :data:`GATE_GRID`, −1: none) open? (Marks it.)"""
         if b < 0:
             return False
         last = self._bins[b]
@@ -660,9 +648,10 @@ class RLSCalibrator(_Streaming):
         used = np.arange(len(u))
         if self.gating:
             keep = []
-            for k, row in enumerate(u):
+            # directions from the fixed reference centre (u = 0)
+            for k, cell in enumerate(GATE_GRID.cell_index(u)):
                 self._now = k
-                if self._accept(row):
+                if self._accept(int(cell)):
                     keep.append(k)
             keep = np.asarray(keep, dtype=np.int64)
             if len(keep) >= 9:
@@ -676,9 +665,15 @@ class RLSCalibrator(_Streaming):
         self.n_used = len(used)
         return True
 
-    def _step(self, u: np.ndarray) -> None:
+    def _steps(self, u: np.ndarray) -> None:
+        cells = GATE_GRID.cell_index(u) if self.gating else np.full(len(u), -1)
+        for row, cell in zip(u, cells.tolist(), strict=True):
+            self._step(row, cell)
+            self.n_seen += 1
+
+    def _step(self, u: np.ndarray, cell: int = -1) -> None:
         self._now = self.n_seen
-        if self.gating and not self._accept(u):
+        if self.gating and not self._accept(cell):
             return
         x, y, z = float(u[0]), float(u[1]), float(u[2])
         phi = np.array([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z])

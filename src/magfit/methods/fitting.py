@@ -1,0 +1,172 @@
+r"""The single entry point of every fit: :func:`fit`.
+
+It resolves the method, validates the options against their declarations and the data
+(:mod:`magfit.methods.problem`) before any work, calls the method, then fills in the
+fields every result shares (``method``, ``options``, ``n_samples``, ``residual_rms``,
+``planarity_index``), marks reflections or non-finite results as failures, and runs the
+optional alignment into the inertial frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from magfit.attitude.align import align_calibration
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
+from magfit.core.numeric import calibrated_norms
+from magfit.methods.problem import FitProblem, build_problem, check_problem
+from magfit.methods.registry import MethodSpec, check_options, resolve
+
+__all__ = ["fit"]
+
+
+def fit(
+    data: Any,
+    method: str = "quadric",
+    *,
+    field_strength: float = 1.0,
+    unit: str | None = None,
+    acc: Any = None,
+    gyr: Any = None,
+    inclination: float | None = None,
+    reference_magnitude: Any = None,
+    align: bool | str | None = None,
+    options: Mapping[str, Any] | None = None,
+    **method_options: Any,
+) -> Calibration:
+    r"""Fit a calibration ``m = W (y − o)`` to raw magnetometer samples.
+
+    Parameters
+    ----------
+    data : array_like, shape (N, 3), :class:`~magfit.Recording` or pandas.DataFrame
+        Raw magnetometer samples (a recording also supplies ``acc``, ``gyr``, ``t``
+        and its unit label).
+    method : str
+        Registry key or alias, see :func:`available` (default ``"quadric"``).
+    field_strength : float
+        Target magnitude of the calibrated field; 1.0 (default) normalises.
+    unit : str, optional
+        Unit label of the raw data, stored in the result and checked on apply.
+    acc, gyr : array_like, shape (N, 3), optional
+        Accelerometer (specific force) and gyro samples, for methods that use them.
+    inclination : float, optional
+        Known magnetic inclination in radians (positive down).
+    reference_magnitude : array_like, shape (N,), optional
+        Per-sample reference magnitude for methods that accept it (``twostep``).
+    align : bool or {"auto", "acc", "gyro"}, optional
+        After the fit, rotate ``W`` into the accelerometer/gyro frame when the inertial
+        data determine the rotation well (:func:`magfit.attitude.align.align_calibration`; frame
+        ``"aligned"``); otherwise the frame is kept and ``message`` says why. ``True``
+        means ``"auto"``. ``None`` (default) is the method's own default: ``auto`` aligns
+        when the data allow it, every other method does not.
+    options : mapping, optional
+        Method options (see ``magfit methods`` or docs/methods.md), validated against the
+        method's declarations before any work.
+    **method_options
+        Method options given as keywords, merged with ``options`` (a name given in both
+        is refused). No method option shares a name with a keyword of ``fit``.
+
+    Returns
+    -------
+    Calibration
+        ``success`` is ``False`` (with a ``message``) when the solver ran but produced no
+        valid calibration (e.g. a hyperboloid, a reflection).
+
+    Raises
+    ------
+    InputError
+        Bad shapes, non-finite values, unknown method or option, too few samples.
+    DegenerateDataError
+        Data that cannot determine the model (identical samples, exactly planar data for
+        a full-matrix method).
+
+    Examples
+    --------
+    >>> import numpy as np, magfit
+    >>> rng = np.random.default_rng(0)
+    >>> u = rng.normal(size=(500, 3)); u /= np.linalg.norm(u, axis=1, keepdims=True)
+    >>> raw = u @ np.diag([1.2, 0.9, 1.0]) + [10.0, -5.0, 3.0]
+    >>> cal = magfit.fit(raw, "quadric")
+    >>> np.round(cal.hard_iron_offset, 6)
+    array([10., -5.,  3.])
+    """
+    spec, preset = resolve(method)
+    given = dict(options or {})
+    both = sorted(set(given) & set(method_options))
+    if both:
+        raise InputError(f"option {both[0]!r} given both in `options` and as a keyword")
+    merged = check_options(spec, {**preset, **given, **method_options})
+    if align is not None and align not in (False, True, "auto", "acc", "gyro"):
+        raise InputError(f"`align` must be true, false, 'auto', 'acc' or 'gyro', got {align!r}")
+    problem = build_problem(
+        data,
+        field_strength,
+        unit,
+        {
+            "acc": acc,
+            "gyr": gyr,
+            "inclination": inclination,
+            "reference_magnitude": reference_magnitude,
+        },
+    )
+    problem.align = align
+    kappa = check_problem(problem, spec)
+    cal = spec.func(problem, **merged)
+    cal = _finish(cal, spec, merged, problem, kappa, method)
+    if (
+        align not in (None, False)
+        and not spec.handles_align
+        and cal.success
+        and "alignment" not in cal.diagnostics
+    ):
+        cal = align_calibration(
+            cal,
+            problem.mag,
+            acc=problem.acc,
+            gyr=problem.gyr,
+            t=problem.t,
+            inclination=problem.inclination,
+            source="auto" if align is True else align,
+        )
+    return cal
+
+
+def _finish(
+    cal: Calibration,
+    spec: MethodSpec,
+    options: dict,
+    problem: FitProblem,
+    kappa: float,
+    requested: str,
+) -> Calibration:
+    cal.method = spec.key
+    cal.options = dict(options)
+    cal.n_samples = problem.n
+    if cal.unit is None:
+        cal.unit = problem.unit
+    cal.diagnostics.setdefault("planarity_index", kappa)
+    if requested != spec.key:
+        cal.diagnostics.setdefault("alias", requested)
+    finite = np.all(np.isfinite(cal.soft_iron_matrix)) and np.all(np.isfinite(cal.hard_iron_offset))
+    if not finite:
+        cal.success = False
+        cal.message = cal.message or "solver returned non-finite parameters"
+        cal.residual_rms = math.nan
+        return cal
+    det = float(np.linalg.det(cal.soft_iron_matrix))
+    if cal.success and det <= 0:
+        cal.success = False
+        cal.message = (
+            "soft-iron matrix is a reflection or singular (det W <= 0); check the axis "
+            "order of the magnetometer columns"
+        )
+    if math.isnan(cal.residual_rms):
+        res = calibrated_norms(problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix)
+        res -= cal.field_strength
+        cal.residual_rms = float(np.sqrt(np.mean(res * res)))
+    return cal
