@@ -7,14 +7,17 @@ Numbers (``ALGORITHMS.md`` §2.4) [proposed]:
     coverage, → 0 for rotation about one axis (§2.4 item 1; warn < 0.3, a 9-parameter fit
     is not determined < 0.1).
 ``coverage_fraction``
-    Occupied fraction of 12 × 24 equal-area latitude/longitude cells of the calibrated
-    field directions ``m/|m|`` (NXP's buffer layout, §2.4 item 2; ≥ 0.5 recommended).
-    It depends on N: uniform directions fill ``1 − exp(−N/288)`` of the cells.
+    Occupied fraction of the 12 × 24 cells of :data:`magfit.core.grid.COVERAGE_GRID`
+    (bands of equal height in z × longitude sectors, exactly equal in area; NXP's buffer
+    layout, docs/theory.md §2.4 item 2; ≥ 0.5 recommended) of the calibrated field
+    directions ``m/|m|``. The report's coverage map counts the same cells. It depends on
+    N: uniform directions fill ``1 − exp(−N/288)`` of the cells.
 ``condition_number``
     Of the centred, scaled 9-column quadric design matrix (§2.4 item 3; ≈ 3 full sphere).
 ``gaps_percent``, ``variance_percent``, ``wobble_percent``, ``fit_error_percent``
-    MotionCal's four figures, on the calibrated field: empty share of 100 ≈ equal-area
-    regions (Fibonacci centres); relative standard deviation of ``|m|``; distance of the
+    MotionCal's four figures, on the calibrated field: empty share of 100 equal-area
+    regions (the same grid at 5 × 20, :data:`magfit.core.grid.REGION_GRID`); relative
+    standard deviation of ``|m|``; distance of the
     mean of the region centroids from the origin relative to ``F``; NXP-style fit error
     ``100·sqrt(mean((|m|² − F²)²))/(2F²)`` (§2.4 item 5). MotionCal accepts < 15 %,
     < 4.5 %, < 4 % and < 5 %.
@@ -40,6 +43,7 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
+from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
 from magfit.core.recording import Recording, as_mag_array
 
 __all__ = [
@@ -57,7 +61,6 @@ __all__ = [
 VERDICTS = ("good", "poor", "insufficient")
 
 _AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
-_N_REGIONS = 100
 
 
 def planarity_index(mag: np.ndarray) -> float:
@@ -78,15 +81,20 @@ def _directions(calibration: Calibration, mag: np.ndarray) -> np.ndarray:
     return m / norms
 
 
-def coverage_fraction(directions: np.ndarray, n_lat: int = 12, n_lon: int = 24) -> float:
-    r"""Occupied share of ``n_lat × n_lon`` equal-area cells (bands equal in ``sin(lat)``).
+def coverage_fraction(
+    directions: np.ndarray,
+    n_lat: int = COVERAGE_GRID.n_bands,
+    n_lon: int = COVERAGE_GRID.n_sectors,
+) -> float:
+    r"""Occupied share of the cells of :class:`~magfit.core.grid.EqualAreaGrid` ``(n_lat, n_lon)``.
 
     Parameters
     ----------
     directions : ndarray, shape (N, 3)
-        Unit vectors (normalised here).
+        Directions (normalised here; zero-length ones are in no cell).
     n_lat, n_lon : int
-        Grid size (default NXP's 12 × 24).
+        Bands of equal height in z and longitude sectors (default NXP's 12 × 24,
+        :data:`~magfit.core.grid.COVERAGE_GRID`).
 
     Returns
     -------
@@ -94,13 +102,7 @@ def coverage_fraction(directions: np.ndarray, n_lat: int = 12, n_lon: int = 24) 
         In [0, 1].
     """
     u = as_mag_array(directions, "directions")
-    u = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
-    if n_lat < 1 or n_lon < 1:
-        raise InputError(f"grid must be at least 1 × 1, got {n_lat} × {n_lon}")
-    lat = np.clip(((u[:, 2] + 1.0) * 0.5 * n_lat).astype(int), 0, n_lat - 1)
-    lon = np.arctan2(u[:, 1], u[:, 0])
-    lon = np.clip(((lon + math.pi) / (2 * math.pi) * n_lon).astype(int), 0, n_lon - 1)
-    return float(len(np.unique(lat * n_lon + lon)) / (n_lat * n_lon))
+    return EqualAreaGrid(n_lat, n_lon).coverage(u)
 
 
 def hemisphere_shares(directions: np.ndarray) -> dict:
@@ -132,14 +134,6 @@ def condition_number(mag: np.ndarray) -> float:
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
 
 
-def _region_centres(n: int = _N_REGIONS) -> np.ndarray:
-    k = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * k / n
-    r = np.sqrt(1.0 - z * z)
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
-    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
-
-
 def motioncal_metrics(calibration: Calibration, mag: np.ndarray) -> dict:
     r"""MotionCal's gaps, variance, wobble and fit error (percent) of calibrated data.
 
@@ -157,11 +151,11 @@ def motioncal_metrics(calibration: Calibration, mag: np.ndarray) -> dict:
     m = calibration.apply(as_mag_array(mag))
     f = calibration.field_strength
     norms = np.linalg.norm(m, axis=1)
-    u = m / np.maximum(norms, 1e-300)[:, None]
-    region = np.argmax(u @ _region_centres().T, axis=1)
-    counts = np.bincount(region, minlength=_N_REGIONS)
-    sums = np.zeros((_N_REGIONS, 3))
-    np.add.at(sums, region, m)
+    region = REGION_GRID.cell_index(m)
+    inside = region >= 0
+    counts = np.bincount(region[inside], minlength=REGION_GRID.n_cells)
+    sums = np.zeros((REGION_GRID.n_cells, 3))
+    np.add.at(sums, region[inside], m[inside])
     filled = counts > 0
     centroids = sums[filled] / counts[filled, None]
     wobble = float(np.linalg.norm(centroids.mean(axis=0)) / f * 100.0)

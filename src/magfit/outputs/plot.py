@@ -16,6 +16,7 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
+from magfit.core.grid import COVERAGE_GRID, EqualAreaGrid
 from magfit.core.recording import Recording, as_mag_array
 
 __all__ = [
@@ -124,33 +125,45 @@ def plot_residuals(data: Any, calibration: Calibration, bins: int = 60):
     return fig
 
 
-def plot_coverage(data: Any, calibration: Calibration, n_lat: int = 12, n_lon: int = 24):
-    r"""Sphere-coverage map: samples per latitude/longitude cell of the calibrated direction.
+def plot_coverage(
+    data: Any,
+    calibration: Calibration,
+    n_lat: int = COVERAGE_GRID.n_bands,
+    n_lon: int = COVERAGE_GRID.n_sectors,
+):
+    r"""Sphere-coverage map: samples per cell of the equal-area grid of the calibrated direction.
 
-    Empty cells are orientations the recording never visited; large empty regions (e.g. a
-    whole hemisphere) mean the fit cannot be trusted there.
+    The cells are those of :class:`magfit.core.grid.EqualAreaGrid` (``n_lat`` bands of
+    equal height in z × ``n_lon`` longitude sectors), the grid of
+    :func:`magfit.analysis.diagnostics.coverage_fraction`: with the defaults the share in
+    the title is the ``coverage_fraction`` that ``assess`` reports. The vertical axis is
+    ``z = sin(latitude)`` (Lambert's cylindrical equal-area projection: every cell has the
+    same size on the page), labelled in degrees of latitude. Empty cells are orientations
+    the recording never visited; large empty regions (e.g. a whole hemisphere) mean the
+    fit cannot be trusted there.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-    m = calibration.apply(_mag(data))
-    u = m / np.linalg.norm(m, axis=1, keepdims=True)
-    lat = np.degrees(np.arcsin(np.clip(u[:, 2], -1, 1)))
-    lon = np.degrees(np.arctan2(u[:, 1], u[:, 0]))
-    counts, lon_edges, lat_edges = np.histogram2d(
-        lon, lat, bins=(n_lon, n_lat), range=((-180, 180), (-90, 90))
-    )
-    occupied = float(np.mean(counts > 0))
+    grid = EqualAreaGrid(n_lat, n_lon)
+    counts = grid.counts(calibration.apply(_mag(data))).reshape(grid.n_bands, grid.n_sectors)
+    occupied = float(np.count_nonzero(counts) / grid.n_cells)
     fig = _figure(8, 4)
     ax = fig.add_subplot(1, 1, 1)
-    shown = np.ma.masked_equal(counts.T, 0)
-    mesh = ax.pcolormesh(lon_edges, lat_edges, shown, cmap="viridis", shading="flat")
+    shown = np.ma.masked_equal(counts, 0)
+    lon_edges = np.degrees(grid.longitude_edges)
+    mesh = ax.pcolormesh(lon_edges, grid.z_edges, shown, cmap="viridis", shading="flat")
     ax.set_facecolor("#f4d6d6")
     fig.colorbar(mesh, ax=ax, label="samples per cell")
     ax.set_xlabel("longitude of the field direction [°] (sensor frame)")
-    ax.set_ylabel("latitude [°]")
-    ax.set_title(f"direction coverage: {occupied:.0%} of {n_lat}×{n_lon} cells (red: empty)")
+    lat_ticks = np.array([-90, -60, -30, 0, 30, 60, 90])
+    ax.set_yticks(np.sin(np.radians(lat_ticks)), [f"{v:d}" for v in lat_ticks])
+    ax.set_ylabel("latitude [°] (equal-area scale)")
+    ax.set_title(
+        f"direction coverage: {100 * occupied:.1f} % of {grid.n_bands}×{grid.n_sectors} "
+        "equal-area cells (red: empty)"
+    )
     return fig
 
 
