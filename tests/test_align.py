@@ -128,8 +128,10 @@ def test_static_detector_on_holds():
     gyr = np.where(truth[:, None], 0.0, 1.5) + rng.normal(scale=0.01, size=(1200, 3))
     t = np.arange(1200) / 100.0
     mask = static_mask(acc, gyr, t)
-    assert mask[truth].mean() > 0.95
-    assert mask[~truth].mean() < 0.02
+    # the whole 0.2-s window must pass: holds lose 0.1 s (10 rows) at each end
+    interior = truth & np.roll(truth, 10) & np.roll(truth, -10)
+    assert mask[interior].mean() > 0.99 and mask[truth].mean() > 0.9
+    assert not mask[~truth].any()
     perm = rng.permutation(1200)  # row order does not matter when `t` is given
     np.testing.assert_array_equal(static_mask(acc[perm], gyr[perm], t[perm]), mask[perm])
     # without a gyro the quiet-window test does the work

@@ -16,9 +16,10 @@ Metrics (``DESIGN.md`` "Metrics", ``ALGORITHMS.md`` §5):
     yaw of the motion-capture frame) is removed before the RMSE is taken (H4).
 
 Only rows with ``ref_valid`` (when the column exists) are evaluated; ``static_only`` keeps
-the quasi-static rows found by :func:`static_mask` (accelerometer magnitude near g, low
-angular rate, over a short window). Field-magnitude statistics of the calibrated data
-(mean, s.d., RMS of ``|m| − field_strength``) come with every result.
+the quasi-static rows found by :func:`~magfit.attitude.static.static_mask` (re-exported
+here; accelerometer magnitude near g, low angular rate, over a short window).
+Field-magnitude statistics of the calibrated data (mean, s.d., RMS of
+``|m| − field_strength``) come with every result.
 
 The formulas are [confirmed] (§5); the static detector and the near-vertical exclusion are
 [proposed].
@@ -41,6 +42,7 @@ from magfit.attitude.heading import (
     rotate_to_world,
     tilt_compensated_heading,
 )
+from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.recording import Recording
@@ -120,84 +122,6 @@ class Evaluation:
             "magnitude_std": num(self.magnitude_std),
             "magnitude_rms_residual": num(self.magnitude_rms_residual),
         }
-
-
-def _moving_min(mask: np.ndarray, half: int) -> np.ndarray:
-    from scipy.ndimage import minimum_filter1d
-
-    if half <= 0:
-        return mask
-    return minimum_filter1d(mask.astype(np.uint8), size=2 * half + 1, mode="nearest") > 0
-
-
-def static_mask(
-    recording: Recording,
-    *,
-    acc_tol: float = 0.05,
-    gyr_tol: float = 0.1,
-    window: float = 0.2,
-    gravity: float | None = None,
-) -> np.ndarray:
-    r"""Quasi-static rows of a recording (``ALGORITHMS.md`` §5.1).
-
-    A row is static when, for every row within ``±window/2`` of it,
-    ``| |a| − g | < acc_tol·g``, the s.d. of the accelerometer over the window is below
-    ``acc_tol·g/2`` (per-axis vector norm) and ``|ω| < gyr_tol``. Criteria whose data are
-    absent are skipped.
-
-    Parameters
-    ----------
-    recording : Recording
-        Needs ``acc`` or ``gyr``.
-    acc_tol : float
-        Relative tolerance on the accelerometer magnitude (fraction of g; default 0.05).
-    gyr_tol : float
-        Angular-rate threshold, units of ``gyr`` (default 0.1, i.e. rad/s).
-    window : float
-        Window length in seconds (samples = window / median sample period; 11 samples when
-        the recording has no time column).
-    gravity : float, optional
-        g in the accelerometer's unit; default the median of ``|a|``.
-
-    Returns
-    -------
-    ndarray of bool, shape (N,)
-    """
-    if recording.acc is None and recording.gyr is None:
-        raise InputError(
-            f"{recording.source or 'recording'}: static detection needs accelerometer or "
-            "gyro data (ax,ay,az or gx,gy,gz)"
-        )
-    for name, value in (("acc_tol", acc_tol), ("gyr_tol", gyr_tol), ("window", window)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise InputError(f"`{name}` must be a non-negative number, got {value!r}")
-    n = len(recording)
-    if recording.t is not None and n > 1:
-        dt = float(np.median(np.diff(recording.t)))
-        half = round(0.5 * window / dt) if dt > 0 else 5
-    else:
-        half = 5
-    half = min(half, max(n // 2, 0))
-    ok = np.ones(n, dtype=bool)
-    if recording.acc is not None:
-        from scipy.ndimage import uniform_filter1d
-
-        a = recording.acc
-        norm = np.linalg.norm(a, axis=1)
-        g = float(np.median(norm)) if gravity is None else float(gravity)
-        if not (math.isfinite(g) and g > 0):
-            raise InputError(f"`gravity` must be a positive number, got {gravity!r}")
-        with np.errstate(invalid="ignore"):
-            ok &= np.abs(norm - g) < acc_tol * g
-        size = 2 * half + 1
-        mean = uniform_filter1d(a, size=size, axis=0, mode="nearest")
-        mean_sq = uniform_filter1d(a * a, size=size, axis=0, mode="nearest")
-        spread = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0).sum(axis=1))
-        ok &= spread < 0.5 * acc_tol * g
-    if recording.gyr is not None:
-        with np.errstate(invalid="ignore"):
-            ok &= np.linalg.norm(recording.gyr, axis=1) < gyr_tol
-    return _moving_min(ok, half)
 
 
 def _as_recording(recording: Recording | str | os.PathLike) -> Recording:

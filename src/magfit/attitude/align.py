@@ -38,9 +38,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation
 
+from magfit.attitude.static import GRAVITY, static_mask
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.recording import as_mag_array
@@ -55,9 +55,6 @@ __all__ = [
     "gyro_calibration",
     "static_mask",
 ]
-
-#: Standard gravity, m/s².
-GRAVITY = 9.80665
 
 #: Default gates of :func:`align_calibration`.
 MIN_STATIC = 50
@@ -133,110 +130,6 @@ class Alignment:
             "iterations": int(self.iterations),
             **self.extra,
         }
-
-
-# ---------------------------------------------------------------------- static detector
-def _gravity_of(norms: np.ndarray, gravity: float | None) -> float:
-    if gravity is not None:
-        g = float(gravity)
-        if not (math.isfinite(g) and g > 0):
-            raise InputError(f"`gravity` must be a positive number, got {gravity!r}")
-        return g
-    med = float(np.median(norms))
-    if 0.5 < med < 2.0:
-        return 1.0  # accelerometer in g
-    if 5.0 < med < 20.0:
-        return GRAVITY  # m/s²
-    return med
-
-
-def static_mask(
-    acc: np.ndarray,
-    gyr: np.ndarray | None = None,
-    t: np.ndarray | None = None,
-    *,
-    gravity: float | None = None,
-    acc_tol: float = 0.02,
-    gyr_tol: float = 0.2,
-    window_s: float = 0.1,
-    window: int = 1,
-) -> np.ndarray:
-    r"""Quasi-static samples: gravity magnitude, low rate and a quiet short window.
-
-    A sample is static when ``| |a_k| − g | < acc_tol·g`` (§4.6.1) and ``|ω_k| < gyr_tol``
-    when a gyro is given; without a gyro, in addition the accelerometer must be quiet over
-    a short centred window (its RMS deviation from the window mean below ``acc_tol·g``),
-    which rejects samples whose magnitude happens to equal ``g`` during motion.
-
-    Parameters
-    ----------
-    acc : ndarray, shape (N, 3)
-        Specific force (m/s² or g; ``g`` is inferred from the median magnitude unless
-        ``gravity`` is given).
-    gyr : ndarray, shape (N, 3), optional
-        Angular rate, rad/s.
-    t : ndarray, shape (N,), optional
-        Time, s; sets the window length from ``window_s``. Without it the rows are not
-        assumed to be a time series and only ``window`` (default 1 = no window) applies.
-    gravity : float, optional
-        Gravity magnitude in the units of ``acc``.
-    acc_tol : float
-        Relative tolerance on the gravity magnitude (default 0.02 = 2 %).
-    gyr_tol : float
-        Rate threshold, rad/s (default 0.2).
-    window_s : float
-        Window length, seconds (default 0.1).
-    window : int
-        Window length in samples when ``t`` is not given (default 1).
-
-    Returns
-    -------
-    ndarray of bool, shape (N,)
-    """
-    acc = as_mag_array(acc, "acc")
-    if gyr is not None:
-        gyr = as_mag_array(gyr, "gyr")
-        if len(gyr) != len(acc):
-            raise InputError(f"`gyr` has {len(gyr)} rows but `acc` has {len(acc)}")
-    if t is not None:
-        t = np.asarray(t, dtype=float)
-        if t.shape != (len(acc),):
-            raise InputError(f"Expected `t` to have shape ({len(acc)},), got {t.shape}.")
-    if t is not None and len(t) > 1 and np.any(np.diff(t) < 0):
-        # rows out of time order: evaluate on the time-sorted rows, return in input order
-        order = np.argsort(t, kind="stable")
-        sorted_mask = static_mask(
-            acc[order],
-            None if gyr is None else gyr[order],
-            t[order],
-            gravity=gravity,
-            acc_tol=acc_tol,
-            gyr_tol=gyr_tol,
-            window_s=window_s,
-            window=window,
-        )
-        out = np.empty_like(sorted_mask)
-        out[order] = sorted_mask
-        return out
-    norms = np.linalg.norm(acc, axis=1)
-    g = _gravity_of(norms, gravity)
-    if not acc_tol > 0:
-        raise InputError(f"`acc_tol` must be positive, got {acc_tol!r}")
-    mask = np.abs(norms - g) < acc_tol * g
-    if gyr is not None:
-        mask &= np.linalg.norm(gyr, axis=1) < gyr_tol
-    if t is not None and len(t) > 1:
-        dt = float(np.median(np.diff(np.asarray(t, dtype=float))))
-        width = round(window_s / dt) if dt > 0 else window
-    else:
-        width = window
-    width = max(int(width), 1)
-    if width > 1 and gyr is None:
-        mean = uniform_filter1d(acc, width, axis=0, mode="nearest")
-        mean_sq = uniform_filter1d(acc * acc, width, axis=0, mode="nearest")
-        spread = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0).sum(axis=1))
-        mask &= spread < acc_tol * g
-    return mask
 
 
 def down_vectors(acc: np.ndarray, gravity_sign: float = 1.0) -> np.ndarray:
@@ -649,7 +542,8 @@ def align_calibration(
     acc, gyr : ndarray, shape (N, 3), optional
         Accelerometer (specific force) and gyro (rad/s) on the same rows.
     t : ndarray, shape (N,), optional
-        Time, s (static-detector window; required for the gyro form).
+        Time, s (window of :func:`~magfit.attitude.static.static_mask`; required for
+        the gyro form).
     inclination : float, optional
         Known inclination, radians; ``asin κ`` must agree with it.
     source : {"auto", "acc", "gyro"}
