@@ -146,6 +146,8 @@ class CCore:
         preal = p(real)
         lib.magfit_ffi_sizeof.restype = ctypes.c_size_t
         lib.magfit_ffi_sizeof.argtypes = [ctypes.c_int]
+        lib.magfit_ffi_weight_limit.restype = ctypes.c_double
+        lib.magfit_ffi_weight_limit.argtypes = []
         lib.magfit_moment_index.restype = ctypes.c_int
         lib.magfit_moment_index.argtypes = [ctypes.c_int] * 3
         lib.magfit_gate_bin.restype = ctypes.c_int
@@ -388,6 +390,39 @@ def test_forgetting_tracks_a_changed_offset(core):
     # N_eff = 200 samples: the forgotten first half weighs 0.995^3000 ≈ 3e-7
     assert np.max(np.abs(np.array(tracked.offset[:]) - cal_second.hard_iron_offset)) < 2.0
     assert np.max(np.abs(np.array(batch.offset[:]) - cal_second.hard_iron_offset)) > 50.0
+
+
+def test_weight_limit_halves_the_moments(core):
+    """Fast path to Σw at the limit: the moments of one pass of 256 samples times 2^k (exact)
+    are the state after 2^k passes. The next sample reaches the limit and every moment is
+    halved; the fit stays the fit of one pass, ``count`` keeps counting. (c/tests/test_magfit.c
+    runs the full 2^24 + 2^20 samples.)"""
+    kind, c = core
+    limit = c.lib.magfit_ffi_weight_limit()
+    assert limit == (2.0**16 if kind == "float" else 2.0**52)
+    mag = ellipsoid_data(256, noise=1.0, seed=21)
+    _, one = c.fit(mag, "quadric", field_nominal=500.0)
+    accum, _ = c.accumulator(field_nominal=500.0)
+    assert c.feed(accum, mag) == 0
+    passes = limit / 256
+    for i in range(35):
+        accum.moment[i] *= passes
+    accum.count = int(min(limit, 2**32 - 1))
+    before = np.array(accum.moment[:35])
+    assert accum.moment[0] == limit
+    assert c.feed(accum, mag[:1]) == 0
+    # Σw = limit + 1 ≥ limit: halved (exactly: powers of two)
+    assert accum.moment[0] == limit / 2 + 0.5
+    assert accum.count == min(limit + 1, 2**32 - 1)
+    # every moment is (before + the sample's monomials u^α) / 2, |u^α| ≤ max(1, |u|)^4
+    u = np.max(np.abs(mag[0] - np.array(accum.reference[:]))) / 500.0
+    assert np.max(np.abs(2 * np.array(accum.moment[:35]) - before)) <= 1.01 * max(1.0, u) ** 4
+    assert c.feed(accum, mag[1:]) == 0
+    assert accum.moment[0] == limit / 2 + 255.5
+    st, cal = c.solve(accum, "quadric")
+    assert st == 0
+    err_o, err_w = _rel_errors(cal, one.offset[:], np.reshape(one.matrix[:], (3, 3)))
+    assert err_o < TOL[kind] and err_w < TOL[kind], (err_o, err_w)
 
 
 def test_error_statuses(core):

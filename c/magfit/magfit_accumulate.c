@@ -78,6 +78,19 @@ int magfit_moment_index(int a, int b, int c)
     return moment_index(a, b, c);
 }
 
+/* Halve every moment: exact (a power of two), and the moments of the same samples at half
+ * weight, i.e. one forgetting step by ½. Out of line: runs once per LIMIT/2 samples. */
+#if defined(__GNUC__)
+__attribute__((noinline, cold))
+#endif
+static void halve(magfit_real m[MAGFIT_MOMENT_STORAGE])
+{
+    int i;
+    for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
+        m[i] *= MAGFIT_R(0.5);
+    }
+}
+
 /* One sample, arguments already checked (shared by the single and batch entry points). */
 MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magfit_real y[3])
 {
@@ -148,6 +161,9 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magf
         for (i = 0; i < MAGFIT_MOMENT_STORAGE; i++) {
             m[i] += p[i];
         }
+    }
+    if (m[0] >= (magfit_real)MAGFIT_ACCUM_WEIGHT_LIMIT) {
+        halve(m); /* rare: caps Σw, and with it the float rounding error of the sums */
     }
     accum->count += (accum->count != UINT32_MAX); /* saturate: never wraps back to "first sample" */
     if (accum->count == accum->recentre_after) {

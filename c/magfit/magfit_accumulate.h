@@ -32,6 +32,29 @@ extern "C" {
 /** Stored moments: padded to a multiple of 4 so that compilers vectorise the update. */
 #define MAGFIT_MOMENT_STORAGE 36
 
+/**
+ * Largest weight sum Σw (moment[0]) the accumulator lets build up. When an update brings Σw
+ * to this limit, every moment is halved: exact in binary floating point, and the state is
+ * then exactly that of the same samples at half weight — one forgetting step by ½. From
+ * then on the fit is a weighted least-squares fit in which older samples weigh ½, ¼, …
+ * (Σw stays in [limit/2, limit)), not the plain batch fit; `count` keeps counting samples.
+ *
+ * Default in float 2^16 = 65536: the rounding error of float sums grows with Σw (a float
+ * sum of unit weights even stops growing at 2^24, while the other moments go on, and the
+ * fit drifts with status OK); capping Σw caps it, at about the error of a 2^16-sample
+ * batch, however long the run (docs/c-core.md, "Float limit"). In double 2^52 (never
+ * reached: the batch fit). Define it (> 1) when building the library to trade memory of
+ * the past against float rounding differently, e.g. -DMAGFIT_ACCUM_WEIGHT_LIMIT=8388608.0f
+ * (2^23, the largest Σw at which every unit weight is still added exactly).
+ */
+#ifndef MAGFIT_ACCUM_WEIGHT_LIMIT
+#ifdef MAGFIT_USE_DOUBLE
+#define MAGFIT_ACCUM_WEIGHT_LIMIT 4503599627370496.0 /* 2^52 */
+#else
+#define MAGFIT_ACCUM_WEIGHT_LIMIT 65536.0f /* 2^16 */
+#endif
+#endif
+
 /** Accumulator settings; start from magfit_settings_default. */
 typedef struct {
     magfit_real field_nominal;  /**< expected radius of the raw data, raw units (e.g. 50 for µT); sets the scale 1/F_nominal (> 0) */

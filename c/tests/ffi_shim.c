@@ -1,6 +1,7 @@
 /**
  * @file ffi_shim.c
- * @brief Layout queries for the Python ctypes binding (test-only, not part of the library).
+ * @brief Layout and configuration queries for the Python ctypes binding (test-only, not part
+ * of the library).
  */
 #include <stddef.h>
 
@@ -26,4 +27,10 @@ size_t magfit_ffi_sizeof(int which)
     default:
         return 0u;
     }
+}
+
+/** MAGFIT_ACCUM_WEIGHT_LIMIT as compiled into the library. */
+double magfit_ffi_weight_limit(void)
+{
+    return (double)MAGFIT_ACCUM_WEIGHT_LIMIT;
 }

@@ -356,6 +356,68 @@ static void test_moments_and_recentre(void)
           "first and last index");
 }
 
+/* Past 2^24 samples (the float sum of unit weights would stop growing at 2^24): Σw stays
+ * below MAGFIT_ACCUM_WEIGHT_LIMIT by exact halving, and the fit stays the fit of the data.
+ * The samples are 256 of a vector case fed over and over, so every halving (when Σw reaches
+ * the limit, a multiple of 256) falls between two passes: each pass weighs the same inside,
+ * and the weighted fit is exactly the fit of one pass. ≈ 2.5e9 instructions. */
+static void test_weight_limit(void)
+{
+    enum { CYCLE = 256 };
+    const vec_case *vc = &vec_cases[1];
+    const unsigned long n_total = (1ul << 24) + (1ul << 20);
+    const double limit = (double)MAGFIT_ACCUM_WEIGHT_LIMIT;
+#ifdef MAGFIT_USE_DOUBLE
+    const double tol_offset = 1e-9, tol_matrix = 1e-9;
+#else
+    const double tol_offset = 2e-4, tol_matrix = 1e-3; /* about 4× the measured error */
+#endif
+    magfit_settings s = magfit_settings_default;
+    magfit_accumulator once, accum;
+    magfit_calibration c1, c2;
+    magfit_real cycle[3 * CYCLE];
+    unsigned long k;
+    int i, ok = 1, exact = 1, halvings = 0;
+    double bmax, off[3], mat[9], err_o, err_w;
+    for (i = 0; i < 3 * CYCLE; i++) {
+        cycle[i] = R(vc->mag[i]);
+    }
+    s.field_nominal = R(vc->field_nominal);
+    magfit_accum_init(&once, &s);
+    magfit_accum_init(&accum, &s);
+    CHECK(magfit_accum_update_n(&once, cycle, CYCLE) == MAGFIT_OK, "one pass");
+    CHECK(magfit_solve(&once, MAGFIT_QUADRIC, &c1) == MAGFIT_OK, "solve one pass");
+    for (k = 0; k < n_total; k += CYCLE) {
+        const double before = (double)accum.moment[0];
+        ok = ok && magfit_accum_update_n(&accum, cycle, CYCLE) == MAGFIT_OK;
+        if (before + CYCLE >= limit) {
+            /* Halved once, at the sample that brought Σw to the limit. */
+            exact = exact && (double)accum.moment[0] == 0.5 * limit + (before + CYCLE - limit);
+            halvings++;
+        } else {
+            exact = exact && (double)accum.moment[0] == before + CYCLE;
+        }
+    }
+    CHECK(ok, "every update past 2^24 samples returns MAGFIT_OK");
+    CHECK(exact, "Σw grows by one per sample and halves exactly at the limit");
+    CHECK(sizeof(magfit_real) == 8 ? halvings == 0 : halvings > 500, "%d halvings", halvings);
+    CHECK(accum.count == (uint32_t)n_total, "count %lu, expected %lu", (unsigned long)accum.count, n_total);
+    CHECK((double)accum.moment[0] < limit && (halvings == 0 || (double)accum.moment[0] >= 0.5 * limit),
+          "Σw = %.9g not in [limit/2, limit)", (double)accum.moment[0]);
+    CHECK(magfit_solve(&accum, MAGFIT_QUADRIC, &c2) == MAGFIT_OK, "solve past 2^24 samples");
+    CHECK(c2.n_samples == (uint32_t)n_total, "n_samples counts every sample");
+    for (i = 0; i < 3; i++) {
+        off[i] = (double)c1.offset[i];
+    }
+    for (i = 0; i < 9; i++) {
+        mat[i] = (double)c1.matrix[i];
+    }
+    err_o = max_abs_diff(c2.offset, off, 3, &bmax) / (double)c1.radius;
+    err_w = max_abs_diff(c2.matrix, mat, 9, &bmax) / bmax;
+    CHECK(err_o <= tol_offset && err_w <= tol_matrix,
+          "%lu samples: offset error %.3g, matrix error %.3g vs one pass", n_total, err_o, err_w);
+}
+
 static void test_gate(void)
 {
     magfit_gate gate;
@@ -416,6 +478,7 @@ int main(void)
     test_errors();
     test_linalg();
     test_moments_and_recentre();
+    test_weight_limit();
     test_gate();
     printf("%s: %d checks, %d failures (magfit_real = %s)\n", failures ? "FAILED" : "OK", checks,
            failures, sizeof(magfit_real) == 4 ? "float" : "double");
