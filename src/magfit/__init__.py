@@ -2,6 +2,10 @@ r"""magfit — three-axis magnetometer calibration and its effect on heading acc
 
 Model: ``m = W (y − o)`` with ``o`` = ``hard_iron_offset`` and ``W`` = ``soft_iron_matrix``.
 
+This module is the facade: it names the public API and loads each part on first use, so
+``import magfit`` (and every command) pays only for what it uses. The package layout is
+described in docs/architecture.md.
+
 >>> import magfit
 >>> "quadric" in magfit.available_methods()
 True
@@ -9,10 +13,9 @@ True
 
 from __future__ import annotations
 
-from magfit.analysis.diagnostics import Quality, assess
-from magfit.analysis.evaluate import Evaluation, evaluate
-from magfit.attitude.field import earth_field
-from magfit.core.calibration import Calibration
+import importlib
+from typing import Any
+
 from magfit.core.errors import (
     DegenerateDataError,
     FormatVersionError,
@@ -21,30 +24,47 @@ from magfit.core.errors import (
     MagfitWarning,
     UnitMismatchError,
 )
-from magfit.core.recording import Recording
 from magfit.core.version import __version__
-from magfit.io.ros import read_rosbag
-from magfit.io.tables import read_any, read_csv, write_csv
-from magfit.io.ulog import read_ulog
-from magfit.methods.fitting import fit
-from magfit.methods.registry import available, describe
-from magfit.outputs.export import export_calibration
 
-#: Public names loaded on first use (importing them loads every method module).
-_LAZY = {"EKFCalibrator": "methods.online.streaming", "RLSCalibrator": "methods.online.streaming"}
+#: Public name → the module that defines it (imported when the name is first used).
+_PUBLIC = {
+    "Calibration": "magfit.core.calibration",
+    "Recording": "magfit.core.recording",
+    "Quality": "magfit.analysis.diagnostics",
+    "assess": "magfit.analysis.diagnostics",
+    "Evaluation": "magfit.analysis.evaluate",
+    "evaluate": "magfit.analysis.evaluate",
+    "export_calibration": "magfit.outputs.export",
+    "earth_field": "magfit.attitude.field",
+    "read_any": "magfit.io.tables",
+    "read_csv": "magfit.io.tables",
+    "write_csv": "magfit.io.tables",
+    "read_rosbag": "magfit.io.ros",
+    "read_ulog": "magfit.io.ulog",
+    "fit": "magfit.methods.fitting",
+    "available": "magfit.methods.registry",
+    "describe": "magfit.methods.registry",
+    "EKFCalibrator": "magfit.methods.online.streaming",
+    "RLSCalibrator": "magfit.methods.online.streaming",
+}
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module 'magfit' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-    raise AttributeError(f"module 'magfit' has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))
 
 
 def available_methods(include_aliases: bool = False) -> list[str]:
     """Registry keys of every calibration method (and their aliases when asked)."""
-    return available(include_aliases=include_aliases)
+    return __getattr__("available")(include_aliases=include_aliases)
 
 
 __all__ = [

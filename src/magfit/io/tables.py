@@ -22,6 +22,8 @@ import numpy as np
 from magfit.core.errors import InputError, MagfitWarning
 from magfit.core.files import atomic_write_bytes
 from magfit.core.recording import Recording
+from magfit.io.ros import is_rosbag, read_rosbag
+from magfit.io.ulog import read_ulog
 
 __all__ = [
     "DEFAULT_COLUMNS",
@@ -389,17 +391,14 @@ def read_any(
     InputError
         As the chosen reader; also a ``unit`` that contradicts a bag's or log's unit.
     """
-    from magfit.io.ros import is_rosbag
 
     p = Path(path)
     is_ulog = p.suffix.lower() == ".ulg"
     if is_ulog or is_rosbag(p):
         if is_ulog:
-            from magfit.io.ulog import read_ulog
 
             rec = read_ulog(p, instance=instance)
         else:
-            from magfit.io.ros import read_rosbag
 
             rec = read_rosbag(p, mag_topic=mag_topic, imu_topic=imu_topic)
         if unit is not None and unit != rec.unit:

@@ -1,6 +1,6 @@
 r"""Export a calibration into the formats firmware and tools read.
 
-magfit's model (``DESIGN.md``, ``ALGORITHMS.md`` §0):
+magfit's model (``DESIGN.md``, docs/theory.md §0):
 
 .. math:: m = W\,(y - o)
 
@@ -43,7 +43,7 @@ Two formats cannot express every calibration [proposed handling]:
 
 * ArduPilot and PX4 hold only a **symmetric** matrix. Frames ``"sensor"`` and ``"full"``
   carry no physical rotation (magnitude data fix ``W`` only up to ``R W``,
-  ``ALGORITHMS.md`` §2), so their symmetric representative ``"spd"`` is exported, with a
+  docs/theory.md §2), so their symmetric representative ``"spd"`` is exported, with a
   comment saying so. An ``"aligned"`` matrix (rotation fixed by inertial data) that is
   not symmetric raises :class:`~magfit.core.errors.InputError`; ``approximate=True`` exports
   its SPD part and states the rotation that is dropped.
@@ -65,6 +65,7 @@ import numpy as np
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.files import atomic_write_text
+from magfit.core.version import __version__
 
 __all__ = [
     "FORMATS",
@@ -163,7 +164,6 @@ def _physical_scale(cal: Calibration, field_strength: float | None) -> tuple[flo
 
 
 def _header_lines(cal: Calibration, fmt: str) -> list[str]:
-    from magfit.core.version import __version__
 
     lines = [
         f"magfit {__version__} export ({fmt})",

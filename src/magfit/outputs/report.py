@@ -17,10 +17,19 @@ from typing import Any
 
 import numpy as np
 
+from magfit.analysis.diagnostics import assess
+from magfit.analysis.evaluate import evaluate
 from magfit.core.calibration import Calibration
 from magfit.core.files import atomic_write_text
 from magfit.core.recording import Recording
 from magfit.core.version import __version__
+from magfit.outputs.plot import (
+    figure_png,
+    plot_clouds,
+    plot_coverage,
+    plot_heading_errors,
+    plot_residuals,
+)
 
 __all__ = ["build_report", "write_report"]
 
@@ -38,7 +47,6 @@ code{background:#f2f5f8;padding:0 .25em}
 
 
 def _img(fig: Any, alt: str) -> str:
-    from magfit.outputs.plot import figure_png
 
     data = base64.b64encode(figure_png(fig)).decode("ascii")
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
@@ -100,9 +108,6 @@ def build_report(
         As for :func:`magfit.analysis.evaluate.evaluate`.
     title : str, optional
     """
-    from magfit.analysis.diagnostics import assess
-    from magfit.analysis.evaluate import evaluate
-    from magfit.outputs.plot import plot_clouds, plot_coverage, plot_heading_errors, plot_residuals
 
     quality = assess(calibration, data)
     name = title or f"magfit calibration report — {calibration.method or 'calibration'}"

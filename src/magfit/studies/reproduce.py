@@ -1,6 +1,6 @@
 r"""The paper's experiment re-run on simulation: Table 2 and the planar-data study.
 
-``magfit reproduce`` calls :func:`reproduce`. Design (``ALGORITHMS.md`` §7):
+``magfit reproduce`` calls :func:`reproduce`. Design (docs/theory.md §7):
 
 * One Monte-Carlo run simulates, with the sensor model of :mod:`magfit.studies.simulate`, a
   2,300-sample hand-held calibration set, Test 1 (eight ≈45° yaw steps) and Test 2
@@ -18,7 +18,7 @@ r"""The paper's experiment re-run on simulation: Table 2 and the planar-data stu
   fit that raises or returns ``success = False`` counts as failed in that run (failure
   counts are reported; the mean is over the successful runs).
 * The paper's conclusions are checked against this run's numbers with the criteria in
-  :data:`CONCLUSIONS`; where one is not reproduced, the reason ``ALGORITHMS.md`` gives is
+  :data:`CONCLUSIONS`; where one is not reproduced, the reason docs/theory.md gives is
   attached.
 
 The simulation values (distortions, noise) are [proposed] (§7.3); the paper's numbers are
@@ -31,6 +31,7 @@ import math
 import os
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
@@ -134,13 +135,13 @@ PAPER_TABLE = {
 PAPER_PLANAR = {"test1": {"A": 12.79, "B": 3.99}, "test2": {"A": 13.82, "B": 4.74}}
 
 #: The paper's conclusions: id → (claim, criterion applied to this run, reason if not
-#: reproduced, per ALGORITHMS.md).
+#: reproduced, per docs/theory.md).
 CONCLUSIONS = {
     "a_best": (
         "Method A is the most accurate overall",
         "no other paper method has a significantly lower heading RMSE averaged over the "
         "four cases (paired 95 % interval over runs)",
-        "ALGORITHMS.md §2: the four models span the same set of ellipsoids; they differ "
+        "docs/theory.md §2: the four models span the same set of ellipsoids; they differ "
         "only in the gauge frame of W, the cost weighting and the solver, so ranking "
         "depends on implementation details the paper does not give",
     ),
@@ -148,14 +149,14 @@ CONCLUSIONS = {
         "Soft iron matters: with the 'C and b' distortion the methods that model soft iron "
         "(A, B) beat those the paper says do not (C, D)",
         "max(A, B) < min(C, D) in cases 1-2 and 2-2",
-        "ALGORITHMS.md §2 (consequence 1): C's symmetric Q and D's triangular K also "
+        "docs/theory.md §2 (consequence 1): C's symmetric Q and D's triangular K also "
         "represent every ellipsoid; what no magnitude-only fit recovers is the rotational "
         "part of the distortion, which affects all methods alike",
     ),
     "c_degraded": (
         "Method C degrades with the full distortion (paper: 7.64° vs ≤ 1.97° for A on Test 1-2)",
         "C/A ≥ 1.5 in cases 1-2 and 2-2, and C/A < 1.5 in cases 1-1 and 2-1",
-        "ALGORITHMS.md §3.3.5 and §3.5: a correct TWOSTEP equals Method A up to its ML "
+        "docs/theory.md §3.3.5 and §3.5: a correct TWOSTEP equals Method A up to its ML "
         "refinement; the paper's poor C (and the change C → C′) points to an implementation "
         "detail (the constant-|H| degeneracy or the small-distortion shortcut Q ≈ I + E/2) "
         "that cannot be confirmed from the text",
@@ -163,7 +164,7 @@ CONCLUSIONS = {
     "d_worst": (
         "Method D (as published) is the least accurate",
         "D has the largest mean RMSE of the paper's methods in cases 1-1, 1-2 and 2-2",
-        "ALGORITHMS.md §3.4.3: D as published minimises a signed sum, so it returns "
+        "docs/theory.md §3.4.3: D as published minimises a signed sum, so it returns "
         "(nearly) its initial guess; how bad that is depends on the initial guess, which "
         "the paper does not give",
     ),
@@ -172,7 +173,7 @@ CONCLUSIONS = {
         "12.79°/13.82° vs 3.99°/4.74°)",
         "at some τ ≤ 5°, A's mean RMSE is at least twice B's on both tests while B's "
         "stays below 10°",
-        "ALGORITHMS.md §7.3 and §3.1.4: on planar data the out-of-plane parameters are "
+        "docs/theory.md §7.3 and §3.1.4: on planar data the out-of-plane parameters are "
         "undetermined for every full-ellipsoid method; the prototype did not reproduce "
         "B < A either, because that ranking depends on B's initial guess, which the paper "
         "does not give",
@@ -496,8 +497,6 @@ def reproduce(
     if progress is not None:
         progress(0, len(tasks))
     if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         with ProcessPoolExecutor(max_workers=int(jobs)) as pool:
             futures = {pool.submit(_one_run, task): i for i, task in enumerate(tasks)}
             for done, fut in enumerate(as_completed(futures), start=1):
@@ -594,7 +593,7 @@ def format_report(result: dict) -> str:
         f"magfit reproduce — Jeon & Lee 2018, Table 2 on simulation "
         f"({result['runs']} run(s), seed {result['seed']})",
         "heading RMSE in degrees: mean ± 95 % CI half-width over runs; "
-        "'paper' = published value (ALGORITHMS.md §7.2); * = some runs failed",
+        "'paper' = published value (docs/theory.md §7.2); * = some runs failed",
         "",
     ]
     head = ["Before"] + [_label(m) for m in paper] + ["Oracle"]
