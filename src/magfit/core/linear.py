@@ -1,48 +1,224 @@
 r"""Linear-algebra building blocks shared by the algebraic fits.
 
-* :func:`precondition` — centre and scale (``ALGORITHMS.md`` §2.2).
-* :func:`lstsq_rows` — least squares over design rows built chunk by chunk and reduced by
-  stacked QR, so a million samples never materialise the full design matrix (memory stays
-  a few times one chunk) and accuracy is that of QR, not of the normal equations.
+* :func:`precondition` — centre and scale (docs/theory.md §2.2), the one kernel (a
+  :class:`~magfit.methods.registry.FitProblem` caches its result).
+* :func:`quadric_design` / :func:`quadric_design_t` — the quadric design rows in their one
+  column order :data:`QUADRIC_TERMS`; every other design (TWOSTEP's ``L_k``, NXP's,
+  Li–Griffiths', the symmetric form of the NLS compression) is a documented selection and
+  scaling of these columns.
+* :func:`chunked_gram` — the Gram matrix ``ΦᵀΦ`` of a design built chunk by chunk.
+* :func:`design_r_factor` — the triangular factor of a design by chunked stacked QR, so a
+  million samples never materialise the full design matrix (memory stays a few times one
+  chunk) and accuracy is that of QR, not of the normal equations; :func:`lstsq_rows`
+  solves least squares with it.
 * :func:`quadric_to_ellipsoid` — the paper's eigendecomposition route (eqs. 9–12,
-  ``ALGORITHMS.md`` §3.1.3) from quadric coefficients to ``(o, W)``.
+  docs/theory.md §3.1.3) from quadric coefficients to ``(o, W)``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from magfit.core.numeric import CHUNK, centre_and_scatter, row_norms
+from magfit.core.numeric import CHUNK, centre_and_scatter, row_norms, symmetric_matrix
 
 __all__ = [
     "CHUNK",
+    "QUADRIC_TERMS",
+    "SYMMETRIC_FORM",
     "centre_and_scatter",
+    "chunked_gram",
+    "design_r_factor",
     "gram_lstsq",
     "lstsq_rows",
     "precondition",
+    "quadric_design",
+    "quadric_design_t",
+    "quadric_parts",
     "quadric_to_ellipsoid",
     "row_norms",
 ]
 
+#: The quadric design's monomials of ``u = (x, y, z)``, in the one column order magfit uses
+#: (Method A, docs/theory.md §3.1, eq. A2): the quadratic terms in
+#: :data:`~magfit.core.numeric.SYM_PAIRS` order, then the linear terms and the constant.
+QUADRIC_TERMS = ("x²", "y²", "z²", "xy", "xz", "yz", "x", "y", "z", "1")
+#: Column scaling of :data:`QUADRIC_TERMS` to the symmetric form
+#: ``uᵀMu + lᵀu + c = Σ_l m_l φ_l`` with ``M`` in ``SYM_PAIRS`` order (cross terms doubled).
+SYMMETRIC_FORM = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0])
+_TERM_AXES = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2), (0,), (1,), (2,), ())
 
-def precondition(mag: np.ndarray) -> tuple[np.ndarray, float]:
-    r"""Centre ``μ`` (sample mean) and scale ``s`` (RMS of ``|y − μ|``) of the samples.
+
+def precondition(
+    mag: np.ndarray, stats: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, float]:
+    r"""Centre ``μ`` (sample mean) and scale ``s`` (RMS of ``|y − μ|``), docs/theory.md §2.2.
 
     Parameters
     ----------
     mag : ndarray, shape (N, 3)
+    stats : (ndarray (3,), ndarray (3, 3)), optional
+        Mean and scatter matrix of ``mag`` when already known
+        (:func:`~magfit.core.numeric.centre_and_scatter`).
 
     Returns
     -------
     mu : ndarray, shape (3,)
     s : float
-        Positive; ``u = (y − μ)/s`` has unit RMS radius.
+        ``u = (y − μ)/s`` has unit RMS radius (0 for identical samples).
     """
-    mu, scatter = centre_and_scatter(mag)
-    return mu, float(np.sqrt(np.trace(scatter) / len(mag)))
+    mu, scatter = centre_and_scatter(mag) if stats is None else stats
+    return mu, float(np.sqrt(max(np.trace(scatter), 0.0) / len(mag)))
+
+
+def quadric_design_t(
+    ut: np.ndarray,
+    out: np.ndarray | None = None,
+    *,
+    columns: Sequence[int] | None = None,
+    scale: np.ndarray | None = None,
+) -> np.ndarray:
+    r"""Quadric design, column-major: row ``l`` is the monomial ``QUADRIC_TERMS[columns[l]]``.
+
+    Parameters
+    ----------
+    ut : ndarray, shape (3, n)
+        Samples as columns (usually pre-conditioned, ``(y − μ)ᵀ/s``).
+    out : ndarray, shape (k, n), optional
+        Filled in place (a view of a larger array is fine).
+    columns : sequence of int, optional
+        Which monomials of :data:`QUADRIC_TERMS`, in which order (default all ten).
+    scale : ndarray, shape (k,), optional
+        Factors applied to the rows after they are built (e.g. :data:`SYMMETRIC_FORM`;
+        factors ±1, ±2 are exact in floating point).
+
+    Returns
+    -------
+    ndarray, shape (k, n)
+        ``out``.
+    """
+    terms = range(len(QUADRIC_TERMS)) if columns is None else columns
+    if out is None:
+        out = np.empty((len(terms), ut.shape[1]))
+    for row, term in enumerate(terms):
+        axes = _TERM_AXES[term]
+        if len(axes) == 2:
+            np.multiply(ut[axes[0]], ut[axes[1]], out=out[row])
+        elif axes:
+            out[row] = ut[axes[0]]
+        else:
+            out[row] = 1.0
+    if scale is not None:
+        out *= np.asarray(scale, dtype=float)[:, None]
+    return out
+
+
+def quadric_design(
+    u: np.ndarray,
+    out: np.ndarray | None = None,
+    *,
+    columns: Sequence[int] | None = None,
+    scale: np.ndarray | None = None,
+) -> np.ndarray:
+    r"""Quadric design rows ``φ(u_k)``, row-major; the transpose of :func:`quadric_design_t`.
+
+    Parameters
+    ----------
+    u : ndarray, shape (n, 3)
+    out : ndarray, shape (n, k), optional
+    columns, scale
+        As for :func:`quadric_design_t`.
+
+    Returns
+    -------
+    ndarray, shape (n, k)
+        Column ``l`` is ``scale[l]`` times the monomial ``QUADRIC_TERMS[columns[l]]``.
+    """
+    k = len(QUADRIC_TERMS) if columns is None else len(columns)
+    if out is None:
+        out = np.empty((len(u), k))
+    quadric_design_t(u.T, out.T, columns=columns, scale=scale)
+    return out
+
+
+def quadric_parts(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""``A_q`` (3, 3) and ``s`` (3,) of ``Σ_l θ_l φ_l = uᵀA_q u + s u + …``.
+
+    ``θ`` are the coefficients of the first nine columns of :data:`QUADRIC_TERMS`
+    (unscaled monomials: the cross coefficients are halved into ``A_q``).
+    """
+    half = np.array([theta[0], theta[1], theta[2], theta[3] / 2, theta[4] / 2, theta[5] / 2])
+    return symmetric_matrix(half), np.array([theta[6], theta[7], theta[8]])
+
+
+def chunked_gram(
+    x: np.ndarray,
+    build_t: Callable[[np.ndarray, np.ndarray], object],
+    nrows: int,
+    *,
+    mu: np.ndarray | None = None,
+    scale: float = 1.0,
+    centred_t: np.ndarray | None = None,
+) -> np.ndarray:
+    r"""Gram matrix ``ΦΦᵀ`` of a column-major design built chunk by chunk.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, m)
+        Samples (and any extra per-sample columns the builder reads).
+    build_t : callable
+        ``build_t(ut, out)`` fills ``out`` (shape (nrows, n)) from a chunk ``ut`` (m, n).
+    nrows : int
+        Rows of the design (unknowns plus right-hand sides).
+    mu, scale : ndarray (m,), float, optional
+        When ``mu`` is given the chunk is pre-conditioned, ``ut = (x − μ)ᵀ/s``.
+    centred_t : ndarray, shape (m, N), optional
+        ``(x − μ)ᵀ`` when already computed (one chunk only); saves a pass.
+
+    Returns
+    -------
+    ndarray, shape (nrows, nrows)
+    """
+    gram = np.zeros((nrows, nrows))
+    block = np.empty((nrows, min(CHUNK, len(x))))
+    for start in range(0, len(x), CHUNK):
+        chunk = x[start : start + CHUNK]
+        if centred_t is not None and len(x) <= CHUNK:
+            ut = centred_t / scale
+        elif mu is not None:
+            ut = (chunk.T - mu[:, None]) / scale
+        else:
+            ut = chunk.T
+        out = block[:, : len(chunk)]
+        build_t(ut, out)
+        gram += out @ out.T
+    return gram
+
+
+def design_r_factor(u: np.ndarray, build: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    r"""Triangular factor ``R`` (``RᵀR = ΦᵀΦ``) of the design ``Φ = build(u)``, chunked QR.
+
+    Each chunk's rows are stacked under the ``R`` of the chunks before and reduced again.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, m)
+    build : callable
+        Maps a chunk of ``u`` to its design rows, shape (n, p).
+
+    Returns
+    -------
+    ndarray, shape (min(N, p), p)
+    """
+    r = None
+    for start in range(0, len(u), CHUNK):
+        block = build(u[start : start + CHUNK])
+        if r is not None:
+            block = np.vstack((r, block))
+        r = np.linalg.qr(block, mode="r")
+    return r
 
 
 def lstsq_rows(
@@ -68,12 +244,7 @@ def lstsq_rows(
     condition : float
         2-norm condition number of ``A`` (from its triangular factor).
     """
-    r = None
-    for start in range(0, len(u), CHUNK):
-        block = build(u[start : start + CHUNK])
-        if r is not None:
-            block = np.vstack((r, block))
-        r = np.linalg.qr(block, mode="r")
+    r = design_r_factor(u, build)
     r11 = r[:ncols, :ncols]
     sv = np.linalg.svd(r11, compute_uv=False)
     condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
@@ -98,8 +269,8 @@ def gram_lstsq(
 
     The design is built column-major (``build_t(uT, out)`` fills ``out``, shape
     ``(ncols + 1, n)``, from ``uT = (y − μ)ᵀ/s``, shape (3, n)) and reduced chunk by chunk
-    to the ``(ncols + 1)²`` Gram matrix — the sufficient statistic a streaming fit keeps
-    (``ALGORITHMS.md`` §4.7). When the design is ill-conditioned (condition number above
+    to the ``(ncols + 1)²`` Gram matrix (:func:`chunked_gram`) — the sufficient statistic a
+    streaming fit keeps (docs/theory.md §4.7). When the design is ill-conditioned (condition number above
     1e5, where squaring it in the normal equations would cost accuracy) the solve is
     redone by stacked QR through ``qr_build`` (row-major builder for :func:`lstsq_rows`).
     ``centred_t`` — ``(y − μ)ᵀ`` when already computed (one chunk only) — saves a pass.
@@ -110,17 +281,7 @@ def gram_lstsq(
     condition : float
         2-norm condition number of the design matrix.
     """
-    gram = np.zeros((ncols + 1, ncols + 1))
-    block = np.empty((ncols + 1, min(CHUNK, len(mag))))
-    for start in range(0, len(mag), CHUNK):
-        chunk = mag[start : start + CHUNK]
-        if centred_t is not None and len(mag) <= CHUNK:
-            ut = centred_t / scale
-        else:
-            ut = (chunk.T - mu[:, None]) / scale
-        out = block[:, : len(chunk)]
-        build_t(ut, out)
-        gram += out @ out.T
+    gram = chunked_gram(mag, build_t, ncols + 1, mu=mu, scale=scale, centred_t=centred_t)
     ata = gram[:ncols, :ncols]
     eig = np.linalg.eigvalsh(ata)
     condition = float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")

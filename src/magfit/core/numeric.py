@@ -4,10 +4,33 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CHUNK", "calibrated_norms", "centre_and_scatter", "row_norms"]
+__all__ = [
+    "CHUNK",
+    "SYM_FLAT",
+    "SYM_PAIRS",
+    "UPPER_PAIRS",
+    "calibrated_norms",
+    "centre_and_scatter",
+    "row_norms",
+    "symmetric_basis",
+    "symmetric_matrix",
+    "symmetric_values",
+]
 
 #: Rows per chunk when building design matrices (bounds memory for large N).
 CHUNK = 65536
+
+#: The one table of the six independent entries ``(i, j)`` of a symmetric 3×3 matrix
+#: ``M``: the diagonal, then the upper off-diagonal entries row by row —
+#: ``M₀₀, M₁₁, M₂₂, M₀₁, M₀₂, M₁₂``. It is the order of the quadric monomials
+#: ``x², y², z², xy, xz, yz`` (:data:`magfit.core.linear.QUADRIC_TERMS`), of TWOSTEP's
+#: ``E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃`` (docs/theory.md §3.3.1) and of the EKF state.
+SYM_PAIRS: tuple[tuple[int, int], ...] = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+#: Row-major upper-triangle order ``M₀₀, M₀₁, M₀₂, M₁₁, M₁₂, M₂₂``, derived from
+#: :data:`SYM_PAIRS` by sorting (the order of ``uncertainty.PARAM_NAMES`` and of ``ml``).
+UPPER_PAIRS: tuple[tuple[int, int], ...] = tuple(sorted(SYM_PAIRS))
+#: Positions of :data:`SYM_PAIRS` in a row-major raveled 3×3 matrix: ``[0, 4, 8, 1, 2, 5]``.
+SYM_FLAT = np.array([3 * i + j for i, j in SYM_PAIRS])
 
 
 def centre_and_scatter(
@@ -47,3 +70,62 @@ def calibrated_norms(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) ->
         m = matrix @ d
         out[start : start + CHUNK] = np.sqrt(np.einsum("ij,ij->j", m, m))
     return out
+
+
+def _pair_index(pairs: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([i for i, _ in pairs]), np.array([j for _, j in pairs])
+
+
+def symmetric_basis(pairs: tuple[tuple[int, int], ...] = SYM_PAIRS) -> np.ndarray:
+    r"""Basis matrices ``B_l = e_i e_jᵀ + e_j e_iᵀ`` (``e_i e_iᵀ`` on the diagonal).
+
+    Parameters
+    ----------
+    pairs : tuple of (int, int)
+        Entry order, :data:`SYM_PAIRS` (default) or :data:`UPPER_PAIRS`.
+
+    Returns
+    -------
+    ndarray, shape (6, 3, 3)
+        ``M = Σ_l m_l B_l`` for the values ``m`` of :func:`symmetric_values`.
+    """
+    rows, cols = _pair_index(pairs)
+    basis = np.zeros((6, 3, 3))
+    basis[np.arange(6), rows, cols] = 1.0
+    basis[np.arange(6), cols, rows] = 1.0
+    return basis
+
+
+def symmetric_matrix(
+    values: np.ndarray, pairs: tuple[tuple[int, int], ...] = SYM_PAIRS
+) -> np.ndarray:
+    r"""Symmetric matrices from their six independent entries.
+
+    Parameters
+    ----------
+    values : ndarray, shape (..., 6)
+        Entries in the order of ``pairs``.
+    pairs : tuple of (int, int)
+        :data:`SYM_PAIRS` (default) or :data:`UPPER_PAIRS`.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    values = np.asarray(values, dtype=float)
+    rows, cols = _pair_index(pairs)
+    out = np.empty(values.shape[:-1] + (3, 3))
+    out[..., rows, cols] = values
+    out[..., cols, rows] = values
+    return out
+
+
+def symmetric_values(
+    matrix: np.ndarray, pairs: tuple[tuple[int, int], ...] = SYM_PAIRS
+) -> np.ndarray:
+    r"""The six entries ``M_ij`` (order ``pairs``) of matrices ``M``, shape (..., 3, 3) → (..., 6).
+
+    Only the entries named by ``pairs`` (the diagonal and upper triangle) are read.
+    """
+    rows, cols = _pair_index(pairs)
+    return np.asarray(matrix, dtype=float)[..., rows, cols]
