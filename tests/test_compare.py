@@ -50,7 +50,7 @@ def _test(result: ComparisonResult, method: str, stem: str):
 
 def _azimuth_rmse_oracle(mag: np.ndarray, quat: np.ndarray) -> float:
     """Azimuth RMSE computed with scipy only (independent of magfit.attitude.heading/evaluate)."""
-    world = Rotation.from_quat(quat, scalar_first=True).apply(mag)
+    world = Rotation.from_quat(np.asarray(quat)[:, [1, 2, 3, 0]]).apply(mag)  # scalar last
     az = np.arctan2(world[:, 0], world[:, 1])
     offset = math.atan2(np.sin(az).sum(), np.cos(az).sum())
     err = np.mod(az - offset + math.pi, 2 * math.pi) - math.pi
@@ -191,7 +191,7 @@ def _synthetic(n: int = 400, planar: bool = False, seed: int = 0) -> Recording:
     return Recording(
         mag=mag,
         acc=acc,
-        quat=rot.as_quat(scalar_first=True),
+        quat=rot.as_quat()[:, [3, 0, 1, 2]],  # SciPy's scalar last → qw,qx,qy,qz
         t=np.arange(n) * 0.01,
         unit="uT",
         source="synthetic-planar" if planar else "synthetic",

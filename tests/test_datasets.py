@@ -27,7 +27,7 @@ def tyrex(data_dir):
 def _world(rec: Recording, vectors: np.ndarray) -> np.ndarray:
     """Rotate body vectors into the world frame with scipy (independent of magfit)."""
     ok = rec.ref_valid & np.all(np.isfinite(rec.quat), axis=1)
-    rot = Rotation.from_quat(rec.quat[ok], scalar_first=True)
+    rot = Rotation.from_quat(rec.quat[ok][:, [1, 2, 3, 0]])  # qw,qx,qy,qz → SciPy's x,y,z,w
     return rot.apply(vectors[ok])
 
 

@@ -44,6 +44,7 @@ from magfit.attitude.static import GRAVITY, static_mask
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.recording import as_mag_array
+from magfit.core.rotations import accumulate
 
 __all__ = [
     "GRAVITY",
@@ -309,37 +310,15 @@ def dot_product_alignment(
 
 
 # ---------------------------------------------------------------------- gyro form
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of scalar-last quaternion arrays, shape (..., 4)."""
-    x1, y1, z1, w1 = np.moveaxis(a, -1, 0)
-    x2, y2, z2, w2 = np.moveaxis(b, -1, 0)
-    return np.stack(
-        (
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        ),
-        axis=-1,
-    )
-
-
 def _integrate(gyr: np.ndarray, t: np.ndarray) -> Rotation:
     """Body→world orientations from body rates (rad/s), starting at identity.
 
-    ``R_{k+1} = R_k exp([ω̄_k Δt_k]×)`` (trapezoidal mean rate), accumulated by a
-    log₂(N)-step parallel prefix product (Hillis–Steele scan; the product is associative).
+    ``R_{k+1} = R_k exp([ω̄_k Δt_k]×)`` (trapezoidal mean rate), accumulated by
+    :func:`magfit.core.rotations.accumulate`.
     """
     dt = np.diff(t)
     rates = 0.5 * (gyr[:-1] + gyr[1:])
-    q = np.empty((len(t), 4))
-    q[0] = [0.0, 0.0, 0.0, 1.0]
-    q[1:] = Rotation.from_rotvec(rates * dt[:, None]).as_quat()  # scalar last
-    shift = 1
-    while shift < len(q):
-        q[shift:] = _qmul(q[:-shift], q[shift:])
-        shift *= 2
-    return Rotation.from_quat(q)
+    return accumulate(Rotation.identity(), Rotation.from_rotvec(rates * dt[:, None]))
 
 
 def gyro_calibration(

@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from magfit.core.errors import InputError
+from magfit.core.rotations import from_scalar_first
 
 __all__ = [
     "FORWARD_AXES",
@@ -288,6 +289,9 @@ def heading_euler(mag: object, acc: object, *, degrees: bool = False) -> np.ndar
 def quat_to_matrix(quat: object) -> np.ndarray:
     r"""Rotation matrices of Hamilton, scalar-first quaternions (normalised first).
 
+    SciPy's :class:`~scipy.spatial.transform.Rotation` through
+    :func:`magfit.core.rotations.from_scalar_first`.
+
     Parameters
     ----------
     quat : array_like, shape (N, 4) or (4,)
@@ -299,20 +303,7 @@ def quat_to_matrix(quat: object) -> np.ndarray:
         ``R`` with ``v_world = R v_body``.
     """
     q, single = _rows(quat, "quat", 4)
-    norm = np.linalg.norm(q, axis=1)
-    if not np.all(np.isfinite(norm)) or np.any(norm == 0.0):
-        raise InputError("`quat` has zero-length or non-finite quaternions")
-    w, x, y, z = (q / norm[:, None]).T
-    r = np.empty((len(q), 3, 3))
-    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    r[:, 0, 1] = 2 * (x * y - w * z)
-    r[:, 0, 2] = 2 * (x * z + w * y)
-    r[:, 1, 0] = 2 * (x * y + w * z)
-    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    r[:, 1, 2] = 2 * (y * z - w * x)
-    r[:, 2, 0] = 2 * (x * z - w * y)
-    r[:, 2, 1] = 2 * (y * z + w * x)
-    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    r = from_scalar_first(q).as_matrix()
     return r[0] if single else r
 
 
@@ -330,14 +321,15 @@ def rotate_to_world(quat: object, vectors: object) -> np.ndarray:
     -------
     ndarray, shape (N, 3)
     """
-    r = quat_to_matrix(np.atleast_2d(np.asarray(quat, dtype=float)))
+    q, _ = _rows(np.atleast_2d(np.asarray(quat, dtype=float)), "quat", 4)
+    rot = from_scalar_first(q)
     v = np.asarray(vectors, dtype=float)
     if v.shape == (3,):
-        return r @ v
+        return rot.apply(v)
     v, _ = _rows(v, "vectors")
-    if len(v) != len(r):
-        raise InputError(f"`vectors` has {len(v)} rows but `quat` has {len(r)}")
-    return np.einsum("nij,nj->ni", r, v)
+    if len(v) != len(q):
+        raise InputError(f"`vectors` has {len(v)} rows but `quat` has {len(q)}")
+    return rot.apply(v)
 
 
 def azimuth_in_world(

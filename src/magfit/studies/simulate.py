@@ -50,6 +50,7 @@ from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.files import atomic_write_text
 from magfit.core.recording import Recording
+from magfit.core.rotations import accumulate, as_scalar_first
 from magfit.io.tables import write_csv
 
 __all__ = [
@@ -239,19 +240,7 @@ def _smooth_noise(rng: np.random.Generator, n: int, sigma_samples: float, rms: f
 
 def _integrate(start: Rotation, rate: np.ndarray, dt: float) -> Rotation:
     """``R_{k+1} = R_k exp([ω_k dt]×)`` for body rates ``rate`` (shape (N, 3))."""
-    steps = Rotation.from_rotvec(rate[:-1] * dt).as_quat()  # scalar last
-    q = np.empty((len(rate), 4))
-    q[0] = start.as_quat()
-    x1, y1, z1, w1 = q[0]
-    for k, (x2, y2, z2, w2) in enumerate(steps, start=1):
-        x1, y1, z1, w1 = (
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        )
-        q[k] = (x1, y1, z1, w1)
-    return Rotation.from_quat(q)
+    return accumulate(start, Rotation.from_rotvec(rate[:-1] * dt))
 
 
 def hand_trajectory(
@@ -438,9 +427,7 @@ def record(
     acc = rot.inv().apply(specific) + sensor.acc_bias
     acc = acc + rng.normal(scale=sensor.acc_noise, size=(n, 3))
     gyr = trajectory.rate + rng.normal(scale=sensor.gyr_noise, size=(n, 3))
-    q = rot.as_quat()
-    quat = np.c_[q[:, 3], q[:, :3]]
-    quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
+    quat = as_scalar_first(rot, positive_scalar=True)
     return Recording(
         mag=mag,
         t=trajectory.t.copy(),

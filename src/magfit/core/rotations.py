@@ -1,0 +1,157 @@
+r"""Quaternion conventions on top of :class:`scipy.spatial.transform.Rotation`.
+
+magfit's recordings store the reference orientation as Hamilton quaternions, scalar first
+(the CSV columns ``qw,qx,qy,qz``), body → world: ``v_world = R(q) v_body``. SciPy's
+``Rotation.from_quat``/``as_quat`` use scalar-last ``[x, y, z, w]`` (the
+``scalar_first`` argument needs SciPy ≥ 1.14; magfit supports SciPy ≥ 1.10), so the
+conversion here only reorders columns. All quaternion algebra (products, matrices,
+rotating vectors) is SciPy's; nothing is hand-written.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from magfit.core.errors import InputError
+
+__all__ = [
+    "accumulate",
+    "as_scalar_first",
+    "from_scalar_first",
+    "scalar_first_to_last",
+    "scalar_last_to_first",
+]
+
+
+def scalar_first_to_last(quat: object) -> np.ndarray:
+    r"""Reorder ``[w, x, y, z]`` to SciPy's ``[x, y, z, w]``.
+
+    Parameters
+    ----------
+    quat : array_like, shape (..., 4)
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        A new array (the values are not normalised or changed).
+    """
+    q = np.asarray(quat, dtype=float)
+    if q.ndim < 1 or q.shape[-1] != 4:
+        raise InputError(f"Expected quaternions with shape (..., 4), got {q.shape}.")
+    return q[..., [1, 2, 3, 0]]
+
+
+def scalar_last_to_first(quat: object) -> np.ndarray:
+    r"""Reorder SciPy's ``[x, y, z, w]`` to ``[w, x, y, z]``.
+
+    Parameters
+    ----------
+    quat : array_like, shape (..., 4)
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+    """
+    q = np.asarray(quat, dtype=float)
+    if q.ndim < 1 or q.shape[-1] != 4:
+        raise InputError(f"Expected quaternions with shape (..., 4), got {q.shape}.")
+    return q[..., [3, 0, 1, 2]]
+
+
+def from_scalar_first(quat: object, name: str = "quat") -> Rotation:
+    r"""Rotation(s) from Hamilton, scalar-first quaternions (normalised by SciPy).
+
+    Parameters
+    ----------
+    quat : array_like, shape (N, 4) or (4,)
+        ``[w, x, y, z]``; any non-zero length.
+    name : str
+        Argument name for error messages.
+
+    Returns
+    -------
+    scipy.spatial.transform.Rotation
+        N rotations, or a single one for shape (4,).
+
+    Raises
+    ------
+    InputError
+        A wrong shape, or a zero-length or non-finite quaternion.
+
+    Examples
+    --------
+    >>> import math
+    >>> c, s = math.cos(math.pi / 4), math.sin(math.pi / 4)  # 90° about z
+    >>> from_scalar_first([c, 0.0, 0.0, s]).apply([1.0, 0.0, 0.0]).round(12).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    try:
+        q = np.asarray(quat, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"Expected `{name}` to be numeric with shape (N, 4).") from None
+    if q.ndim not in (1, 2) or q.shape[-1] != 4:
+        raise InputError(f"Expected `{name}` to have shape (N, 4) or (4,), got {q.shape}.")
+    norm = np.linalg.norm(q, axis=-1)
+    if not np.all(np.isfinite(norm)) or np.any(norm == 0.0):
+        raise InputError(f"`{name}` has zero-length or non-finite quaternions")
+    return Rotation.from_quat(scalar_first_to_last(q))
+
+
+def as_scalar_first(rotation: Rotation, *, positive_scalar: bool = False) -> np.ndarray:
+    r"""Hamilton, scalar-first unit quaternions ``[w, x, y, z]`` of ``rotation``.
+
+    Parameters
+    ----------
+    rotation : scipy.spatial.transform.Rotation
+    positive_scalar : bool
+        Flip the sign of quaternions with ``w < 0`` (``q`` and ``−q`` are the same
+        rotation), so that ``w ≥ 0``.
+
+    Returns
+    -------
+    ndarray, shape (N, 4) or (4,)
+    """
+    q = scalar_last_to_first(rotation.as_quat())
+    if positive_scalar:
+        q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
+    return q
+
+
+def accumulate(start: Rotation, steps: Rotation) -> Rotation:
+    r"""Running products ``R_0 = start``, ``R_k = R_{k−1} · S_{k−1}`` (k = 1 … M).
+
+    For body-frame increments ``S_k = exp([ω_k Δt_k]×)`` this integrates an orientation
+    body → world. The products are formed by a ⌈log₂(M + 1)⌉-step parallel prefix scan
+    (Hillis–Steele; composition is associative) of SciPy compositions, so the cost is
+    O(M log M) in vectorised calls instead of M Python-level products.
+
+    Parameters
+    ----------
+    start : scipy.spatial.transform.Rotation
+        A single rotation ``R_0``.
+    steps : scipy.spatial.transform.Rotation
+        M rotations ``S_0 … S_{M−1}`` (M ≥ 0).
+
+    Returns
+    -------
+    scipy.spatial.transform.Rotation
+        M + 1 rotations.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> steps = Rotation.from_rotvec(np.tile([0.0, 0.0, np.pi / 8], (4, 1)))
+    >>> np.degrees(accumulate(Rotation.identity(), steps).magnitude()).round(9).tolist()
+    [0.0, 22.5, 45.0, 67.5, 90.0]
+    """
+    head = np.asarray(start.as_quat(), dtype=float)
+    if head.shape != (4,):
+        raise InputError("`start` must be a single rotation")
+    tail = np.asarray(steps.as_quat(), dtype=float).reshape(-1, 4)
+    q = np.vstack([head, tail])
+    shift = 1
+    while shift < len(q):
+        q[shift:] = (Rotation.from_quat(q[:-shift]) * Rotation.from_quat(q[shift:])).as_quat()
+        shift *= 2
+    return Rotation.from_quat(q)
