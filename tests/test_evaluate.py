@@ -145,7 +145,7 @@ def test_static_mask_on_holds_and_slews():
     acc[700:720] *= 1.3  # a bump
     mask = static_mask(Recording(mag=np.ones((n, 3)), t=t, acc=acc, gyr=gyr))
     assert not mask[300:400].any() and not mask[700:720].any()
-    # window 0.2 s: the accelerometer spread window and the erosion each widen by 10 rows
+    # window 0.2 s: the whole window must pass, so each event widens by 10 rows a side
     assert mask[:290].all() and mask[410:680].all() and mask[740:].all()
     # acc only: the bump is found, the slew (no accelerometer change) is not
     only_acc = static_mask(Recording(mag=np.ones((n, 3)), t=t, acc=acc))

@@ -42,8 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from magfit.analysis.evaluate import MAX_FORWARD_PITCH_DEG, evaluate, static_mask
+from magfit.analysis.evaluate import MAX_FORWARD_PITCH_DEG, evaluate
 from magfit.attitude.heading import forward_vector, tilt_compensated_heading
+from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitError
 from magfit.core.progress import progress
@@ -380,7 +381,8 @@ def compare(
         Seconds of the ``t`` column (start inclusive, end exclusive) used for the fit
         (calibration file) and for the evaluation (every test file).
     static_only : bool
-        Evaluate only quasi-static test samples (:func:`magfit.analysis.evaluate.static_mask`).
+        Evaluate only quasi-static test samples (:func:`magfit.attitude.static.static_mask`,
+        the detector of ``auto`` and the inertial alignment).
     gravity_sign : float
         +1 when the accelerometer reports specific force, −1 when it reports gravity.
     baseline_offset_columns : three column names or "X,Y,Z", optional
