@@ -1,4 +1,4 @@
-"""Maximum-likelihood fit ``ml`` (ALGORITHMS.md §4.4, §6.2, oracle §8.9).
+"""Maximum-likelihood fit ``ml`` (docs/theory.md §4.4, §6.2, oracle §8.9).
 
 Oracles: noise-free exact recovery, finite differences for the analytic Jacobian, a small
 Monte Carlo (30 runs) for the covariance and the predicted heading error (CRB), the
@@ -140,7 +140,7 @@ def test_diagnostics_content():
     assert d["inclination_source"] == "default"
     assert d["inclination_deg"] == pytest.approx(53.70)
     assert set(d["predicted_heading_error_deg"]) == {"level", "random"}
-    assert "downweighted_indices" not in d
+    assert d["n_downweighted"] == 0 and d["robust_weights_min"] == 1.0
     # given noise and inclination are used and reported
     given = magfit.fit(y, "ml", field_strength=F_MG, noise=4.0, inclination=math.radians(70))
     assert given.diagnostics["noise_sigma"] == 4.0

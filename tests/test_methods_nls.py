@@ -1,7 +1,7 @@
 """Tests of the nonlinear least-squares fits: nls-full (B), nls-tri, nls-sum (D), D′.
 
 Oracles: the model equation written out directly (tests/helpers.py), central finite
-differences for every analytic Jacobian, the gauge theorem of ALGORITHMS.md §2 (the null
+differences for every analytic Jacobian, the gauge theorem of docs/theory.md §2 (the null
 space of JᵀJ is δD = [ω]× D), the paper's finding for Method D (§3.4.3), and the real
 Nexus 5 calibration recording against the closed-form quadric fit.
 """
@@ -19,7 +19,8 @@ from magfit.cli.main import main
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
 from magfit.core.recording import Recording
 from magfit.io import write_csv
-from magfit.methods import nls
+from magfit.core import linear as core_linear
+from magfit.methods import lsq, nls
 from magfit.methods.problem import FitProblem
 
 TIGHT = 1e-8
@@ -136,14 +137,14 @@ def test_full_residual_hand_computed():
     np.testing.assert_allclose(jac[9:], [-8.0, -2.0, 0.0])
 
 
-@pytest.mark.parametrize("basis, n", [(nls._FULL_BASIS, 12), (nls._TRI_BASIS, 9)])
+@pytest.mark.parametrize("basis, n", [(lsq.FULL_BASIS, 12), (nls._TRI_BASIS, 9)])
 def test_compressed_problem_equals_n_row_problem(basis, n):
     """R[θ(p); −1] has the N-row problem's cost, gradient and Gauss–Newton matrix."""
     rng = np.random.default_rng(6)
     u = ellipsoid_data(500, noise=3.0) / F_MG
     ref = 1.0 + 0.1 * rng.uniform(size=500)
     p = np.r_[rng.normal(size=n - 3), rng.normal(size=3)]
-    fun, jac = nls._compressed(nls.design_r(u, ref * ref), basis, n)
+    fun, jac = lsq.compressed_problem(lsq.design_r(u, ref * ref), basis, n)
     if n == 12:
         r, j = nls.full_residual(p, u, ref), nls.full_jacobian(p, u, ref)
     else:
@@ -156,9 +157,9 @@ def test_compressed_problem_equals_n_row_problem(basis, n):
 
 def test_compressed_factor_is_chunk_independent(monkeypatch):
     u = ellipsoid_data(700, noise=2.0) / F_MG
-    whole = nls.design_r(u, 1.0)
-    monkeypatch.setattr(nls, "CHUNK", 64)
-    chunked = nls.design_r(u, 1.0)
+    whole = lsq.design_r(u, 1.0)
+    monkeypatch.setattr(core_linear, "CHUNK", 64)
+    chunked = lsq.design_r(u, 1.0)
     np.testing.assert_allclose(chunked.T @ chunked, whole.T @ whole, rtol=1e-12, atol=1e-12)
 
 
@@ -216,7 +217,7 @@ def test_gauge_rows_vanish_on_rotated_symmetric_matrices():
     r0, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     r0 *= np.sign(np.linalg.det(r0))
     s0 = np.eye(3) + 0.1 * rng.normal(size=(3, 3))
-    jac = nls.gauge_rows(r0 @ (s0 @ s0.T))  # start D0 = R0 P0
+    jac = lsq.gauge_rows(r0 @ (s0 @ s0.T))  # start D0 = R0 P0
     sym = rng.normal(size=(3, 3))
     p = np.r_[(r0 @ (sym + sym.T)).ravel(), rng.normal(size=3)]
     np.testing.assert_allclose(jac @ p, 0.0, atol=1e-12)
@@ -275,11 +276,11 @@ def test_robust_loss_beats_linear_with_outliers(method, loss):
     assert robust.success, robust.message
     assert err_rob < 0.25 * err_lin
     d = robust.diagnostics
-    assert d["solver"] == "trf" and "downweighted" not in linear.diagnostics
+    assert d["solver"] == "trf" and linear.diagnostics["n_downweighted"] == 0
     flagged = set(d["downweighted_indices"])
     assert len(flagged & set(bad.tolist())) >= 45
-    assert d["downweighted"] == len(flagged) < 0.2 * len(y)
-    assert 0 < d["min_weight"] < 1
+    assert d["n_downweighted"] == len(flagged) < 0.2 * len(y)
+    assert 0 < d["robust_weights_min"] < 1
 
 
 # ---------------------------------------------------------------------- diagnostics
@@ -309,10 +310,10 @@ def test_paper_b_accepts_the_iteration_limit_like_fsolve():
 
 
 def test_solver_error_becomes_message():
-    result, message = nls.solve(
-        lambda p: np.full(20, np.nan), lambda p: np.ones((20, 2)), np.zeros(2), method="lm"
+    result = lsq.solve(
+        lambda p: np.full(20, np.nan), np.zeros(2), lambda p: np.ones((20, 2)), method="lm"
     )
-    assert result is None and message.startswith("solver failed")
+    assert not result.ok and result.message.startswith("solver failed")
 
 
 @pytest.mark.parametrize("method", ["B", "nls-tri", "D", "Dp"])
@@ -331,8 +332,8 @@ def test_quadric_start_falls_back_to_sphere():
     t, z = rng.uniform(0, 2 * np.pi, 300), rng.uniform(-0.5, 0.5, 300)
     r = np.sqrt(1 + z * z / 4)
     u = np.c_[r * np.cos(t), r * np.sin(t), z]
-    norm = nls.normalise(FitProblem(mag=u))
-    _, _, used = nls.initial_guess(norm, "quadric")
+    norm = lsq.normalise(FitProblem(mag=u))
+    _, _, used = lsq.initial_guess(norm, "quadric")
     assert used == "sphere"
 
 

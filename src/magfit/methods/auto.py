@@ -44,7 +44,6 @@ import math
 import warnings
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from magfit.analysis.diagnostics import _directions, coverage_fraction
@@ -52,6 +51,7 @@ from magfit.attitude.align import align_calibration, down_vectors
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import MagfitWarning
+from magfit.methods.lsq import solve
 from magfit.methods.options import Option
 from magfit.methods.problem import PLANAR_WARN, FitProblem, planarity_index
 from magfit.methods.registry import check_options, register, resolve
@@ -183,7 +183,10 @@ def tilt_aided_fit(
     -------
     Calibration
         Frame ``"aligned"`` (rotation to the accelerometer frame fitted).
-        ``diagnostics``: ``kappa``, ``inclination_deg``, ``iterations``, ``cost``.
+        ``diagnostics``: ``kappa``, ``inclination_deg``, ``inclination_estimated`` and the
+        solver keys of :meth:`magfit.methods.lsq.LsqResult.diagnostics` (``cost`` with the
+        field normalised to 1; ``njev`` and ``iterations`` are ``None``: MINPACK's
+        finite-difference LM does not count its Jacobians).
     """
     d = down_vectors(acc, gravity_sign)
     f = float(field_strength)
@@ -226,10 +229,10 @@ def tilt_aided_fit(
         hvec = m - v[:, None] * d
         return np.r_[v - kap, np.linalg.norm(hvec, axis=1) - math.sqrt(max(1 - kap * kap, 0.0))]
 
-    sol = least_squares(resid, x0, method="lm", x_scale="jac", max_nfev=2000)
+    sol = solve(resid, x0, method="lm", max_nfev=2000)
     o, w, kap = unpack(sol.x)
     matrix = w / scale * f
-    ok = bool(sol.success) and np.linalg.det(matrix) > 0
+    ok = sol.converged and np.linalg.det(matrix) > 0
     kap_c = min(max(float(kap), -1.0), 1.0)
     return Calibration(
         hard_iron_offset=mu + scale * o,
@@ -242,8 +245,7 @@ def tilt_aided_fit(
             "kappa": float(kap),
             "inclination_deg": math.degrees(math.asin(kap_c)),
             "inclination_estimated": free_kappa,
-            "iterations": int(sol.nfev),
-            "cost": float(sol.cost),
+            **sol.diagnostics(),  # njev, iterations: None (finite-difference LM)
         },
     )
 

@@ -1,4 +1,4 @@
-r"""Differential evolution: global search without an initial value (``ALGORITHMS.md`` §10.2).
+r"""Differential evolution: global search without an initial value (docs/theory.md §10.2).
 
 The paper names differential evolution (its ref. 16) as a studied alternative to the
 ellipsoid fits; its argument for Method A is that A needs no initial value. This method
@@ -20,7 +20,7 @@ Solver
     population, seeded by ``seed`` — deterministic for a seed), on at most
     :data:`MAX_SEARCH_SAMPLES` evenly strided samples; then the best member is polished
     by :func:`scipy.optimize.least_squares` (Levenberg–Marquardt, analytic Jacobian of
-    :func:`magfit.methods.nls.full_jacobian`) on the 12-parameter full-matrix problem
+    :func:`magfit.methods.lsq.full_jacobian`) on the 12-parameter full-matrix problem
     with all samples, and the result is projected onto the SPD frame (polar
     decomposition, §3.2.5). ``polish=False`` returns the best DE member as is.
 Minimum data
@@ -28,8 +28,11 @@ Minimum data
 Diagnostics
     ``de_evaluations`` (cost evaluations of single parameter vectors),
     ``de_generations``, ``de_time_s``, ``polish_nfev``, ``nfev`` (total),
-    ``time_s`` (wall time of the whole fit), ``de_cost`` and ``cost`` (in normalised
-    units), ``seed``.
+    ``iterations`` (generations plus the polish's Jacobian evaluations, see
+    :mod:`magfit.methods.lsq`), ``time_s`` (wall time of the whole fit), ``de_cost`` and
+    ``cost`` (in normalised units), ``seed``; with the polish also the solver keys of
+    :meth:`magfit.methods.lsq.LsqResult.diagnostics` (``nfev`` and ``iterations`` counting
+    the whole fit).
 
 Status: the specification is magfit's [proposed, §10.2]; the paper gives no details of
 its DE reference.
@@ -42,11 +45,13 @@ import math
 import time
 
 import numpy as np
-from scipy.optimize import differential_evolution, least_squares
+from scipy.optimize import differential_evolution
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
-from magfit.methods.nls import full_jacobian, full_residual, normalise
+from magfit.core.linear import quadric_design_t
+from magfit.core.numeric import symmetric_matrix
+from magfit.methods.lsq import full_jacobian, full_residual, normalise, solve
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
@@ -67,18 +72,16 @@ _BLOCK = 512
 #: on, the polished result is then the same to ~1e-14 (with 1e-12 two seeds differed by
 #: 2e-12 relative), so the fit stays reproducible and order invariant.
 _POLISH_TOL = float(np.finfo(float).eps)
-_SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 _RESIDUALS = ("distance", "squared")
 _HAS_RNG = "rng" in inspect.signature(differential_evolution).parameters
 
 
 def _members_to_matrices(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Parameter columns ``x`` (9, S) → matrices ``D = I + X`` (S, 3, 3), offsets (S, 3)."""
-    s = x.shape[1]
-    d = np.zeros((s, 3, 3))
-    for k, (i, j) in enumerate(_SYM):
-        d[:, i, j] = x[3 + k]
-        d[:, j, i] = x[3 + k]
+    """Parameter columns ``x`` (9, S) → matrices ``D = I + X`` (S, 3, 3), offsets (S, 3).
+
+    ``x[3:9]`` are the entries of the symmetric ``X`` in ``SYM_PAIRS`` order.
+    """
+    d = symmetric_matrix(x[3:9].T)
     d += np.eye(3)
     return d, x[:3].T
 
@@ -87,15 +90,13 @@ class _Cost:
     """Vectorised sum of squared residuals over DE members; counts evaluations.
 
     ``|D(u − b)|² = (u − b)ᵀ M (u − b)`` with ``M = DᵀD`` is linear in the monomials
-    ``[x², y², z², xy, xz, yz, x, y, z, 1]`` of ``u``, so one ``(S, 10) @ (10, n)`` product
-    gives every member's squared magnitudes (the polish uses the exact residual).
+    ``[x², y², z², xy, xz, yz, x, y, z, 1]`` of ``u`` (the quadric design), so one
+    ``(S, 10) @ (10, n)`` product gives every member's squared magnitudes (the polish uses
+    the exact residual).
     """
 
     def __init__(self, u: np.ndarray, ref: float | np.ndarray, squared: bool) -> None:
-        x, y, z = u.T
-        self.monomials = np.array(
-            [x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones(len(u))]
-        )
+        self.monomials = quadric_design_t(u.T)
         self.ref = ref
         self.squared = squared
         self.evaluations = 0
@@ -232,23 +233,17 @@ def fit_de(
         "de_search_samples": int(cost.monomials.shape[1]),
         "seed": seed,
     }
-    polish_nfev = 0
+    polish_nfev = polish_iterations = 0
     message = ""
     success = True
     if polish:
-        ls = least_squares(
-            full_residual,
-            p,
-            jac=full_jacobian,
-            args=(u, ref, squared),
-            method="lm",
-            x_scale="jac",
-            ftol=_POLISH_TOL,
-            xtol=_POLISH_TOL,
-            gtol=_POLISH_TOL,
+        ls = solve(
+            full_residual, p, full_jacobian, method="lm", tol=_POLISH_TOL, args=(u, ref, squared)
         )
-        polish_nfev = int(ls.nfev)
-        if ls.status > 0 and np.all(np.isfinite(ls.x)):
+        diagnostics.update(ls.diagnostics())
+        polish_nfev = ls.nfev
+        polish_iterations = ls.njev or 0
+        if ls.converged:
             p = ls.x
         else:
             success = False
@@ -259,7 +254,7 @@ def fit_de(
     diagnostics.update(
         polish_nfev=polish_nfev,
         nfev=cost.evaluations + polish_nfev,
-        iterations=int(result.nit),
+        iterations=int(result.nit) + polish_iterations,
         cost=float(0.5 * final @ final),
         time_s=time.perf_counter() - start,
     )

@@ -1,4 +1,4 @@
-r"""Maximum-likelihood ellipsoid fit (Sampson / ML2 form), ``ALGORITHMS.md`` §4.4 and §6.2.
+r"""Maximum-likelihood ellipsoid fit (Sampson / ML2 form), docs/theory.md §4.4 and §6.2.
 
 Model
     ``y_k = T h_k + o + ε_k``, ``|h_k| = F``, ``ε_k ~ N(0, σ² I)`` (eq. 0.1). The unknown
@@ -29,10 +29,12 @@ Diagnostics
     ``predicted_heading_error_deg`` (``{"level", "random"}``, calibration-induced heading
     RMSE ``sqrt(mean gᵀF⁻¹g)`` over 36 level headings and 500 uniform random attitudes, see
     :func:`magfit.analysis.uncertainty.predicted_heading_error`) with ``inclination_deg`` used
-    (the problem's inclination if known, else 53.70°), iterations, and for robust losses
-    ``n_downweighted`` / ``downweighted_indices`` (samples whose weight ``ρ'(r_k²/f_scale²)``
-    is below 0.1: ``|r_k| > 3 f_scale`` for Cauchy, ``> 10 f_scale`` for Huber, ``> 9.95
-    f_scale`` for soft-L1). The covariance of a robust fit is computed on the other samples.
+    (the problem's inclination if known, else 53.70°), ``initial_guess``, ``passes`` (2
+    when a robust loss re-estimates σ), and the solver and robust-weight keys of
+    :meth:`magfit.methods.lsq.LsqResult.diagnostics` over all passes (``cost`` in units of
+    σ², the down-weighted samples those with weight ``ρ′(r_k²/f_scale²)`` below 0.1:
+    ``|r_k| > 3 f_scale`` for Cauchy, ``> 10 f_scale`` for Huber, ``> 9.95 f_scale`` for
+    soft-L1). The covariance of a robust fit is computed on the other samples.
 Minimum data
     9 samples with full 3-D coverage (the covariance is infinite on planar data).
 Frame
@@ -44,40 +46,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from magfit.analysis import uncertainty
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.core.linear import precondition as _precondition
+from magfit.core.numeric import UPPER_PAIRS, symmetric_basis, symmetric_values
+from magfit.methods.lsq import DOWNWEIGHT_WEIGHT, LOSSES, LsqResult, solve
 from magfit.methods.options import Option, max_nfev, noise, tol
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register, run
 
 __all__ = ["LOSSES", "fit_ml", "ml_jacobian", "ml_residuals"]
 
-LOSSES = ("linear", "huber", "soft_l1", "cauchy")
-_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-_BASIS = np.zeros((6, 3, 3))
-for _i, (_a, _b) in enumerate(_PAIRS):
-    _BASIS[_i, _a, _b] = 1.0
-    _BASIS[_i, _b, _a] = 1.0
-#: Cap on the number of down-weighted indices stored in the diagnostics.
-MAX_INDICES = 10000
-#: A sample counts as down-weighted when its IRLS-equivalent weight ρ'(z²) is below this.
-DOWNWEIGHT_THRESHOLD = 0.1
-
-
-def _loss_weight(z: np.ndarray, loss: str) -> np.ndarray:
-    """Weight ρ'(z²) of a ``least_squares`` loss at scaled residuals ``z = r/f_scale``."""
-    s = z * z
-    if loss == "huber":
-        return np.minimum(1.0, 1.0 / np.sqrt(np.maximum(s, 1e-300)))
-    if loss == "soft_l1":
-        return 1.0 / np.sqrt(1.0 + s)
-    if loss == "cauchy":
-        return 1.0 / (1.0 + s)
-    return np.ones_like(s)
+#: ``W = Σ_l θ[3 + l] B_l`` with the entries in ``UPPER_PAIRS`` order (``W_xx, W_xy, …``).
+_BASIS = symmetric_basis(UPPER_PAIRS)
 
 
 def _unpack(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +69,7 @@ def _unpack(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pack(o: np.ndarray, w: np.ndarray) -> np.ndarray:
-    return np.r_[o, [w[a, b] for a, b in _PAIRS]]
+    return np.r_[o, symmetric_values(w, UPPER_PAIRS)]
 
 
 def ml_residuals(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -> np.ndarray:
@@ -230,7 +212,7 @@ def fit_ml(
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
 
     mag = problem.mag
-    mu, scale = _precondition(mag)
+    mu, scale = problem.precondition()
     u = (mag - mu) / scale
     o0, w0, init = _initial(u)
     theta = _pack(o0, 0.5 * (w0 + w0.T))
@@ -241,25 +223,24 @@ def fit_ml(
         sigma_u = _robust_sigma(theta, u) if robust else _rms_sigma(theta, u)
     sigma_u = max(sigma_u, 1e-12)
 
-    nfev = 0
     passes = 2 if (robust and noise == 0) else 1
+    solves: list[LsqResult] = []
     for k in range(passes):
-        sol = least_squares(
+        sol = solve(
             ml_residuals,
             theta,
-            jac=ml_jacobian,
-            args=(u, 1.0, sigma_u),
+            ml_jacobian,
+            method="trf" if robust else "lm",
             loss=loss,
             f_scale=f_scale,
+            tol=tol,
             max_nfev=max_nfev,
-            ftol=tol,
-            xtol=tol,
-            gtol=tol,
-            x_scale="jac",
-            method="trf" if robust else "lm",
+            args=(u, 1.0, sigma_u),
         )
+        solves.append(sol)
+        if not sol.ok:
+            break
         theta = sol.x
-        nfev += sol.nfev
         if k + 1 < passes:
             sigma_u = max(_robust_sigma(theta, u), 1e-12)
     if noise == 0 and not robust:
@@ -267,16 +248,15 @@ def fit_ml(
 
     o_u, w_u = _unpack(theta)
     eig = np.linalg.eigvalsh(w_u)
-    success = bool(sol.status > 0 and np.all(np.isfinite(theta)) and eig[0] > 0)
-    message = (
-        ""
-        if success
-        else (
-            f"least_squares did not converge: {sol.message}"
-            if sol.status <= 0
-            else "the solution is not positive definite"
-        )
-    )
+    success = bool(sol.converged and eig[0] > 0)
+    if success:
+        message = ""
+    elif not sol.ok:
+        message = sol.message
+    elif not sol.converged:
+        message = f"least_squares did not converge: {sol.message}"
+    else:
+        message = "the solution is not positive definite"
     cal = Calibration(
         hard_iron_offset=mu + scale * o_u,
         soft_iron_matrix=w_u * (problem.field_strength / scale),
@@ -285,26 +265,15 @@ def fit_ml(
         success=success,
         message=message,
     )
-    r_final = ml_residuals(theta, u, 1.0, sigma_u)
     diagnostics: dict = {
-        "iterations": int(nfev),
         "initial_guess": init,
-        "cost": float(sol.cost),
-        "solver_status": int(sol.status),
+        **sol.diagnostics(before=tuple(solves[:-1])),
+        "passes": len(solves),
         "noise_sigma": float(sigma_u * scale),
         "noise_estimated": noise == 0,
-        "loss": loss,
     }
-    if robust:
-        down = np.flatnonzero(_loss_weight(r_final / f_scale, loss) < DOWNWEIGHT_THRESHOLD)
-        diagnostics["n_downweighted"] = len(down)
-        diagnostics["downweighted_indices"] = down[:MAX_INDICES].tolist()
-        diagnostics["downweighted_truncated"] = bool(len(down) > MAX_INDICES)
-        inliers = np.ones(len(u), dtype=bool)
-        inliers[down] = False
-    else:
-        inliers = np.ones(len(u), dtype=bool)
     if success:
+        inliers = sol.weights() >= DOWNWEIGHT_WEIGHT  # all samples for the linear loss
         _add_uncertainty(cal, mag[inliers], sigma_u * scale, problem.inclination, diagnostics)
     cal.diagnostics = diagnostics
     return cal

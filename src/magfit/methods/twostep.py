@@ -1,6 +1,6 @@
 r"""TWOSTEP (Alonso & Shuster) — the paper's Method C, and Method C′.
 
-``twostep`` (alias ``C``), ``ALGORITHMS.md`` §3.3
+``twostep`` (alias ``C``), docs/theory.md §3.3
     Model ``h = Q (y − b)`` with ``Q`` symmetric positive definite (9 parameters)
     [confirmed from the paper's prose]. Intermediate parameters (C1)
     ``E = Q² − I``, ``c = Q² b``, ``β = cᵀ(I + E)⁻¹c``; per-sample linear model (C2)
@@ -39,7 +39,7 @@ Reference magnitude
     model) replaces the constant ``field_strength``; then (C3) alone is well posed.
 ``twostep-full`` (alias ``Cp``, ``C'``), §3.5 proposed definition [reconstructed]
     The TWOSTEP estimate ``(Q, b)`` is the initial guess of Method B's 12-parameter LM
-    (:func:`magfit.methods.nls.fit_full_normalised`); the result is taken as returned
+    (:func:`magfit.methods.lsq.fit_full_normalised`); the result is taken as returned
     (frame ``"full"``, no polar projection). The registry key uses quadric-initialised
     TWOSTEP and B's squared residual (B1); the alias ``Cp`` is the same thing — the
     paper re-ran C "with Method B's error model", which is exactly B's cost and solver
@@ -60,17 +60,16 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.numeric import CHUNK
-from magfit.methods.nls import (
-    GAUGE,
-    ON_LIMIT,
+from magfit.methods.lsq import (
     RESIDUALS,
     Normalised,
+    failed_fit,
     fit_full_normalised,
     initial_guess,
     never_raises,
     normalise,
 )
-from magfit.methods.nls import _failed as _failed_nls
+from magfit.methods.nls import GAUGE, ON_LIMIT
 from magfit.methods.options import Option, max_iter, max_nfev, noise, tol
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
@@ -286,7 +285,7 @@ def twostep_normalised(
     Parameters
     ----------
     norm : Normalised
-        Pre-conditioned samples and targets (:func:`magfit.methods.nls.normalise`).
+        Pre-conditioned samples and targets (:func:`magfit.methods.lsq.normalise`).
     init : {"quadric", "centred"}
         Start of step 2: Method A (robust recipe) or the step-1 estimate.
     noise_std : float, optional
@@ -424,7 +423,7 @@ def fit_twostep(
     centred = diagnostics.pop("centred_estimate_offset", np.full(3, np.nan))
     diagnostics["centred_estimate_offset"] = (norm.mu + norm.scale * centred).tolist()
     if not np.all(np.isfinite(q_u)) or not np.all(np.isfinite(offset_u)):
-        return _failed_nls(norm, "spd", message, diagnostics)
+        return failed_fit(norm.field, "spd", message, diagnostics)
     offset, matrix = norm.physical(offset_u, q_u)
     return Calibration(
         hard_iron_offset=offset,
