@@ -39,6 +39,7 @@ __all__ = [
     "quadric_parts",
     "quadric_to_ellipsoid",
     "row_norms",
+    "triangular_condition",
 ]
 
 #: The quadric design's monomials of ``u = (x, y, z)``, in the one column order magfit uses
@@ -221,6 +222,12 @@ def design_r_factor(u: np.ndarray, build: Callable[[np.ndarray], np.ndarray]) ->
     return r
 
 
+def triangular_condition(r11: np.ndarray) -> float:
+    """2-norm condition number of a (triangular) factor ``R₁₁``, shape (p, p); ∞ if singular."""
+    sv = np.linalg.svd(r11, compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
 def lstsq_rows(
     u: np.ndarray, build: Callable[[np.ndarray], np.ndarray], ncols: int
 ) -> tuple[np.ndarray, float, float]:
@@ -246,8 +253,7 @@ def lstsq_rows(
     """
     r = design_r_factor(u, build)
     r11 = r[:ncols, :ncols]
-    sv = np.linalg.svd(r11, compute_uv=False)
-    condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+    condition = triangular_condition(r11)
     if not np.isfinite(condition) or condition > 1e15:
         theta = np.linalg.lstsq(r11, r[:ncols, ncols], rcond=None)[0]
     else:
@@ -270,9 +276,10 @@ def gram_lstsq(
     The design is built column-major (``build_t(uT, out)`` fills ``out``, shape
     ``(ncols + 1, n)``, from ``uT = (y − μ)ᵀ/s``, shape (3, n)) and reduced chunk by chunk
     to the ``(ncols + 1)²`` Gram matrix (:func:`chunked_gram`) — the sufficient statistic a
-    streaming fit keeps (docs/theory.md §4.7). When the design is ill-conditioned (condition number above
-    1e5, where squaring it in the normal equations would cost accuracy) the solve is
-    redone by stacked QR through ``qr_build`` (row-major builder for :func:`lstsq_rows`).
+    streaming fit keeps (docs/theory.md §4.7). When the design is ill-conditioned
+    (condition number above 1e5, where squaring it in the normal equations would cost
+    accuracy) the solve is redone by stacked QR through ``qr_build`` (row-major builder
+    for :func:`lstsq_rows`).
     ``centred_t`` — ``(y − μ)ᵀ`` when already computed (one chunk only) — saves a pass.
 
     Returns

@@ -114,7 +114,7 @@ def symmetric_matrix(
     """
     values = np.asarray(values, dtype=float)
     rows, cols = _pair_index(pairs)
-    out = np.empty(values.shape[:-1] + (3, 3))
+    out = np.empty((*values.shape[:-1], 3, 3))
     out[..., rows, cols] = values
     out[..., cols, rows] = values
     return out

@@ -1,7 +1,7 @@
 r"""Robust (iteratively reweighted) quadric fit: ``robust-quadric`` [proposed].
 
 Model
-    The quadric of Method A (``ALGORITHMS.md`` §3.1, eq. A2, pre-conditioned §2.2) fitted
+    The quadric of Method A (docs/theory.md §3.1, eq. A2, pre-conditioned §2.2) fitted
     by weighted least squares ``min Σ w_k (φ_kᵀθ + 1)²``, with weights from the first-order
     geometric residual of the current ellipsoid (raw units, the distance of the sample from
     the ellipsoid surface along its normal, cf. ``s_k`` of eq. ML2)
@@ -18,9 +18,11 @@ Purpose
     Magnetically disturbed samples (a passing magnet, a motor current) lie off the
     ellipsoid; an unweighted algebraic fit bends towards them, the robust fit rejects them.
 Diagnostics
-    ``downweighted_indices`` / ``n_downweighted``: samples with final weight below
-    ``weight_threshold`` (default 0.1; for Tukey this is ``|z| > 3.9``), ``scale`` (σ̂,
-    raw units), ``iterations``, ``converged``, ``weight_min``.
+    The robust-weight keys of :func:`magfit.methods.lsq.robust_diagnostics` (``loss``,
+    ``robust_weights_min``, ``n_downweighted``, ``downweighted_fraction``,
+    ``downweighted_indices``, ``downweighted_truncated``; down-weighted = final weight below
+    ``weight_threshold``, default 0.1, for Tukey ``|z| > 3.9``), ``scale`` (σ̂, raw units),
+    ``iterations`` (reweighting steps), ``converged``, ``condition_number``.
 Minimum data
     9 inlier samples with full 3-D coverage (as ``quadric``); the breakdown point is that of
     the M-estimator (well below 50 %; tested with 5 % disturbed samples).
@@ -42,8 +44,8 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.core.linear import lstsq_rows, quadric_to_ellipsoid
-from magfit.core.linear import precondition as _precondition
+from magfit.core.linear import lstsq_rows, quadric_parts, quadric_to_ellipsoid
+from magfit.methods.lsq import robust_diagnostics, robust_weights
 from magfit.methods.options import Option, max_iter
 from magfit.methods.problem import FitProblem
 from magfit.methods.quadric import quadric_rows
@@ -52,8 +54,6 @@ from magfit.methods.registry import register
 __all__ = ["ROBUST_LOSSES", "IrlsResult", "fit_robust_quadric", "irls", "weight_function"]
 
 ROBUST_LOSSES = {"tukey": 4.685, "huber": 1.345}
-#: Cap on the number of down-weighted indices stored in the diagnostics.
-MAX_INDICES = 10000
 
 
 def weight_function(z: np.ndarray, loss: str = "tukey", tuning: float | None = None) -> np.ndarray:
@@ -71,16 +71,13 @@ def weight_function(z: np.ndarray, loss: str = "tukey", tuning: float | None = N
     Returns
     -------
     ndarray
-        Weights in [0, 1], same shape as ``z``.
+        Weights in [0, 1], same shape as ``z``
+        (:func:`magfit.methods.lsq.robust_weights` with the margin ``c``).
     """
     if loss not in ROBUST_LOSSES:
         raise InputError(f"`loss` must be one of {', '.join(ROBUST_LOSSES)}, got {loss!r}")
     c = ROBUST_LOSSES[loss] if tuning is None else float(tuning)
-    a = np.abs(np.asarray(z, dtype=float))
-    if loss == "huber":
-        return np.minimum(1.0, c / np.maximum(a, 1e-300))
-    t = np.clip(1.0 - (a / c) ** 2, 0.0, None)
-    return t * t
+    return robust_weights(z, loss, c)
 
 
 @dataclass
@@ -189,9 +186,7 @@ def _weighted_quadric(
             return quadric_rows(chunk[:, :3]) * chunk[:, 3:4]
 
         theta, _, cond = lstsq_rows(aug, build, 9)
-    a, b, c, d, e, f, g, h, k = theta
-    a_q = np.array([[a, d / 2, e / 2], [d / 2, b, f / 2], [e / 2, f / 2, c]])
-    offset, matrix, _, message = quadric_to_ellipsoid(a_q, np.array([g, h, k]), 1.0)
+    offset, matrix, _, message = quadric_to_ellipsoid(*quadric_parts(theta), 1.0)
     return offset, matrix, message, cond
 
 
@@ -283,7 +278,7 @@ def fit_robust_quadric(
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
     if not (0 < weight_threshold <= 1):
         raise InputError(f"option 'weight_threshold' must be in (0, 1], got {weight_threshold!r}")
-    mu, scale = _precondition(problem.mag)
+    mu, scale = problem.precondition()
     u = (problem.mag - mu) / scale
     cache: dict = {}
     phi = quadric_rows(u)
@@ -308,15 +303,12 @@ def fit_robust_quadric(
         scale_floor=1e-9,
     )
     offset_u, w_u, message, _ = out.params
-    down = np.flatnonzero(out.weights < weight_threshold)
     diagnostics = {
         "iterations": out.iterations,
         "converged": out.converged,
         "scale": out.scale * scale,
-        "weight_min": float(out.weights.min()),
-        "n_downweighted": len(down),
-        "downweighted_indices": down[:MAX_INDICES].tolist(),
-        "downweighted_truncated": bool(len(down) > MAX_INDICES),
+        "loss": loss,
+        **robust_diagnostics(out.weights, weight_threshold),
         "condition_number": cache.get("cond", math.nan),
     }
     if message or not np.all(np.isfinite(w_u)):

@@ -59,7 +59,8 @@ import math
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.numeric import CHUNK
+from magfit.core.linear import quadric_design
+from magfit.core.numeric import CHUNK, symmetric_matrix, symmetric_values
 from magfit.methods.lsq import (
     RESIDUALS,
     Normalised,
@@ -74,7 +75,23 @@ from magfit.methods.options import Option, max_iter, max_nfev, noise, tol
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
 
-__all__ = ["beta_and_gradient", "extract", "fit_twostep", "fit_twostep_full", "linear_rows"]
+__all__ = [
+    "L_COLUMNS",
+    "L_SCALE",
+    "beta_and_gradient",
+    "extract",
+    "fit_twostep",
+    "fit_twostep_full",
+    "linear_rows",
+    "state_from_ellipsoid",
+    "symmetric_from_state",
+]
+
+#: ``L_k`` of (C2) as columns of the quadric design (:data:`~magfit.core.linear.QUADRIC_TERMS`)
+#: in ``θ′`` order (Alonso & Shuster's: linear terms first) ...
+L_COLUMNS = (6, 7, 8, 0, 1, 2, 3, 4, 5)
+#: ... scaled by these factors: ``L_k θ′ = 2 y_kᵀc − y_kᵀ E y_k``.
+L_SCALE = np.array([2.0, 2.0, 2.0, -1.0, -1.0, -1.0, -2.0, -2.0, -2.0])
 
 TWOSTEP_INITS = ("quadric", "centred")
 
@@ -88,25 +105,24 @@ def linear_rows(y: np.ndarray) -> np.ndarray:
     ``L_k = [2y₁, 2y₂, 2y₃, −y₁², −y₂², −y₃², −2y₁y₂, −2y₁y₃, −2y₂y₃]`` so that
     ``L_k θ′ = 2 y_kᵀc − y_kᵀ E y_k`` for ``θ′ = [c, E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]``.
 
+    The quadric design's columns :data:`L_COLUMNS` scaled by :data:`L_SCALE`.
+
     Parameters
     ----------
     y : ndarray, shape (N, 3)
     """
-    y = np.asarray(y, dtype=float)
-    out = np.empty((len(y), 9))
-    np.multiply(y, 2.0, out=out[:, 0:3])
-    np.multiply(y, y, out=out[:, 3:6])
-    out[:, 3:6] *= -1.0
-    np.multiply(y[:, 0], y[:, 1], out=out[:, 6])
-    np.multiply(y[:, 0], y[:, 2], out=out[:, 7])
-    np.multiply(y[:, 1], y[:, 2], out=out[:, 8])
-    out[:, 6:9] *= -2.0
-    return out
+    return quadric_design(np.asarray(y, dtype=float), columns=L_COLUMNS, scale=L_SCALE)
 
 
-def _e_matrix(theta: np.ndarray) -> np.ndarray:
-    e11, e22, e33, e12, e13, e23 = theta[3:9]
-    return np.array([[e11, e12, e13], [e12, e22, e23], [e13, e23, e33]])
+def symmetric_from_state(theta: np.ndarray) -> np.ndarray:
+    """``E`` (3, 3) from ``θ′[3:9] = [E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]`` (``SYM_PAIRS`` order)."""
+    return symmetric_matrix(theta[3:9])
+
+
+def state_from_ellipsoid(offset: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    r"""``θ′`` (9,) of the ellipsoid ``|W(u − b)| = 1`` (C1): ``E = WᵀW − I``, ``c = WᵀW b``."""
+    q2 = matrix.T @ matrix
+    return np.r_[q2 @ offset, symmetric_values(q2 - np.eye(3))]
 
 
 def beta_and_gradient(theta: np.ndarray) -> tuple[float, np.ndarray]:
@@ -132,7 +148,7 @@ def beta_and_gradient(theta: np.ndarray) -> tuple[float, np.ndarray]:
     """
     theta = np.asarray(theta, dtype=float)
     c = theta[:3]
-    b = np.linalg.solve(np.eye(3) + _e_matrix(theta), c)
+    b = np.linalg.solve(np.eye(3) + symmetric_from_state(theta), c)
     grad = np.empty(9)
     grad[:3] = 2.0 * b
     grad[3:6] = -b * b
@@ -164,7 +180,7 @@ def extract(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     theta = np.asarray(theta, dtype=float)
     if not np.all(np.isfinite(theta)):
         return np.full(3, np.nan), np.full((3, 3), np.nan), False
-    q2 = np.eye(3) + _e_matrix(theta)
+    q2 = np.eye(3) + symmetric_from_state(theta)
     s, u = np.linalg.eigh(q2)
     if np.any(s == 0):
         return np.full(3, np.nan), np.full((3, 3), np.nan), False
@@ -173,14 +189,6 @@ def extract(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         return offset, np.full((3, 3), np.nan), False
     q = (u * np.sqrt(s)) @ u.T
     return offset, 0.5 * (q + q.T), True
-
-
-def _theta_from(matrix: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """``θ′`` for ``Q²`` = ``WᵀW`` and offset ``b`` (C1)."""
-    q2 = matrix.T @ matrix
-    e = q2 - np.eye(3)
-    c = q2 @ offset
-    return np.r_[c, e[0, 0], e[1, 1], e[2, 2], e[0, 1], e[0, 2], e[1, 2]]
 
 
 def _chunks(u: np.ndarray, ref2: float | np.ndarray):
@@ -262,7 +270,7 @@ def _gauss_newton(
 def _noise_estimate(u: np.ndarray, ref2: float | np.ndarray, theta: np.ndarray) -> float:
     """σ² from the full residuals ``v_k = z_k − L_kθ′ + β``, ``Var v_k ≈ 4σ²|Q²(u_k − b)|²``."""
     beta, _ = beta_and_gradient(theta)
-    q2 = np.eye(3) + _e_matrix(theta)
+    q2 = np.eye(3) + symmetric_from_state(theta)
     offset = np.linalg.solve(q2, theta[:3])
     total = 0.0
     for sl, rows, z in _chunks(u, ref2):
@@ -327,7 +335,7 @@ def twostep_normalised(
     centred_offset, _, centred_ok = extract(stats.theta_star)
     diagnostics["centred_estimate_pd"] = bool(centred_ok)
     diagnostics["centred_estimate_offset"] = centred_offset
-    theta = stats.theta_star.copy() if matrix0 is None else _theta_from(matrix0, offset0)
+    theta = stats.theta_star.copy() if matrix0 is None else state_from_ellipsoid(offset0, matrix0)
     theta, converged, iterations, metric, error = _gauss_newton(
         theta, stats, sigma2, max_iterations, tol
     )

@@ -1,4 +1,4 @@
-r"""Real-time attitude-independent extended Kalman filter (``ALGORITHMS.md`` §10.3).
+r"""Real-time attitude-independent extended Kalman filter (docs/theory.md §10.3).
 
 After Crassidis, Lai & Harman, "Real-time attitude-independent three-axis magnetometer
 calibration", JGCD 28(1), 2005 (the paper's probable ref. 17; citation from memory).
@@ -59,8 +59,8 @@ Cost
 
 Status: model and measurement [reconstructed, after Crassidis et al. and §3.3]; Joseph
 form [§10.3]; normalisation, start, step halving and pass handling [proposed].
-The TWOSTEP helpers (``linear_rows``, ``beta_and_gradient``, ``extract``) come from
-:mod:`magfit.methods.twostep`.
+The TWOSTEP helpers (``linear_rows``, ``beta_and_gradient``, ``extract``,
+``state_from_ellipsoid``, ``symmetric_from_state``) come from :mod:`magfit.methods.twostep`.
 """
 
 from __future__ import annotations
@@ -71,11 +71,18 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
+from magfit.core.linear import precondition
 from magfit.core.numeric import calibrated_norms
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register, run
-from magfit.methods.twostep import beta_and_gradient, extract, linear_rows
+from magfit.methods.twostep import (
+    beta_and_gradient,
+    extract,
+    linear_rows,
+    state_from_ellipsoid,
+    symmetric_from_state,
+)
 
 #: Relative rms residual above which a batch EKF result is reported as diverged.
 DIVERGED_RELATIVE_RESIDUAL = 0.1
@@ -110,23 +117,6 @@ MAX_HALVINGS = 30
 START_CONDITION = 30.0
 #: Loosest start accepted when the warm-up buffer is full (or the data end).
 FORCED_START_CONDITION = 1e6
-
-_SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-
-
-def symmetric_from_state(theta: np.ndarray) -> np.ndarray:
-    """``E`` (3, 3) from ``θ'[3:9] = [E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]``."""
-    e = np.empty((3, 3))
-    for k, (i, j) in enumerate(_SYM):
-        e[i, j] = e[j, i] = theta[3 + k]
-    return e
-
-
-def state_from_ellipsoid(offset: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    r"""``θ'`` (9,) of the ellipsoid ``|W(u − b)| = 1``: ``E = WᵀW − I``, ``c = WᵀW b``."""
-    q2 = matrix.T @ matrix
-    e = q2 - np.eye(3)
-    return np.r_[q2 @ offset, [e[i, j] for i, j in _SYM]]
 
 
 def start_state(u: np.ndarray) -> tuple[np.ndarray | None, float]:
@@ -273,9 +263,7 @@ def reference_sphere(mag: np.ndarray) -> tuple[np.ndarray, float]:
     radius = cal.diagnostics.get("radius")
     if cal.success and radius is not None and math.isfinite(radius) and radius > 0:
         return cal.hard_iron_offset, float(radius)
-    mu = mag.mean(axis=0)
-    d = mag - mu
-    return mu, float(np.sqrt(np.einsum("ij,ij->", d, d) / len(mag)))
+    return precondition(mag)
 
 
 OPTIONS = (

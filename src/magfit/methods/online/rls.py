@@ -1,4 +1,4 @@
-r"""Recursive least squares for Method A — a streaming ``quadric`` (``ALGORITHMS.md`` §10.4).
+r"""Recursive least squares for Method A — a streaming ``quadric`` (docs/theory.md §10.4).
 
 Model
     Method A's quadric with constant term 1 (§3.1, eq. A2): ``φ_kᵀθ = −1`` with
@@ -59,7 +59,6 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, EqualAreaGrid
-from magfit.core.linear import precondition as _precondition
 from magfit.methods.online.ekf import reference_sphere
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
@@ -161,7 +160,7 @@ def fit_rls(problem: FitProblem, *, forgetting: float, gating: bool) -> Calibrat
     if gating:
         mu, scale = reference_sphere(problem.mag)
     else:
-        mu, scale = _precondition(problem.mag)
+        mu, scale = problem.precondition()
     calibrator = RLSCalibrator(
         problem.field_strength,
         forgetting=forgetting,

@@ -3,7 +3,7 @@ r"""Streaming (online) calibration: feed samples as they arrive, ask for the est
 Two estimators, both O(1) memory after a short warm-up buffer:
 
 :class:`EKFCalibrator`
-    The real-time attitude-independent extended Kalman filter of ``ALGORITHMS.md`` §10.3
+    The real-time attitude-independent extended Kalman filter of docs/theory.md §10.3
     (after Crassidis, Lai & Harman 2005); maths in :mod:`magfit.methods.online.ekf`. Optional
     process noise tracks a slowly changing hard iron. Batch method ``ekf``.
 :class:`RLSCalibrator`
@@ -61,6 +61,13 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.core.linear import (
+    design_r_factor,
+    precondition,
+    quadric_parts,
+    quadric_to_ellipsoid,
+    triangular_condition,
+)
 from magfit.methods.online.ekf import (
     FORCED_START_CONDITION,
     P0_SCALE,
@@ -309,7 +316,7 @@ class _Streaming:
 
 
 class EKFCalibrator(_Streaming):
-    r"""Real-time attitude-independent EKF calibrator (``ALGORITHMS.md`` §10.3).
+    r"""Real-time attitude-independent EKF calibrator (docs/theory.md §10.3).
 
     Parameters
     ----------
@@ -537,7 +544,7 @@ class EKFCalibrator(_Streaming):
 
 
 class RLSCalibrator(_Streaming):
-    r"""Recursive least-squares form of Method A (``ALGORITHMS.md`` §10.4).
+    r"""Recursive least-squares form of Method A (docs/theory.md §10.4).
 
     Parameters
     ----------
@@ -611,11 +618,9 @@ class RLSCalibrator(_Streaming):
     def _batch(rows: np.ndarray, forgetting: float) -> tuple[np.ndarray, np.ndarray, float]:
         n = len(rows)
         w = np.sqrt(forgetting ** np.arange(n - 1, -1, -1, dtype=float))
-        aug = rows * w[:, None]
-        r = np.linalg.qr(aug, mode="r")
+        r = design_r_factor(rows * w[:, None], np.asarray)
         r11, rhs = r[:9, :9], r[:9, 9]
-        sv = np.linalg.svd(r11, compute_uv=False)
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+        cond = triangular_condition(r11)
         if not math.isfinite(cond) or cond > 1e15:
             return np.zeros(9), np.full((9, 9), np.nan), cond
         theta = np.linalg.solve(r11, rhs)
@@ -627,9 +632,7 @@ class RLSCalibrator(_Streaming):
         if self._given_centre is not None:
             centre, scale = self._given_centre, self._given_scale
         else:
-            centre = buffer.mean(axis=0)
-            d = buffer - centre
-            scale = float(np.sqrt(np.einsum("ij,ij->", d, d) / len(buffer)))
+            centre, scale = precondition(buffer)  # as quadric's (docs/theory.md §2.2)
             if not scale > 0:
                 if not forced:
                     return False
@@ -667,16 +670,15 @@ class RLSCalibrator(_Streaming):
 
     def _steps(self, u: np.ndarray) -> None:
         cells = GATE_GRID.cell_index(u) if self.gating else np.full(len(u), -1)
-        for row, cell in zip(u, cells.tolist(), strict=True):
-            self._step(row, cell)
+        for phi, cell in zip(quadric_rows(u)[:, :9], cells.tolist(), strict=True):
+            self._step(phi, cell)
             self.n_seen += 1
 
-    def _step(self, u: np.ndarray, cell: int = -1) -> None:
+    def _step(self, phi: np.ndarray, cell: int = -1) -> None:
+        """One update with the design row ``φ`` (9,) of a normalised sample."""
         self._now = self.n_seen
         if self.gating and not self._accept(cell):
             return
-        x, y, z = float(u[0]), float(u[1]), float(u[2])
-        phi = np.array([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z])
         self.coefficients, self.covariance = rls_update(
             self.coefficients, self.covariance, phi, self.forgetting
         )
@@ -703,10 +705,8 @@ class RLSCalibrator(_Streaming):
         DegenerateDataError
             Fewer than 9 samples so far.
         """
-        from magfit.core.linear import quadric_to_ellipsoid
-
         self.finish_warmup()
-        a_q, s = _quadric_parts(self.coefficients)
+        a_q, s = quadric_parts(self.coefficients)
         offset_u, matrix_u, ratios, message = quadric_to_ellipsoid(a_q, s, 1.0)
         diag: dict = {
             "lambda_over_q": ratios.tolist(),
@@ -718,12 +718,6 @@ class RLSCalibrator(_Streaming):
         if not np.all(np.isfinite(offset_u)):
             offset_u = np.zeros(3)
         return self._calibration(offset_u, matrix_u, not message, message, diag)
-
-
-def _quadric_parts(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a, b, c, d, e, f, g, h, k = theta
-    a_q = np.array([[a, d / 2, e / 2], [d / 2, b, f / 2], [e / 2, f / 2, c]])
-    return a_q, np.array([g, h, k])
 
 
 # ---------------------------------------------------------------------- progress
