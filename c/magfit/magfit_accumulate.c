@@ -7,7 +7,8 @@
 #include "magfit_internal.h"
 
 /* Unroll the short fixed loops (vectorised, no loop overhead) and inline the per-sample
- * body into both entry points; both skipped under -Os (code size first). */
+ * body into both entry points and the Taylor shift of one chain into the transform; both
+ * skipped under -Os (code size first). */
 #if defined(__GNUC__) && !defined(__OPTIMIZE_SIZE__)
 #define MAGFIT_UNROLL _Pragma("GCC unroll 9")
 #define MAGFIT_HOT_INLINE static inline __attribute__((always_inline))
@@ -61,13 +62,53 @@ magfit_status magfit_accum_reset(magfit_accumulator *accum)
     return MAGFIT_OK;
 }
 
-/* Graded order: degree d starts at d(d+1)(d+2)/6; inside it, a descending, then b. */
-static inline int moment_index(int a, int b, int c)
+/* The Taylor shift along one axis works on chains: for fixed exponents (p, q) of the two
+ * other axes (p + q ≤ 3), the moments with exponent j = 0 .. 4−p−q along the axis. The
+ * table holds the moment indices of the ten chains per axis, grouped by length (5, 4, 4,
+ * 3, 3, 3, 2, 2, 2, 2): (p, q) = (0, 0), (0, 1), (1, 0), (0, 2), (1, 1), (2, 0), (0, 3),
+ * (1, 2), (2, 1), (3, 0); entries past a chain's length are unused (0). The chains of one
+ * axis are disjoint, so their order does not matter. Axis 0: (j, p, q); axis 1: (q, j, p);
+ * axis 2: (p, q, j). */
+#define SHIFT_AXIS0(j, p, q) MAGFIT_MOMENT_INDEX(j, p, q)
+#define SHIFT_AXIS1(j, p, q) MAGFIT_MOMENT_INDEX(q, j, p)
+#define SHIFT_AXIS2(j, p, q) MAGFIT_MOMENT_INDEX(p, q, j)
+#define SHIFT_AT(E, j, p, q) ((j) + (p) + (q) <= 4 ? E(j, p, q) : 0)
+#define SHIFT_CHAIN(E, p, q)                                                                 \
+    {SHIFT_AT(E, 0, p, q), SHIFT_AT(E, 1, p, q), SHIFT_AT(E, 2, p, q), SHIFT_AT(E, 3, p, q), \
+     SHIFT_AT(E, 4, p, q)}
+#define SHIFT_CHAINS(E)                                                                      \
+    {SHIFT_CHAIN(E, 0, 0), SHIFT_CHAIN(E, 0, 1), SHIFT_CHAIN(E, 1, 0), SHIFT_CHAIN(E, 0, 2), \
+     SHIFT_CHAIN(E, 1, 1), SHIFT_CHAIN(E, 2, 0), SHIFT_CHAIN(E, 0, 3), SHIFT_CHAIN(E, 1, 2), \
+     SHIFT_CHAIN(E, 2, 1), SHIFT_CHAIN(E, 3, 0)}
+static const unsigned char shift_chain[3][10][5] = {SHIFT_CHAINS(SHIFT_AXIS0),
+                                                    SHIFT_CHAINS(SHIFT_AXIS1),
+                                                    SHIFT_CHAINS(SHIFT_AXIS2)};
+
+/* Taylor shift of one chain of length len (a constant after inlining: registers only):
+ * m_j = Σ u^j · rest  →  Σ (u − c)^j · rest. */
+MAGFIT_HOT_INLINE void shift_chain_by(magfit_real *m, const unsigned char *idx, int len, magfit_real c)
 {
-    static const signed char start[5] = {0, 1, 4, 10, 20};
-    const int e = b + c;
-    return start[a + e] + e * (e + 1) / 2 + c;
+    magfit_real v[5];
+    int j, k;
+    MAGFIT_UNROLL
+    for (j = 0; j < len; j++) {
+        v[j] = m[idx[j]];
+    }
+    MAGFIT_UNROLL
+    for (k = 1; k < len; k++) {
+        MAGFIT_UNROLL
+        for (j = len - 1; j >= k; j--) {
+            v[j] -= c * v[j - 1];
+        }
+    }
+    MAGFIT_UNROLL
+    for (j = 1; j < len; j++) {
+        m[idx[j]] = v[j];
+    }
 }
+
+/* First index past the moments of degree d (d = 0..4). */
+static const unsigned char degree_end[5] = {1, 4, 10, 20, 35};
 
 int magfit_moment_index(int a, int b, int c)
 {
@@ -75,7 +116,7 @@ int magfit_moment_index(int a, int b, int c)
     if (a < 0 || b < 0 || c < 0 || a > 4 || b > 4 || c > 4 || a + b + c > 4) {
         return -1;
     }
-    return moment_index(a, b, c);
+    return MAGFIT_MOMENT_INDEX(a, b, c); /* graded order, see magfit_internal.h */
 }
 
 /* Halve every moment: exact (a power of two), and the moments of the same samples at half
@@ -205,33 +246,27 @@ void magfit_moments_transform(const magfit_real in[MAGFIT_N_MOMENTS], const magf
 {
     /* Shift one axis at a time. Along axis i, for fixed exponents of the other two axes,
      * the moments m_j = Σ u_i^j · rest (j < L) become Σ (u_i − c_i)^j · rest by the Taylor
-     * shift (Pascal's triangle): for k = 1..L−1, for j = L−1 down to k: m_j −= c_i m_(j−1). */
-    int axis, p, q, i, j, k;
+     * shift (Pascal's triangle): for k = 1..L−1, for j = L−1 down to k: m_j −= c_i m_(j−1).
+     * The chains (shift_chain) hold the indices of m_0 .. m_(L−1). */
+    int axis, ch, i;
     for (i = 0; i < MAGFIT_N_MOMENTS; i++) {
         out[i] = in[i];
     }
     for (axis = 0; axis < 3; axis++) {
+        const unsigned char(*chain)[5] = shift_chain[axis];
         const magfit_real ci = c[axis];
         if (ci == MAGFIT_R(0.0)) {
             continue;
         }
-        for (p = 0; p <= 4; p++) {
-            for (q = 0; p + q <= 3; q++) {
-                const int len = 5 - p - q;
-                int idx[5];
-                for (j = 0; j < len; j++) {
-                    int e[3];
-                    e[axis] = j;
-                    e[(axis + 1) % 3] = p;
-                    e[(axis + 2) % 3] = q;
-                    idx[j] = moment_index(e[0], e[1], e[2]);
-                }
-                for (k = 1; k < len; k++) {
-                    for (j = len - 1; j >= k; j--) {
-                        out[idx[j]] -= ci * out[idx[j - 1]];
-                    }
-                }
-            }
+        shift_chain_by(out, chain[0], 5, ci);
+        for (ch = 1; ch < 3; ch++) {
+            shift_chain_by(out, chain[ch], 4, ci);
+        }
+        for (ch = 3; ch < 6; ch++) {
+            shift_chain_by(out, chain[ch], 3, ci);
+        }
+        for (ch = 6; ch < 10; ch++) {
+            shift_chain_by(out, chain[ch], 2, ci);
         }
     }
     magfit_moments_scale(out, scale, MAGFIT_R(1.0));
@@ -240,9 +275,9 @@ void magfit_moments_transform(const magfit_real in[MAGFIT_N_MOMENTS], const magf
 void magfit_moments_scale(magfit_real m[MAGFIT_N_MOMENTS], magfit_real scale, magfit_real factor)
 {
     magfit_real sp = factor;
-    int d, i;
+    int d, i = 0;
     for (d = 0; d <= 4; d++) {
-        for (i = d * (d + 1) * (d + 2) / 6; i < (d + 1) * (d + 2) * (d + 3) / 6; i++) {
+        for (; i < degree_end[d]; i++) {
             m[i] *= sp;
         }
         sp *= scale;

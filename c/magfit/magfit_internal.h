@@ -19,6 +19,15 @@
 extern "C" {
 #endif
 
+/**
+ * Index of the moment Σ x^a y^b z^c in magfit_accumulator::moment as a constant expression
+ * (for tables; no range check, see magfit_moment_index()). Graded order: degree d starts at
+ * d(d+1)(d+2)/6; inside a degree, a descending, then b descending.
+ */
+#define MAGFIT_MOMENT_INDEX(a, b, c)                                                          \
+    (((a) + (b) + (c)) * ((a) + (b) + (c) + 1) * ((a) + (b) + (c) + 2) / 6 +                 \
+     ((b) + (c)) * ((b) + (c) + 1) / 2 + (c))
+
 /* The finiteness tests below read the IEEE-754 bit pattern of magfit_real. */
 #ifdef MAGFIT_USE_DOUBLE
 #if DBL_MANT_DIG != 53 || DBL_MAX_EXP != 1024

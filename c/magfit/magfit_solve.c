@@ -10,20 +10,25 @@
 /* Basis of the 10×10 Gram matrix: xx, xy, xz, yy, yz, zz, x, y, z, 1. */
 enum { Q_XX, Q_XY, Q_XZ, Q_YY, Q_YZ, Q_ZZ, Q_X, Q_Y, Q_Z, Q_1 };
 
+/* Exponents (a, b, c) of basis element i. */
+#define EX_A(i) ((i) == Q_XX ? 2 : ((i) == Q_XY || (i) == Q_XZ || (i) == Q_X) ? 1 : 0)
+#define EX_B(i) ((i) == Q_YY ? 2 : ((i) == Q_XY || (i) == Q_YZ || (i) == Q_Y) ? 1 : 0)
+#define EX_C(i) ((i) == Q_ZZ ? 2 : ((i) == Q_XZ || (i) == Q_YZ || (i) == Q_Z) ? 1 : 0)
+/* Index of the moment Σ q_i q_j. */
+#define GRAM(i, j) MAGFIT_MOMENT_INDEX(EX_A(i) + EX_A(j), EX_B(i) + EX_B(j), EX_C(i) + EX_C(j))
+#define GRAM_ROW(i)                                                                          \
+    GRAM(i, 0), GRAM(i, 1), GRAM(i, 2), GRAM(i, 3), GRAM(i, 4), GRAM(i, 5), GRAM(i, 6),       \
+        GRAM(i, 7), GRAM(i, 8), GRAM(i, 9)
+static const unsigned char gram_index[100] = {GRAM_ROW(0), GRAM_ROW(1), GRAM_ROW(2), GRAM_ROW(3),
+                                              GRAM_ROW(4), GRAM_ROW(5), GRAM_ROW(6), GRAM_ROW(7),
+                                              GRAM_ROW(8), GRAM_ROW(9)};
+
 /* g[i][j] = Σ q_i q_j for the basis above, from pre-conditioned moments. */
 static void gram10(const magfit_real m[MAGFIT_N_MOMENTS], magfit_real g[100])
 {
-    static const signed char ex[10][3] = {{2, 0, 0}, {1, 1, 0}, {1, 0, 1}, {0, 2, 0}, {0, 1, 1},
-                                          {0, 0, 2}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
-    int i, j;
-    for (i = 0; i < 10; i++) {
-        for (j = i; j < 10; j++) {
-            const magfit_real val =
-                m[magfit_moment_index(ex[i][0] + ex[j][0], ex[i][1] + ex[j][1],
-                                      ex[i][2] + ex[j][2])];
-            g[i * 10 + j] = val;
-            g[j * 10 + i] = val;
-        }
+    int i;
+    for (i = 0; i < 100; i++) {
+        g[i] = m[gram_index[i]];
     }
 }
 
