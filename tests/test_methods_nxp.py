@@ -1,4 +1,4 @@
-"""NXP 7- and 10-element eigenvector calibrations (ALGORITHMS.md §4.2).
+"""NXP 7- and 10-element eigenvector calibrations (docs/theory.md §4.2).
 
 Oracles: noise-free exact recovery; the closed-form NXP radius ``F·det(T)^{1/3}``; the
 smallest eigenvector of the normal matrix ``S = Σ φφᵀ`` computed independently with
@@ -145,11 +145,11 @@ def _pre(y):
 
 
 def test_gram_and_qr_paths_agree():
-    from magfit.methods.nxp import _rows10, design_r_factor, smallest_right_vector, smallest_vector
+    from magfit.methods.nxp import DESIGN10, smallest_right_vector, smallest_vector
 
     u = _pre(ellipsoid_data(2300, T=T_SYM, noise=2.0, seed=9))
-    v_gram, lam_gram, cond = smallest_vector(u, _rows10, 10)
-    v_qr, lam_qr, cond_qr = smallest_right_vector(design_r_factor(u, _rows10), 10)
+    v_gram, lam_gram, cond = smallest_vector(u, DESIGN10)
+    v_qr, lam_qr, cond_qr = smallest_right_vector(DESIGN10.r_factor(u), 10)
     assert cond < 1e5
     np.testing.assert_allclose(v_gram * np.sign(v_gram @ v_qr), v_qr, atol=1e-10)
     assert lam_gram == pytest.approx(lam_qr, rel=1e-6)
@@ -157,14 +157,14 @@ def test_gram_and_qr_paths_agree():
 
 
 def test_ill_conditioned_design_uses_qr():
-    from magfit.methods.nxp import _rows10, design_r_factor, smallest_right_vector, smallest_vector
+    from magfit.methods.nxp import DESIGN10, smallest_right_vector, smallest_vector
 
     rng = np.random.default_rng(0)
     ang = rng.uniform(0, 2 * np.pi, 500)
     y = np.c_[np.cos(ang), np.sin(ang), 1e-6 * rng.normal(size=500)] * 50 + [1.0, 2.0, 3.0]
     u = _pre(y)
-    v, _, cond = smallest_vector(u, _rows10, 10)
+    v, _, cond = smallest_vector(u, DESIGN10)
     assert cond > 1e5
-    expected = smallest_right_vector(design_r_factor(u, _rows10), 10)
+    expected = smallest_right_vector(DESIGN10.r_factor(u), 10)
     np.testing.assert_array_equal(v, expected[0])
     assert cond == expected[2]

@@ -1,6 +1,6 @@
 r"""Statistical accuracy of a calibration: Fisher information, covariance, heading error.
 
-Model (``ALGORITHMS.md`` eq. 0.1): ``y_k = T h_k + o + ε_k`` with ``|h_k| = F`` and
+Model (docs/theory.md eq. 0.1): ``y_k = T h_k + o + ε_k`` with ``|h_k| = F`` and
 isotropic white noise ``ε_k ~ N(0, σ² I)`` in raw units. The calibration ``m = W (y − o)``
 is parameterised by its 9 identifiable numbers (§2): the offset ``o`` and the symmetric
 positive definite part ``P`` of ``W = R P`` (polar decomposition; the rotation ``R`` is
@@ -48,6 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
+from magfit.core.numeric import UPPER_PAIRS, symmetric_basis
 from magfit.core.recording import as_mag_array
 
 __all__ = [
@@ -68,11 +69,8 @@ PARAM_NAMES = ("o_x", "o_y", "o_z", "P_xx", "P_xy", "P_xz", "P_yy", "P_yz", "P_z
 DEFAULT_INCLINATION = math.radians(53.70)
 
 # (a, b) index pairs of the symmetric parameters, in PARAM_NAMES order.
-_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-_BASIS = np.zeros((6, 3, 3))
-for _i, (_a, _b) in enumerate(_PAIRS):
-    _BASIS[_i, _a, _b] = 1.0
-    _BASIS[_i, _b, _a] = 1.0
+_PAIRS = UPPER_PAIRS
+_BASIS = symmetric_basis(UPPER_PAIRS)
 
 
 def _check_cal(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

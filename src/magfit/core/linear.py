@@ -18,6 +18,7 @@ r"""Linear-algebra building blocks shared by the algebraic fits.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -28,6 +29,7 @@ __all__ = [
     "CHUNK",
     "QUADRIC_TERMS",
     "SYMMETRIC_FORM",
+    "QuadricDesign",
     "centre_and_scatter",
     "chunked_gram",
     "design_r_factor",
@@ -142,6 +144,46 @@ def quadric_design(
         out = np.empty((len(u), k))
     quadric_design_t(u.T, out.T, columns=columns, scale=scale)
     return out
+
+
+@dataclass(frozen=True)
+class QuadricDesign:
+    r"""A design derived from the quadric design by column selection and scaling.
+
+    Column ``l`` is ``scale[l]`` times the monomial ``QUADRIC_TERMS[columns[l]]``
+    (:func:`quadric_design`). Every algebraic fit's design is one of these.
+
+    Attributes
+    ----------
+    columns : tuple of int
+        Indices into :data:`QUADRIC_TERMS` (default all ten, in order).
+    scale : tuple of float, optional
+        Factors of the columns (default 1).
+    """
+
+    columns: tuple[int, ...] = tuple(range(len(QUADRIC_TERMS)))
+    scale: tuple[float, ...] | None = None
+
+    @property
+    def size(self) -> int:
+        """Number of columns ``p``."""
+        return len(self.columns)
+
+    def rows(self, u: np.ndarray) -> np.ndarray:
+        """Design rows of samples ``u`` (n, 3); shape (n, p)."""
+        return quadric_design(u, columns=self.columns, scale=self.scale)
+
+    def rows_t(self, ut: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Column-major design of ``ut`` (3, n), filling ``out`` (p, n) when given."""
+        return quadric_design_t(ut, out, columns=self.columns, scale=self.scale)
+
+    def gram(self, u: np.ndarray) -> np.ndarray:
+        """``ΦᵀΦ`` (p, p) of the samples ``u`` (N, 3), chunk by chunk (:func:`chunked_gram`)."""
+        return chunked_gram(u, self.rows_t, self.size)
+
+    def r_factor(self, u: np.ndarray) -> np.ndarray:
+        """Stacked-QR factor ``R`` of the design of ``u`` (:func:`design_r_factor`)."""
+        return design_r_factor(u, self.rows)
 
 
 def quadric_parts(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-r"""Li & Griffiths ellipsoid-specific least squares, ``ALGORITHMS.md`` §4.3.
+r"""Li & Griffiths ellipsoid-specific least squares, docs/theory.md §4.3.
 
 Model
     Quadric ``a x² + b y² + c z² + 2f yz + 2g xz + 2h xy + 2p x + 2q y + 2r z + d = 0``,
@@ -37,9 +37,8 @@ import scipy.linalg
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.core.linear import precondition as _precondition
-from magfit.core.linear import quadric_to_ellipsoid
-from magfit.methods.nxp import GRAM_CONDITION_LIMIT, design_gram, design_r_factor
+from magfit.core.linear import QuadricDesign, quadric_to_ellipsoid
+from magfit.methods.nxp import GRAM_CONDITION_LIMIT
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
@@ -47,17 +46,10 @@ from magfit.methods.registry import register
 __all__ = ["constraint_matrix", "fit_li_griffiths", "li_griffiths_vector"]
 
 
-def _rows(u: np.ndarray) -> np.ndarray:
-    """Reordered design ``[2x, 2y, 2z, 1, x², y², z², 2yz, 2xz, 2xy]``; shape (n, 10)."""
-    out = np.empty((len(u), 10))
-    x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    out[:, 0:3] = 2 * u
-    out[:, 3] = 1.0
-    np.multiply(u, u, out=out[:, 4:7])
-    out[:, 7] = 2 * y * z
-    out[:, 8] = 2 * x * z
-    out[:, 9] = 2 * x * y
-    return out
+#: The reordered design ``[2x, 2y, 2z, 1 | x², y², z², 2yz, 2xz, 2xy]`` of eq. (LG): the
+#: quadric design's columns, linear block first (eliminated by the Schur complement), the
+#: quadratic block in the paper's ``v = [a, b, c, f, g, h]`` order, scaled.
+DESIGN = QuadricDesign(columns=(6, 7, 8, 9, 0, 1, 2, 5, 4, 3), scale=(2, 2, 2, 1, 1, 1, 1, 2, 2, 2))
 
 
 def constraint_matrix(k: float) -> np.ndarray:
@@ -103,7 +95,7 @@ def li_griffiths_vector(s_tilde: np.ndarray, v2_map: np.ndarray, k: float) -> np
 
 def _schur(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Schur complement, ``v2`` map and design condition (Gram path, else stacked QR)."""
-    gram = design_gram(u, _rows)
+    gram = DESIGN.gram(u)
     lam = np.linalg.eigvalsh(gram)
     cond = float(np.sqrt(lam[-1] / lam[1])) if lam[1] > 0 else math.inf
     if cond < GRAM_CONDITION_LIMIT:
@@ -111,7 +103,7 @@ def _schur(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         v2_map = -np.linalg.solve(s22, s21)
         s_tilde = s11 + s21.T @ v2_map
     else:
-        r = design_r_factor(u, _rows)
+        r = DESIGN.r_factor(u)
         if r.shape[0] < 10:
             r = np.vstack((r, np.zeros((10 - r.shape[0], 10))))
         r22, r21, r11 = r[:4, :4], r[:4, 4:], r[4:10, 4:]
@@ -171,7 +163,7 @@ def fit_li_griffiths(problem: FitProblem, *, k: float, k_search: bool, k_max: fl
         raise InputError(f"option 'k' must be a number >= 4, got {k!r}")
     if not (math.isfinite(k_max) and k_max >= k):
         raise InputError(f"option 'k_max' must be a number >= k, got {k_max!r}")
-    mu, scale = _precondition(problem.mag)
+    mu, scale = problem.precondition()
     u = (problem.mag - mu) / scale
     s_tilde, v2_map, cond = _schur(u)
     diagnostics: dict = {"condition_number": cond, "iterations": 0, "k_searched": False}

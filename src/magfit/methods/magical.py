@@ -1,4 +1,4 @@
-r"""MAG.I.C.AL alternating least squares (Papafotis & Sotiriadis 2019), ``ALGORITHMS.md`` §4.5.
+r"""MAG.I.C.AL alternating least squares (Papafotis & Sotiriadis 2019), docs/theory.md §4.5.
 
 Model
     ``y_k = T h_k + o + ε_k``, ``|h_k| = F``, full ``T`` (12 parameters: 9 + 3), eq. 0.1.
@@ -32,7 +32,6 @@ from scipy.spatial.transform import Rotation
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
-from magfit.core.linear import precondition as _precondition
 from magfit.methods.options import Option, max_iter
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
@@ -124,7 +123,7 @@ def fit_magical(problem: FitProblem, *, max_iter: int, tol: float) -> Calibratio
         raise InputError(f"option 'max_iter' must be positive, got {max_iter!r}")
     if not (math.isfinite(tol) and tol > 0):
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
-    mu, scale = _precondition(problem.mag)
+    mu, scale = problem.precondition()
     u = (problem.mag - mu) / scale
     try:
         t, o_u, iterations, converged = magical_iterations(u, max_iter, tol)

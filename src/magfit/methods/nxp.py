@@ -6,11 +6,13 @@ Model
     :mod:`magfit.methods.sphere`.
 Equations [confirmed from Freescale ``magcal.c`` / AN4246, re-derived]
     Rows ``φ_k = [x², y², z², x, y, z, 1]`` (7) or ``[x², 2xy, 2xz, y², 2yz, z², x, y, z, 1]``
-    (10) on pre-conditioned samples ``u = (y − μ)/s`` (§2.2; NXP subtracts the first sample
-    and divides by 50 µT — magfit uses the mean and the RMS radius so that the result does
-    not depend on sample order). ``v`` = eigenvector of the smallest eigenvalue of
-    ``S = Σ φ φᵀ`` (unit-norm total LS), from ``eigh(S)`` when the design is well
-    conditioned, else the last right singular vector of its stacked-QR triangular factor.
+    (10, NXP's order; both are selected and scaled columns of the quadric design,
+    :data:`DESIGN7`, :data:`DESIGN10`) on pre-conditioned samples ``u = (y − μ)/s`` (§2.2;
+    NXP subtracts the first sample and divides by 50 µT — magfit uses the mean and the RMS
+    radius so that the result does not depend on sample order). ``v`` = eigenvector of the
+    smallest eigenvalue of ``S = Σ φ φᵀ`` (unit-norm total LS), from ``eigh(S)`` when the
+    design is well conditioned, else the last right singular vector of its stacked-QR
+    triangular factor.
     The eigenvector sign is fixed by ``v0 v1 v2 > 0`` (7) or ``det A > 0`` (10). Then
     ``o = −½ A⁻¹ v_lin``, ``B² = oᵀA o − v_const``; the ellipsoid is
     ``(u − o)ᵀ (A/B²) (u − o) = 1``, which must be SPD (``A`` positive definite,
@@ -28,46 +30,32 @@ Minimum data
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.linear import CHUNK
-from magfit.core.linear import precondition as _precondition
+from magfit.core.linear import QuadricDesign
+from magfit.core.numeric import UPPER_PAIRS, symmetric_matrix
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
 
 __all__ = [
-    "design_gram",
-    "design_r_factor",
+    "DESIGN7",
+    "DESIGN10",
     "fit_nxp7",
     "fit_nxp10",
     "smallest_right_vector",
     "smallest_vector",
 ]
 
-
-def design_r_factor(u: np.ndarray, build: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    r"""Triangular factor ``R`` (``RᵀR = ΦᵀΦ``) of the design ``Φ = build(u)``, chunked QR.
-
-    Parameters
-    ----------
-    u : ndarray, shape (N, 3)
-    build : callable
-        Maps a chunk of ``u`` to its design rows, shape (n, p).
-
-    Returns
-    -------
-    ndarray, shape (min(N, p), p)
-    """
-    r = None
-    for start in range(0, len(u), CHUNK):
-        block = build(u[start : start + CHUNK])
-        if r is not None:
-            block = np.vstack((r, block))
-        r = np.linalg.qr(block, mode="r")
-    return r
+#: ``φ = [x², y², z², x, y, z, 1]`` (eq. N7): quadric-design columns without the cross terms.
+DESIGN7 = QuadricDesign(columns=(0, 1, 2, 6, 7, 8, 9))
+#: ``φ = [x², 2xy, 2xz, y², 2yz, z², x, y, z, 1]`` (eq. N10, NXP's order): ``v[:6]`` are
+#: the entries of ``A`` in ``UPPER_PAIRS`` order. (The quadric design's own order gives
+#: the same fit to 1e-14 but moves the rounding of ``λ_min`` on noise-free data, which
+#: ``fit_error_percent`` reports.)
+DESIGN10 = QuadricDesign(
+    columns=(0, 3, 4, 1, 5, 2, 6, 7, 8, 9), scale=(1, 2, 2, 1, 2, 1, 1, 1, 1, 1)
+)
 
 
 def smallest_right_vector(r: np.ndarray, p: int) -> tuple[np.ndarray, float, float]:
@@ -79,29 +67,24 @@ def smallest_right_vector(r: np.ndarray, p: int) -> tuple[np.ndarray, float, flo
     return vt[-1], float(sv[-1] ** 2), cond
 
 
-def design_gram(u: np.ndarray, build: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    """Scatter matrix ``S = ΦᵀΦ`` of the design ``Φ = build(u)``, accumulated by chunks."""
-    gram = None
-    for start in range(0, len(u), CHUNK):
-        block = build(u[start : start + CHUNK])
-        part = block.T @ block
-        gram = part if gram is None else gram + part
-    return 0.5 * (gram + gram.T)
-
-
 #: Design condition number (``sqrt`` of the eigenvalue ratio of ``S`` without its null
 #: direction) below which the eigenvector is taken from ``S``; above it, stacked QR.
 GRAM_CONDITION_LIMIT = 1e5
 
 
-def smallest_vector(
-    u: np.ndarray, build: Callable[[np.ndarray], np.ndarray], p: int
-) -> tuple[np.ndarray, float, float]:
+def smallest_vector(u: np.ndarray, design: QuadricDesign) -> tuple[np.ndarray, float, float]:
     r"""Unit eigenvector of the smallest eigenvalue of ``S = ΦᵀΦ`` (total least squares).
 
     Uses ``eigh`` of the scatter matrix when the design is well conditioned (the
     eigenvector error is then about ``ε·cond²`` ≪ 1e-9), the SVD of the stacked-QR
     triangular factor otherwise.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 3)
+        Pre-conditioned samples.
+    design : QuadricDesign
+        ``Φ`` (p columns).
 
     Returns
     -------
@@ -111,33 +94,11 @@ def smallest_vector(
     condition : float
         ``σ_max/σ_{p−1}`` of the design (the condition of the remaining directions).
     """
-    lam, vec = np.linalg.eigh(design_gram(u, build))
+    lam, vec = np.linalg.eigh(design.gram(u))
     cond = float(np.sqrt(lam[-1] / lam[1])) if lam[1] > 0 else float("inf")
     if cond < GRAM_CONDITION_LIMIT:
         return vec[:, 0], max(float(lam[0]), 0.0), cond
-    return smallest_right_vector(design_r_factor(u, build), p)
-
-
-def _rows7(u: np.ndarray) -> np.ndarray:
-    out = np.empty((len(u), 7))
-    np.multiply(u, u, out=out[:, 0:3])
-    out[:, 3:6] = u
-    out[:, 6] = 1.0
-    return out
-
-
-def _rows10(u: np.ndarray) -> np.ndarray:
-    out = np.empty((len(u), 10))
-    x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    out[:, 0] = x * x
-    out[:, 1] = 2 * x * y
-    out[:, 2] = 2 * x * z
-    out[:, 3] = y * y
-    out[:, 4] = 2 * y * z
-    out[:, 5] = z * z
-    out[:, 6:9] = u
-    out[:, 9] = 1.0
-    return out
+    return smallest_right_vector(design.r_factor(u), design.size)
 
 
 def _finish(
@@ -208,9 +169,9 @@ def fit_nxp7(problem: FitProblem) -> Calibration:
         Diagonal ``W``, frame ``"spd"``; diagnostics ``radius``, ``fit_error_percent``,
         ``condition_number``.
     """
-    mu, scale = _precondition(problem.mag)
+    mu, scale = problem.precondition()
     u = (problem.mag - mu) / scale
-    v, lam_min, cond = smallest_vector(u, _rows7, 7)
+    v, lam_min, cond = smallest_vector(u, DESIGN7)
     if v[0] * v[1] * v[2] < 0:
         v = -v
     return _finish(problem, mu, scale, np.diag(v[0:3]), v[3:6], v[6], lam_min, cond)
@@ -235,10 +196,10 @@ def fit_nxp10(problem: FitProblem) -> Calibration:
         Symmetric positive definite ``W``, frame ``"spd"``; diagnostics ``radius``,
         ``fit_error_percent``, ``condition_number``.
     """
-    mu, scale = _precondition(problem.mag)
+    mu, scale = problem.precondition()
     u = (problem.mag - mu) / scale
-    v, lam_min, cond = smallest_vector(u, _rows10, 10)
-    a = np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
+    v, lam_min, cond = smallest_vector(u, DESIGN10)
+    a = symmetric_matrix(v[:6], UPPER_PAIRS)
     if np.linalg.det(a) < 0:
         v = -v
         a = -a

@@ -25,32 +25,26 @@ from __future__ import annotations
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.linear import (
-    gram_lstsq,
-    quadric_design,
-    quadric_design_t,
-    quadric_parts,
-    quadric_to_ellipsoid,
-)
+from magfit.core.linear import QuadricDesign, gram_lstsq, quadric_parts, quadric_to_ellipsoid
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
 
 __all__ = ["AUGMENTED", "fit_quadric", "quadric_columns", "quadric_rows"]
 
-#: Column scaling of :data:`~magfit.core.linear.QUADRIC_TERMS` to the augmented design
-#: ``[φ | −1]`` of eq. (A2): with ``j = 1`` the constant column is the right-hand side −1.
-AUGMENTED = np.r_[np.ones(9), -1.0]
+#: The augmented design ``[φ | −1]`` of eq. (A2): the quadric design with the constant
+#: column scaled by −1 (with ``j = 1`` it is the right-hand side).
+AUGMENTED = QuadricDesign(scale=(1.0,) * 9 + (-1.0,))
 
 
 def quadric_rows(u: np.ndarray) -> np.ndarray:
     """Augmented design block ``[x², y², z², xy, xz, yz, x, y, z | −1]``; shape (n, 10)."""
-    return quadric_design(u, scale=AUGMENTED)
+    return AUGMENTED.rows(u)
 
 
 def quadric_columns(ut: np.ndarray, out: np.ndarray) -> None:
     """Column-major :func:`quadric_rows`: fills ``out`` (10, n) from ``ut`` (3, n)."""
-    quadric_design_t(ut, out, scale=AUGMENTED)
+    AUGMENTED.rows_t(ut, out)
 
 
 OPTIONS = (

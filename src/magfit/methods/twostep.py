@@ -59,7 +59,7 @@ import math
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.linear import quadric_design
+from magfit.core.linear import QuadricDesign
 from magfit.core.numeric import CHUNK, symmetric_matrix, symmetric_values
 from magfit.methods.lsq import (
     RESIDUALS,
@@ -76,8 +76,7 @@ from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
 
 __all__ = [
-    "L_COLUMNS",
-    "L_SCALE",
+    "L_DESIGN",
     "beta_and_gradient",
     "extract",
     "fit_twostep",
@@ -87,11 +86,11 @@ __all__ = [
     "symmetric_from_state",
 ]
 
-#: ``L_k`` of (C2) as columns of the quadric design (:data:`~magfit.core.linear.QUADRIC_TERMS`)
-#: in ``θ′`` order (Alonso & Shuster's: linear terms first) ...
-L_COLUMNS = (6, 7, 8, 0, 1, 2, 3, 4, 5)
-#: ... scaled by these factors: ``L_k θ′ = 2 y_kᵀc − y_kᵀ E y_k``.
-L_SCALE = np.array([2.0, 2.0, 2.0, -1.0, -1.0, -1.0, -2.0, -2.0, -2.0])
+#: ``L_k`` of (C2): the quadric design's columns in ``θ′`` order (Alonso & Shuster's,
+#: linear terms first), scaled so that ``L_k θ′ = 2 y_kᵀc − y_kᵀ E y_k``.
+L_DESIGN = QuadricDesign(
+    columns=(6, 7, 8, 0, 1, 2, 3, 4, 5), scale=(2, 2, 2, -1, -1, -1, -2, -2, -2)
+)
 
 TWOSTEP_INITS = ("quadric", "centred")
 
@@ -105,13 +104,13 @@ def linear_rows(y: np.ndarray) -> np.ndarray:
     ``L_k = [2y₁, 2y₂, 2y₃, −y₁², −y₂², −y₃², −2y₁y₂, −2y₁y₃, −2y₂y₃]`` so that
     ``L_k θ′ = 2 y_kᵀc − y_kᵀ E y_k`` for ``θ′ = [c, E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]``.
 
-    The quadric design's columns :data:`L_COLUMNS` scaled by :data:`L_SCALE`.
+    The quadric design's columns and scales of :data:`L_DESIGN`.
 
     Parameters
     ----------
     y : ndarray, shape (N, 3)
     """
-    return quadric_design(np.asarray(y, dtype=float), columns=L_COLUMNS, scale=L_SCALE)
+    return L_DESIGN.rows(np.asarray(y, dtype=float))
 
 
 def symmetric_from_state(theta: np.ndarray) -> np.ndarray:
