@@ -198,7 +198,7 @@ def test_aligned_order_invariant_with_time():
 def test_aligned_json_round_trip():
     d = inertial_data(800, noise=1.0)
     cal = magfit.fit(d["mag"], "aligned", acc=d["acc"])
-    back = magfit.Calibration.from_json(cal.to_json())
+    back = magfit.Calibration.from_json_text(cal.to_json())
     assert back.frame == "aligned"
     np.testing.assert_allclose(back.soft_iron_matrix, cal.soft_iron_matrix)
 

@@ -184,7 +184,7 @@ def test_ros_yaml(unit, fs):
 
 def test_json_round_trip():
     cal = _fitted("uT")
-    back = Calibration.from_json(export_calibration(cal, "json"))
+    back = Calibration.from_json_text(export_calibration(cal, "json"))
     np.testing.assert_array_equal(back.apply(RAW_MG / 10), cal.apply(RAW_MG / 10))
 
 

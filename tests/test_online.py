@@ -1,4 +1,4 @@
-"""Streaming calibration: the EKF (ALGORITHMS.md §10.3), recursive least squares (§10.4),
+"""Streaming calibration: the EKF (docs/theory.md §10.3), recursive least squares (§10.4),
 progress reporting and ``magfit fit --progress``.
 
 Oracles: the closed-form model data of tests/helpers.py, numpy's least squares for the
@@ -167,7 +167,7 @@ def test_ekf_passes_restart_the_covariance():
 
 def test_ekf_solution_survives_json():
     cal = EKFCalibrator(F_MG, unit="mG").update(ellipsoid_data(200, noise=2.0)).solution()
-    back = magfit.Calibration.from_json(cal.to_json())
+    back = magfit.Calibration.from_json_text(cal.to_json())
     np.testing.assert_array_equal(back.soft_iron_matrix, cal.soft_iron_matrix)
     assert back.method == "ekf" and back.unit == "mG"
 

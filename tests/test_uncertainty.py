@@ -1,7 +1,7 @@
 """Fisher information, covariance and predicted heading error (magfit.analysis.uncertainty).
 
 Oracles: finite differences of an independently written residual and heading function
-(Euler form H2 of ALGORITHMS.md §5.1), the closed-form noise floor σ/H (eq. F1) and the
+(Euler form H2 of docs/theory.md §5.1), the closed-form noise floor σ/H (eq. F1) and the
 rule of thumb 2.5·σ/(H√N) of §6.2. The Monte Carlo checks are in test_methods_ml.py.
 """
 
@@ -258,10 +258,10 @@ def test_errors(call, match):
 
 def test_rejects_bad_calibrations():
     mag = ellipsoid_data(50, T=T_SYM, seed=1)
-    reflect = Calibration(O_GEN, np.diag([1.0, 1.0, -1.0]) / F_MG)
+    reflect = Calibration(O_GEN, np.diag([1.0, 1.0, -1.0]) / F_MG, success=False)
     with pytest.raises(InputError, match="positive determinant"):
         fisher_information(reflect, mag, 1.0)
-    nan = Calibration(O_GEN, np.full((3, 3), np.nan))
+    nan = Calibration(O_GEN, np.full((3, 3), np.nan), success=False)
     with pytest.raises(InputError, match="non-finite"):
         fisher_information(nan, mag, 1.0)
     with pytest.raises(InputError, match="pass `noise` explicitly"):

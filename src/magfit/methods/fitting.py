@@ -20,7 +20,7 @@ from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import calibrated_norms
 from magfit.methods.problem import FitProblem, build_problem, check_problem
-from magfit.methods.registry import MethodSpec, check_options, resolve
+from magfit.methods.registry import MethodSpec, call, check_options, resolve
 
 __all__ = ["fit"]
 
@@ -116,7 +116,7 @@ def fit(
     )
     problem.align = align
     kappa = check_problem(problem, spec)
-    cal = spec.func(problem, **merged)
+    cal = call(spec, problem, merged)
     cal = _finish(cal, spec, merged, problem, kappa, method)
     if (
         align not in (None, False)

@@ -18,7 +18,7 @@ import inspect
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from magfit.core.calibration import Calibration
+from magfit.core.calibration import Calibration, InvalidCalibrationError
 from magfit.core.errors import InputError
 from magfit.methods.options import Option, markdown_table, validate
 
@@ -28,6 +28,7 @@ __all__ = [
     "MethodSpec",
     "add_alias",
     "available",
+    "call",
     "check_options",
     "describe",
     "option_tables",
@@ -297,7 +298,20 @@ def run(name: str, problem, **options) -> Calibration:
     start): no input checks are repeated and the result is not post-processed.
     """
     found, preset = resolve(name)
-    return found.func(problem, **check_options(found, {**preset, **options}))
+    return call(found, problem, check_options(found, {**preset, **options}))
+
+
+def call(found: MethodSpec, problem, options: dict) -> Calibration:
+    """Run ``found``'s function with validated ``options``.
+
+    A result the method marked successful but that is no calibration (a reflection, a
+    singular or non-finite matrix: :class:`~magfit.core.calibration.InvalidCalibrationError`)
+    comes back as a failed result instead of an exception.
+    """
+    try:
+        return found.func(problem, **options)
+    except InvalidCalibrationError as exc:
+        return exc.failed()
 
 
 def option_tables() -> str:
