@@ -2,7 +2,7 @@ r"""``aligned``: a magnitude fit rotated into the accelerometer/gyro frame (§4.
 
 Model
     ``m = R W (y − o)`` with ``(o, W)`` from a base method (default ``quadric``, frame
-    ``"spd"``) and ``R`` from the dot-product invariance (DP, ``ALGORITHMS.md`` §4.6.1) on
+    ``"spd"``) and ``R`` from the dot-product invariance (DP, docs/theory.md §4.6.1) on
     static samples or from the gyro form (§4.6.2); see :mod:`magfit.attitude.align`.
 Parameters
     The base method's 9 (``o``, ``WᵀW``) plus the 3 of ``R``; ``κ = sin I`` is a by-product.
@@ -29,7 +29,7 @@ from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
-from magfit.methods.registry import check_options, register, resolve
+from magfit.methods.registry import call, check_options, register, resolve
 
 __all__ = ["fit_aligned"]
 
@@ -51,7 +51,7 @@ def run_base(problem: FitProblem, base: str) -> Calibration:
     for name in spec.needs:
         if getattr(problem, name) is None:
             raise InputError(f"base method {spec.key!r} needs `{name}` data")
-    cal = spec.func(problem, **check_options(spec, preset))
+    cal = call(spec, problem, check_options(spec, preset))
     cal.diagnostics["base_method"] = base
     return cal
 

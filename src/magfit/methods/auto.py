@@ -54,7 +54,7 @@ from magfit.core.errors import MagfitWarning
 from magfit.methods.lsq import solve
 from magfit.methods.options import Option
 from magfit.methods.problem import PLANAR_WARN, FitProblem, planarity_index
-from magfit.methods.registry import check_options, register, resolve
+from magfit.methods.registry import call, check_options, register, resolve
 
 __all__ = ["fit_auto", "plane_ellipse_fit", "tilt_aided_fit"]
 
@@ -80,7 +80,7 @@ def _run(problem: FitProblem, key: str, mask: np.ndarray | None = None) -> Calib
         )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MagfitWarning)
-        return spec.func(sub, **check_options(spec, preset))
+        return call(spec, sub, check_options(spec, preset))
 
 
 def _outliers(cal: Calibration, mag: np.ndarray) -> np.ndarray:
