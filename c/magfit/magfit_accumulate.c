@@ -6,17 +6,6 @@
 
 #include "magfit_internal.h"
 
-/* Unroll the short fixed loops (vectorised, no loop overhead) and inline the per-sample
- * body into both entry points and the Taylor shift of one chain into the transform; both
- * skipped under -Os (code size first). */
-#if defined(__GNUC__) && !defined(__OPTIMIZE_SIZE__)
-#define MAGFIT_UNROLL _Pragma("GCC unroll 9")
-#define MAGFIT_HOT_INLINE static inline __attribute__((always_inline))
-#else
-#define MAGFIT_UNROLL
-#define MAGFIT_HOT_INLINE static
-#endif
-
 const magfit_settings magfit_settings_default = {
     MAGFIT_R(1.0), /* field_nominal */
     MAGFIT_R(1.0), /* field_strength */
@@ -90,18 +79,18 @@ MAGFIT_HOT_INLINE void shift_chain_by(magfit_real *m, const unsigned char *idx, 
 {
     magfit_real v[5];
     int j, k;
-    MAGFIT_UNROLL
+    MAGFIT_UNROLL_N
     for (j = 0; j < len; j++) {
         v[j] = m[idx[j]];
     }
-    MAGFIT_UNROLL
+    MAGFIT_UNROLL_N
     for (k = 1; k < len; k++) {
-        MAGFIT_UNROLL
+        MAGFIT_UNROLL_N
         for (j = len - 1; j >= k; j--) {
             v[j] -= c * v[j - 1];
         }
     }
-    MAGFIT_UNROLL
+    MAGFIT_UNROLL_N
     for (j = 1; j < len; j++) {
         m[idx[j]] = v[j];
     }

@@ -19,6 +19,22 @@
 extern "C" {
 #endif
 
+/*
+ * Unroll short fixed loops (vectorised, no loop overhead) and force the inlining of hot
+ * helpers — the per-sample body into both update entry points, the Taylor shift of one
+ * chain, the fixed-size linear-algebra kernels into the solvers; both skipped under -Os
+ * (code size first) and with compilers other than GCC/Clang.
+ */
+#if defined(__GNUC__) && !defined(__OPTIMIZE_SIZE__)
+#define MAGFIT_UNROLL _Pragma("GCC unroll 9")    /* the 36-moment loops: 9 vectors of 4 */
+#define MAGFIT_UNROLL_N _Pragma("GCC unroll 10") /* loops over n ≤ 10 rows or a chain */
+#define MAGFIT_HOT_INLINE static inline __attribute__((always_inline))
+#else
+#define MAGFIT_UNROLL
+#define MAGFIT_UNROLL_N
+#define MAGFIT_HOT_INLINE static inline
+#endif
+
 /**
  * Index of the moment Σ x^a y^b z^c in magfit_accumulator::moment as a constant expression
  * (for tables; no range check, see magfit_moment_index()). Graded order: degree d starts at
@@ -102,6 +118,66 @@ magfit_status magfit_jacobi_eigen(magfit_real *a, int n, magfit_real *v, magfit_
  * after 40 iterations (callers then fall back to magfit_jacobi_eigen()).
  */
 magfit_status magfit_smallest_eigvec(const magfit_real *a, int n, magfit_real *v);
+
+/*
+ * Unchecked kernels of magfit_cholesky(), magfit_forward_subst() and magfit_back_subst()
+ * (the same operations in the same order), for the solvers: called with a constant n they
+ * inline and unroll.
+ */
+MAGFIT_HOT_INLINE magfit_status magfit_cholesky_kernel(magfit_real *a, int n)
+{
+    int i, j, k;
+    for (j = 0; j < n; j++) {
+        magfit_real d = a[j * n + j];
+        MAGFIT_UNROLL_N
+        for (k = 0; k < j; k++) {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if (!(d > MAGFIT_R(0.0))) {
+            return MAGFIT_ERR_SINGULAR;
+        }
+        d = MAGFIT_SQRT(d);
+        a[j * n + j] = d;
+        for (i = j + 1; i < n; i++) {
+            magfit_real s = a[i * n + j];
+            MAGFIT_UNROLL_N
+            for (k = 0; k < j; k++) {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s / d;
+            a[j * n + i] = MAGFIT_R(0.0);
+        }
+    }
+    return MAGFIT_OK;
+}
+
+MAGFIT_HOT_INLINE void magfit_forward_kernel(const magfit_real *l, int n, magfit_real *b)
+{
+    int i, k;
+    MAGFIT_UNROLL_N
+    for (i = 0; i < n; i++) {
+        magfit_real s = b[i];
+        MAGFIT_UNROLL_N
+        for (k = 0; k < i; k++) {
+            s -= l[i * n + k] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+MAGFIT_HOT_INLINE void magfit_back_kernel(const magfit_real *l, int n, magfit_real *b)
+{
+    int i, k;
+    MAGFIT_UNROLL_N
+    for (i = n - 1; i >= 0; i--) {
+        magfit_real s = b[i];
+        MAGFIT_UNROLL_N
+        for (k = i + 1; k < n; k++) {
+            s -= l[k * n + i] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
 
 /** Determinant of a 3×3 row-major matrix. */
 magfit_real magfit_det3(const magfit_real a[9]);

@@ -11,61 +11,27 @@
 
 magfit_status magfit_cholesky(magfit_real *a, int n)
 {
-    int i, j, k;
     if (a == NULL || BAD_ORDER(n)) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    for (j = 0; j < n; j++) {
-        magfit_real d = a[j * n + j];
-        for (k = 0; k < j; k++) {
-            d -= a[j * n + k] * a[j * n + k];
-        }
-        if (!(d > MAGFIT_R(0.0))) {
-            return MAGFIT_ERR_SINGULAR;
-        }
-        d = MAGFIT_SQRT(d);
-        a[j * n + j] = d;
-        for (i = j + 1; i < n; i++) {
-            magfit_real s = a[i * n + j];
-            for (k = 0; k < j; k++) {
-                s -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = s / d;
-            a[j * n + i] = MAGFIT_R(0.0);
-        }
-    }
-    return MAGFIT_OK;
+    return magfit_cholesky_kernel(a, n);
 }
 
 magfit_status magfit_forward_subst(const magfit_real *l, int n, magfit_real *b)
 {
-    int i, k;
     if (l == NULL || b == NULL || BAD_ORDER(n)) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    for (i = 0; i < n; i++) {
-        magfit_real s = b[i];
-        for (k = 0; k < i; k++) {
-            s -= l[i * n + k] * b[k];
-        }
-        b[i] = s / l[i * n + i];
-    }
+    magfit_forward_kernel(l, n, b);
     return MAGFIT_OK;
 }
 
 magfit_status magfit_back_subst(const magfit_real *l, int n, magfit_real *b)
 {
-    int i, k;
     if (l == NULL || b == NULL || BAD_ORDER(n)) {
         return MAGFIT_ERR_ARGUMENT;
     }
-    for (i = n - 1; i >= 0; i--) {
-        magfit_real s = b[i];
-        for (k = i + 1; k < n; k++) {
-            s -= l[k * n + i] * b[k];
-        }
-        b[i] = s / l[i * n + i];
-    }
+    magfit_back_kernel(l, n, b);
     return MAGFIT_OK;
 }
 

@@ -7,6 +7,18 @@
 
 #include "magfit_internal.h"
 
+/* Fixed-size linear algebra: the inline kernels (unrolled for the constant n) when
+ * optimising for speed, the library functions under -Os (one copy of the code). */
+#if defined(__GNUC__) && !defined(__OPTIMIZE_SIZE__)
+#define CHOLESKY magfit_cholesky_kernel
+#define FORWARD magfit_forward_kernel
+#define BACK magfit_back_kernel
+#else
+#define CHOLESKY magfit_cholesky
+#define FORWARD(l, n, b) ((void)magfit_forward_subst(l, n, b))
+#define BACK(l, n, b) ((void)magfit_back_subst(l, n, b))
+#endif
+
 /* Basis of the 10×10 Gram matrix: xx, xy, xz, yy, yz, zz, x, y, z, 1. */
 enum { Q_XX, Q_XY, Q_XZ, Q_YY, Q_YZ, Q_ZZ, Q_X, Q_Y, Q_Z, Q_1 };
 
@@ -92,11 +104,11 @@ static magfit_status solve_sphere(const magfit_real *g, magfit_real o[3], magfit
         }
         beta[i] = g[(Q_X + i) * 10 + Q_XX] + g[(Q_X + i) * 10 + Q_YY] + g[(Q_X + i) * 10 + Q_ZZ];
     }
-    if (magfit_cholesky(n, 4) != MAGFIT_OK) {
+    if (CHOLESKY(n, 4) != MAGFIT_OK) {
         return MAGFIT_ERR_SINGULAR;
     }
-    magfit_forward_subst(n, 4, beta);
-    magfit_back_subst(n, 4, beta);
+    FORWARD(n, 4, beta);
+    BACK(n, 4, beta);
     for (i = 0; i < 3; i++) {
         o[i] = MAGFIT_R(0.5) * beta[i];
     }
@@ -125,11 +137,11 @@ static magfit_status solve_quadric(const magfit_real *g, magfit_real o[3], magfi
         }
         th[i] = -g[idx[i] * 10 + Q_1];
     }
-    if (magfit_cholesky(n, 9) != MAGFIT_OK) {
+    if (CHOLESKY(n, 9) != MAGFIT_OK) {
         return MAGFIT_ERR_SINGULAR;
     }
-    magfit_forward_subst(n, 9, th);
-    magfit_back_subst(n, 9, th);
+    FORWARD(n, 9, th);
+    BACK(n, 9, th);
     a[0] = th[0];
     a[4] = th[1];
     a[8] = th[2];
@@ -188,14 +200,63 @@ static magfit_status solve_nxp10(const magfit_real *g, magfit_real o[3], magfit_
     return quadric_to_ellipsoid(a, s, vec[9], o, w, lam);
 }
 
+/*
+ * Li–Griffiths (k = 4) without an eigen-solver: v of `X v = λ C1 v` for the one positive λ
+ * (X SPD; C1 has exactly one positive eigenvalue). With e = [1, 1, 1, 0, 0, 0] and
+ * C1 = e eᵀ/3 − N, N = (2 I3 − ⅔ 1 1ᵀ) ⊕ 4 I3 positive semi-definite:
+ * (X + λN) v = (λ/3)(eᵀv) e, so v ∝ z(λ) = (X + λN)⁻¹ e, where λ solves the secular
+ * equation h(λ) = λ eᵀz(λ)/3 − 1 = 0. h is increasing and concave, h(0) = −1, with
+ * h'(λ) = (eᵀz − λ zᵀNz)/3 = zᵀXz/3 > 0: Newton from λ = 0 (where X + 0·N = L Lᵀ is
+ * already factored) rises monotonically to the root. One 6×6 Cholesky per step.
+ */
+static magfit_status lg_secular(const magfit_real x[36], const magfit_real *l, magfit_real v[6])
+{
+    magfit_real k[36], lam = MAGFIT_R(0.0);
+    const magfit_real *factor = l;
+    int it, i, j;
+    for (it = 0; it < 40; it++) {
+        magfit_real g, znz, next;
+        v[0] = v[1] = v[2] = MAGFIT_R(1.0);
+        v[3] = v[4] = v[5] = MAGFIT_R(0.0);
+        FORWARD(factor, 6, v);
+        BACK(factor, 6, v);
+        g = v[0] + v[1] + v[2];
+        znz = MAGFIT_R(2.0) * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) - g * g * MAGFIT_R(2.0) / MAGFIT_R(3.0) +
+              MAGFIT_R(4.0) * (v[3] * v[3] + v[4] * v[4] + v[5] * v[5]);
+        next = lam - (lam * g - MAGFIT_R(3.0)) / (g - lam * znz);
+        if (!magfit_is_finite(next) || !(next > lam)) {
+            /* converged to rounding (Newton rises monotonically), or broke down */
+            return it > 0 && magfit_is_finite(next) ? MAGFIT_OK : MAGFIT_ERR_NO_CONVERGENCE;
+        }
+        if (next - lam <= MAGFIT_R(8.0) * MAGFIT_EPSILON * next) {
+            return MAGFIT_OK;
+        }
+        lam = next;
+        for (i = 0; i < 36; i++) {
+            k[i] = x[i];
+        }
+        for (i = 0; i < 3; i++) {
+            for (j = 0; j < 3; j++) {
+                k[i * 6 + j] += lam * ((i == j) ? MAGFIT_R(4.0) / MAGFIT_R(3.0) : MAGFIT_R(-2.0) / MAGFIT_R(3.0));
+            }
+            k[(i + 3) * 6 + i + 3] += MAGFIT_R(4.0) * lam;
+        }
+        if (CHOLESKY(k, 6) != MAGFIT_OK) {
+            return MAGFIT_ERR_SINGULAR;
+        }
+        factor = k;
+    }
+    return MAGFIT_ERR_NO_CONVERGENCE;
+}
+
 static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], magfit_real w[9],
                                         magfit_real lam[3])
 {
     /* Rows D = [x², y², z², 2yz, 2xz, 2xy, 2x, 2y, 2z, 1], v = [a b c f g h p q r d] (LG). */
     static const signed char idx[10] = {Q_XX, Q_YY, Q_ZZ, Q_YZ, Q_XZ, Q_XY, Q_X, Q_Y, Q_Z, Q_1};
     static const magfit_real d[10] = {1, 1, 1, 2, 2, 2, 2, 2, 2, 1};
-    magfit_real s11[36], s12[24], s22[16], c1[36], b[36], v6[36], e6[6], v1[6], v2[4], a[9], s[3];
-    magfit_real col[6];
+    magfit_real s11[36], s12[24], s22[16], x[36], c1[36], b[36], v6[36], e6[6], v1[6], v2[4];
+    magfit_real a[9], s[3], col[6];
     magfit_status st;
     int i, k, l;
     for (i = 0; i < 10; i++) {
@@ -210,12 +271,12 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
             }
         }
     }
-    if (magfit_cholesky(s22, 4) != MAGFIT_OK) {
+    if (CHOLESKY(s22, 4) != MAGFIT_OK) {
         return MAGFIT_ERR_SINGULAR;
     }
     /* Y = L22⁻¹ S12ᵀ (stored transposed in s12 rows): X = S11 − YᵀY. */
     for (i = 0; i < 6; i++) {
-        magfit_forward_subst(s22, 4, s12 + i * 4);
+        FORWARD(s22, 4, s12 + i * 4);
     }
     for (i = 0; i < 6; i++) {
         for (k = 0; k < 6; k++) {
@@ -226,25 +287,26 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
             s11[i * 6 + k] = sum;
         }
     }
-    /* X = L Lᵀ. X is singular for noise-free data (zero residual): then factor X + σI
-     * with σ at the rounding level of X (16 ε trace, ×16 per retry). */
+    /* X = L Lᵀ (L in s11). X is singular for noise-free data (zero residual): then factor
+     * X + σI with σ at the rounding level of X (16 ε trace, ×16 per retry); x keeps the
+     * matrix that was factored. */
     {
-        magfit_real xs[36], trace = MAGFIT_R(0.0), sigma = MAGFIT_R(0.0);
+        magfit_real trace = MAGFIT_R(0.0), sigma = MAGFIT_R(0.0);
         int attempt;
         for (i = 0; i < 6; i++) {
             trace += s11[i * 6 + i];
         }
         for (i = 0; i < 36; i++) {
-            xs[i] = s11[i];
+            x[i] = s11[i];
         }
         for (attempt = 0; attempt < 5; attempt++) {
             for (i = 0; i < 36; i++) {
-                s11[i] = xs[i];
+                s11[i] = x[i];
             }
             for (i = 0; i < 6; i++) {
                 s11[i * 6 + i] += sigma;
             }
-            if (magfit_cholesky(s11, 6) == MAGFIT_OK) {
+            if (CHOLESKY(s11, 6) == MAGFIT_OK) {
                 break;
             }
             sigma = (attempt == 0) ? MAGFIT_R(16.0) * MAGFIT_EPSILON * trace : MAGFIT_R(16.0) * sigma;
@@ -252,11 +314,15 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
         if (attempt == 5 || !(trace > MAGFIT_R(0.0))) {
             return MAGFIT_ERR_SINGULAR;
         }
+        for (i = 0; i < 6; i++) {
+            x[i * 6 + i] += sigma;
+        }
     }
     /* Fast path: v1 is the eigenvector of X⁻¹C1 whose eigenvalue 1/λ has the largest
      * magnitude when the positive λ (the fit residual) is the smallest |λ| — the normal
      * case. Inverse iteration from the sphere [1, 1, 1, 0, 0, 0]; accepted only if it
-     * converges to v1ᵀC1v1 > 0, else the Jacobi route below. */
+     * converges to v1ᵀC1v1 > 0, else the secular equation (lg_secular), else the Jacobi
+     * route below. */
     {
         magfit_real v[6] = {1, 1, 1, 0, 0, 0}, form;
         int it, converged = 0;
@@ -268,8 +334,8 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
             z[3] = MAGFIT_R(-4.0) * v[3];
             z[4] = MAGFIT_R(-4.0) * v[4];
             z[5] = MAGFIT_R(-4.0) * v[5];
-            magfit_forward_subst(s11, 6, z);
-            magfit_back_subst(s11, 6, z);
+            FORWARD(s11, 6, z);
+            BACK(s11, 6, z);
             for (i = 0; i < 6; i++) {
                 norm += z[i] * z[i];
             }
@@ -298,6 +364,9 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
             goto have_v1;
         }
     }
+    if (lg_secular(x, s11, v1) == MAGFIT_OK) {
+        goto have_v1;
+    }
     /* C1 for k = 4: [[−1, 1, 1], [1, −1, 1], [1, 1, −1]] ⊕ (−4) I3. */
     for (i = 0; i < 36; i++) {
         c1[i] = MAGFIT_R(0.0);
@@ -313,13 +382,13 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
         for (i = 0; i < 6; i++) {
             col[i] = c1[i * 6 + k];
         }
-        magfit_forward_subst(s11, 6, col);
+        FORWARD(s11, 6, col);
         for (i = 0; i < 6; i++) {
             b[i * 6 + k] = col[i]; /* b = Z, so row i of b is column i of Zᵀ */
         }
     }
     for (k = 0; k < 6; k++) {
-        magfit_forward_subst(s11, 6, b + k * 6); /* L⁻¹ (column k of Zᵀ) = row k of B */
+        FORWARD(s11, 6, b + k * 6); /* L⁻¹ (column k of Zᵀ) = row k of B */
     }
     for (i = 0; i < 6; i++) {
         for (k = i + 1; k < 6; k++) {
@@ -337,7 +406,7 @@ static magfit_status solve_li_griffiths(const magfit_real *g, magfit_real o[3], 
     for (i = 0; i < 6; i++) {
         v1[i] = v6[i * 6 + 5];
     }
-    magfit_back_subst(s11, 6, v1);
+    BACK(s11, 6, v1);
 have_v1:
     /* v2 = −S22⁻¹ S12ᵀ v1 = −L22⁻ᵀ (Y v1). */
     for (l = 0; l < 4; l++) {
@@ -347,7 +416,7 @@ have_v1:
         }
         v2[l] = -sum;
     }
-    magfit_back_subst(s22, 4, v2);
+    BACK(s22, 4, v2);
     /* A_q = [[a, h, g], [h, b, f], [g, f, c]], s = 2 [p, q, r], j = d. */
     a[0] = v1[0];
     a[4] = v1[1];
