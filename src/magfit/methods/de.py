@@ -250,7 +250,6 @@ def fit_de(
             message = f"least-squares polish failed: {ls.message}"
     matrix_u = spd_part(p[:9].reshape(3, 3))  # same magnitudes, SPD frame (§3.2.5)
     final = full_residual(np.concatenate((matrix_u.ravel(), p[9:])), u, ref, squared)
-    offset, matrix = norm.physical(p[9:], matrix_u)
     diagnostics.update(
         polish_nfev=polish_nfev,
         nfev=cost.evaluations + polish_nfev,
@@ -258,12 +257,6 @@ def fit_de(
         cost=float(0.5 * final @ final),
         time_s=time.perf_counter() - start,
     )
-    return Calibration(
-        hard_iron_offset=offset,
-        soft_iron_matrix=matrix,
-        field_strength=norm.field,
-        frame="spd",
-        success=success,
-        message=message,
-        diagnostics=diagnostics,
+    return norm.calibration(
+        p[9:], matrix_u, success=success, message=message, diagnostics=diagnostics
     )

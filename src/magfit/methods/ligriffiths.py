@@ -38,6 +38,7 @@ import scipy.linalg
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.linear import QuadricDesign, quadric_to_ellipsoid
+from magfit.methods.lsq import Normalised, normalise
 from magfit.methods.nxp import GRAM_CONDITION_LIMIT
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
@@ -163,13 +164,12 @@ def fit_li_griffiths(problem: FitProblem, *, k: float, k_search: bool, k_max: fl
         raise InputError(f"option 'k' must be a number >= 4, got {k!r}")
     if not (math.isfinite(k_max) and k_max >= k):
         raise InputError(f"option 'k_max' must be a number >= k, got {k_max!r}")
-    mu, scale = problem.precondition()
-    u = (problem.mag - mu) / scale
-    s_tilde, v2_map, cond = _schur(u)
+    norm = normalise(problem, references=False)
+    s_tilde, v2_map, cond = _schur(norm.u)
     diagnostics: dict = {"condition_number": cond, "iterations": 0, "k_searched": False}
     v = li_griffiths_vector(s_tilde, v2_map, k)
     if v is None:
-        return _failure(problem, mu, scale, diagnostics, "no eigenvector satisfies the constraint")
+        return _failure(norm, None, diagnostics, "no eigenvector satisfies the constraint")
     k_used = k
     result = _convert(v)
     if k_search:
@@ -201,28 +201,16 @@ def fit_li_griffiths(problem: FitProblem, *, k: float, k_search: bool, k_max: fl
     diagnostics["shape_index"] = float((4.0 * j_v - i_v * i_v) / (i_v * i_v)) if i_v else 0.0
     diagnostics["lambda_over_q"] = np.asarray(ratios).tolist()
     if message:
-        return _failure(problem, mu, scale, diagnostics, message, offset_u)
+        return _failure(norm, offset_u, diagnostics, message)
     if diagnostics["k_searched"]:
         diagnostics["note"] = (
             f"the 4J - I^2 > 0 constraint excluded the data's ellipsoid; k raised to {k_used:.4g}"
         )
-    return Calibration(
-        hard_iron_offset=mu + scale * offset_u,
-        soft_iron_matrix=w_u * (problem.field_strength / scale),
-        field_strength=problem.field_strength,
-        frame="spd",
-        diagnostics=diagnostics,
-    )
+    return norm.calibration(offset_u, w_u, diagnostics=diagnostics)
 
 
-def _failure(problem, mu, scale, diagnostics, message, offset_u=None) -> Calibration:
-    offset = np.full(3, np.nan) if offset_u is None else mu + scale * offset_u
-    return Calibration(
-        hard_iron_offset=offset,
-        soft_iron_matrix=np.full((3, 3), np.nan),
-        field_strength=problem.field_strength,
-        frame="spd",
-        success=False,
-        message=f"li-griffiths: {message}",
-        diagnostics=diagnostics,
-    )
+def _failure(
+    norm: Normalised, offset_u: np.ndarray | None, diagnostics: dict, message: str
+) -> Calibration:
+    message = f"li-griffiths: {message}"
+    return norm.calibration(offset_u, None, success=False, message=message, diagnostics=diagnostics)

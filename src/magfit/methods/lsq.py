@@ -84,6 +84,7 @@ from magfit.methods.registry import run
 __all__ = [
     "DOWNWEIGHT_WEIGHT",
     "FULL_BASIS",
+    "FULL_ENTRIES",
     "GAUGES",
     "INITS",
     "LOSSES",
@@ -104,6 +105,8 @@ __all__ = [
     "full_residual",
     "gauge_rows",
     "initial_guess",
+    "magnitude_jacobian",
+    "magnitude_residual",
     "margin_weight",
     "never_raises",
     "normalise",
@@ -471,6 +474,45 @@ class Normalised:
         """Map ``(o_u, W_u)`` back to raw units: ``o = μ + s·o_u``, ``W = F·W_u/s``."""
         return self.mu + self.scale * offset_u, matrix_u * (self.field / self.scale)
 
+    def calibration(
+        self,
+        offset_u: np.ndarray | None,
+        matrix_u: np.ndarray | None,
+        *,
+        frame: str = "spd",
+        **fields: Any,
+    ) -> Calibration:
+        r"""The result in raw units of ``(o_u, W_u)`` fitted in normalised coordinates.
+
+        Parameters
+        ----------
+        offset_u : ndarray, shape (3,), or None
+            Offset in normalised units; ``None``: NaN (a failed fit).
+        matrix_u : ndarray, shape (3, 3), or None
+            ``W_u`` (``|W_u (u − o_u)| ≈ ref``); ``None``: NaN (a failed fit).
+        frame : str
+            :attr:`Calibration.frame`.
+        **fields
+            Further :class:`~magfit.core.calibration.Calibration` fields (``success``,
+            ``message``, ``diagnostics``, ``residual_rms``).
+
+        Returns
+        -------
+        Calibration
+            ``o = μ + s·o_u``, ``W = F·W_u/s`` (:meth:`physical`), ``field_strength = F``.
+        """
+        offset = np.full(3, np.nan) if offset_u is None else self.mu + self.scale * offset_u
+        matrix = (
+            np.full((3, 3), np.nan) if matrix_u is None else matrix_u * (self.field / self.scale)
+        )
+        return Calibration(
+            hard_iron_offset=offset,
+            soft_iron_matrix=matrix,
+            field_strength=self.field,
+            frame=frame,
+            **fields,
+        )
+
     def residual_rms(self, offset_u: np.ndarray, matrix_u: np.ndarray) -> float:
         """RMS of ``|m_k| − |H_k|`` in physical units."""
         v = (self.u - offset_u) @ matrix_u.T
@@ -478,12 +520,15 @@ class Normalised:
         return float(self.field * np.sqrt(np.mean(res * res)))
 
 
-def normalise(problem: FitProblem) -> Normalised:
+def normalise(problem: FitProblem, references: bool = True) -> Normalised:
     r"""Pre-condition a problem (docs/theory.md §2.2) and normalise its targets to 1.
 
     Parameters
     ----------
     problem : FitProblem
+    references : bool
+        Use the per-sample ``problem.reference_magnitude`` when given (default); ``False``
+        for the methods that fit the constant ``field_strength`` only.
 
     Returns
     -------
@@ -491,7 +536,7 @@ def normalise(problem: FitProblem) -> Normalised:
     """
     mu, scale = problem.precondition()
     u = (problem.mag - mu) / scale
-    if problem.reference_magnitude is None:
+    if not references or problem.reference_magnitude is None:
         return Normalised(u=u, ref=1.0, mu=mu, scale=scale, field=problem.field_strength)
     ref = np.asarray(problem.reference_magnitude, dtype=float)
     field = float(np.mean(ref))
@@ -568,6 +613,62 @@ def never_raises(frame: str) -> Callable[[Callable[..., Calibration]], Callable[
 
 
 # ---------------------------------------------------------------------- Method B's model
+#: ``(i, j)`` of the entries of ``D`` in ``vec_rowmajor(D)`` (the 12-parameter model).
+FULL_ENTRIES = (np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3))
+
+
+def magnitude_residual(
+    matrix: np.ndarray,
+    offset: np.ndarray,
+    mag: np.ndarray,
+    field: float | np.ndarray,
+    squared: bool = True,
+) -> np.ndarray:
+    r"""``|A(y_k − b)|² − |H_k|²`` (``squared``) or ``|A(y_k − b)| − |H_k|``; shape (N,).
+
+    The residual of every model ``h = A (y − b)`` (B1, D2): ``matrix`` ``A`` (3, 3),
+    ``offset`` ``b`` (3,), ``mag`` (N, 3), ``field`` ``|H_k|`` (scalar or (N,)).
+    """
+    v = (mag - offset) @ matrix.T
+    sq = np.einsum("ij,ij->i", v, v)
+    field = np.asarray(field, dtype=float)
+    if squared:
+        return sq - field * field
+    return np.sqrt(sq) - field
+
+
+def magnitude_jacobian(
+    matrix: np.ndarray,
+    offset: np.ndarray,
+    mag: np.ndarray,
+    squared: bool = True,
+    entries: tuple[np.ndarray, np.ndarray] = FULL_ENTRIES,
+) -> np.ndarray:
+    r"""Jacobian of :func:`magnitude_residual` in the entries ``A_ij`` (``entries``) and ``b``.
+
+    ``∂r_k/∂A_ij = 2 v_i u_j``, ``∂r_k/∂b = −2 Aᵀ v`` with ``u = y_k − b``, ``v = A u``
+    (docs/theory.md §3.2.3, §3.4.2); both divided by ``|v|`` when ``squared`` is false.
+
+    Returns
+    -------
+    ndarray, shape (N, k + 3)
+        ``k = len(entries[0])`` matrix columns, then the offset's three.
+    """
+    rows, cols = entries
+    k = len(rows)
+    u = mag - offset
+    v = u @ matrix.T
+    jac = np.empty((len(mag), k + 3))
+    np.multiply(v[:, rows], u[:, cols], out=jac[:, :k])
+    jac[:, k:] = -(v @ matrix)
+    if squared:
+        jac *= 2.0
+    else:
+        norm = np.sqrt(np.einsum("ij,ij->i", v, v))
+        jac /= norm[:, None]
+    return jac
+
+
 def full_residual(
     p: np.ndarray, mag: np.ndarray, field: float | np.ndarray, squared: bool = True
 ) -> np.ndarray:
@@ -588,13 +689,7 @@ def full_residual(
     -------
     ndarray, shape (N,)
     """
-    d = p[:9].reshape(3, 3)
-    v = (mag - p[9:12]) @ d.T
-    sq = np.einsum("ij,ij->i", v, v)
-    field = np.asarray(field, dtype=float)
-    if squared:
-        return sq - field * field
-    return np.sqrt(sq) - field
+    return magnitude_residual(p[:9].reshape(3, 3), p[9:12], mag, field, squared)
 
 
 def full_jacobian(
@@ -614,18 +709,7 @@ def full_jacobian(
     -------
     ndarray, shape (N, 12)
     """
-    d = p[:9].reshape(3, 3)
-    u = mag - p[9:12]
-    v = u @ d.T
-    jac = np.empty((len(mag), 12))
-    np.multiply(v[:, :, None], u[:, None, :], out=jac[:, :9].reshape(-1, 3, 3))
-    jac[:, 9:] = -(v @ d)
-    if squared:
-        jac *= 2.0
-    else:
-        norm = np.sqrt(np.einsum("ij,ij->i", v, v))
-        jac /= norm[:, None]
-    return jac
+    return magnitude_jacobian(p[:9].reshape(3, 3), p[9:12], mag, squared)
 
 
 # ---------------------------------------------------------------------- compressed (B1)/(D2)
@@ -844,7 +928,6 @@ def fit_full_normalised(
     diagnostics["jtj_singular_values"] = eig.tolist()
     diagnostics["jtj_rank"] = int(np.sum(eig > eig[0] * 1e-10))
     diagnostics["rotation_from_spd_deg"] = rotation_from_spd_deg(d_u)
-    offset, matrix = norm.physical(b_u, d_u)
     success = result.converged
     message = "" if success else f"did not converge: {result.message}"
     if not success and on_limit == "accept" and result.status == 0:
@@ -854,10 +937,9 @@ def fit_full_normalised(
             "the result is the last iterate"
         )
         warnings.warn(f"full-matrix LM: {message}", MagfitWarning, stacklevel=4)
-    return Calibration(
-        hard_iron_offset=offset,
-        soft_iron_matrix=matrix,
-        field_strength=norm.field,
+    return norm.calibration(
+        b_u,
+        d_u,
         frame="full",
         residual_rms=norm.residual_rms(b_u, d_u),
         success=success,

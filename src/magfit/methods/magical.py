@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
+from magfit.methods.lsq import normalise
 from magfit.methods.options import Option, max_iter
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
@@ -123,24 +124,16 @@ def fit_magical(problem: FitProblem, *, max_iter: int, tol: float) -> Calibratio
         raise InputError(f"option 'max_iter' must be positive, got {max_iter!r}")
     if not (math.isfinite(tol) and tol > 0):
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
-    mu, scale = problem.precondition()
-    u = (problem.mag - mu) / scale
+    norm = normalise(problem, references=False)
     try:
-        t, o_u, iterations, converged = magical_iterations(u, max_iter, tol)
+        t, o_u, iterations, converged = magical_iterations(norm.u, max_iter, tol)
     except np.linalg.LinAlgError:
         t, o_u, iterations, converged = np.full((3, 3), np.nan), np.zeros(3), 0, False
     diagnostics: dict = {"iterations": iterations, "converged": converged}
     det = np.linalg.det(t) if np.all(np.isfinite(t)) else math.nan
     if not det > 0:
-        return Calibration(
-            hard_iron_offset=mu + scale * o_u,
-            soft_iron_matrix=np.full((3, 3), np.nan),
-            field_strength=problem.field_strength,
-            frame="spd",
-            success=False,
-            message="magical: T is singular or a reflection",
-            diagnostics=diagnostics,
-        )
+        message = "magical: T is singular or a reflection"
+        return norm.calibration(o_u, None, success=False, message=message, diagnostics=diagnostics)
     w_full = np.linalg.inv(t)
     w_spd = spd_part(w_full)
     rot = w_full @ np.linalg.inv(w_spd)
@@ -148,11 +141,9 @@ def fit_magical(problem: FitProblem, *, max_iter: int, tol: float) -> Calibratio
     rot = u_ @ vt
     diagnostics["rotation_to_spd"] = rot.tolist()
     diagnostics["rotation_angle_deg"] = math.degrees(Rotation.from_matrix(rot).magnitude())
-    return Calibration(
-        hard_iron_offset=mu + scale * o_u,
-        soft_iron_matrix=w_spd * (problem.field_strength / scale),
-        field_strength=problem.field_strength,
-        frame="spd",
+    return norm.calibration(
+        o_u,
+        w_spd,
         success=converged,
         message="" if converged else f"magical: no convergence in {max_iter} iterations",
         diagnostics=diagnostics,

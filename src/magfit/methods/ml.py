@@ -51,7 +51,7 @@ from magfit.analysis import uncertainty
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import UPPER_PAIRS, symmetric_basis, symmetric_values
-from magfit.methods.lsq import DOWNWEIGHT_WEIGHT, LOSSES, LsqResult, solve
+from magfit.methods.lsq import DOWNWEIGHT_WEIGHT, LOSSES, LsqResult, normalise, solve
 from magfit.methods.options import Option, max_nfev, noise, tol
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register, run
@@ -212,8 +212,8 @@ def fit_ml(
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
 
     mag = problem.mag
-    mu, scale = problem.precondition()
-    u = (mag - mu) / scale
+    norm = normalise(problem, references=False)
+    u, scale = norm.u, norm.scale
     o0, w0, init = _initial(u)
     theta = _pack(o0, 0.5 * (w0 + w0.T))
     robust = loss != "linear"
@@ -257,14 +257,7 @@ def fit_ml(
         message = f"least_squares did not converge: {sol.message}"
     else:
         message = "the solution is not positive definite"
-    cal = Calibration(
-        hard_iron_offset=mu + scale * o_u,
-        soft_iron_matrix=w_u * (problem.field_strength / scale),
-        field_strength=problem.field_strength,
-        frame="spd",
-        success=success,
-        message=message,
-    )
+    cal = norm.calibration(o_u, w_u, success=success, message=message)
     diagnostics: dict = {
         "initial_guess": init,
         **sol.diagnostics(before=tuple(solves[:-1])),

@@ -95,6 +95,8 @@ from magfit.methods.lsq import (
     full_jacobian,
     full_residual,
     initial_guess,
+    magnitude_jacobian,
+    magnitude_residual,
     margin_weight,
     never_raises,
     normalise,
@@ -147,13 +149,7 @@ def tri_residual(
     -------
     ndarray, shape (N,)
     """
-    lower = _tri_matrix(p)
-    v = (mag - p[6:9]) @ lower.T
-    sq = np.einsum("ij,ij->i", v, v)
-    field = np.asarray(field, dtype=float)
-    if squared:
-        return sq - field * field
-    return np.sqrt(sq) - field
+    return magnitude_residual(_tri_matrix(p), p[6:9], mag, field, squared)
 
 
 def tri_jacobian(
@@ -167,18 +163,7 @@ def tri_jacobian(
     -------
     ndarray, shape (N, 9)
     """
-    lower = _tri_matrix(p)
-    u = mag - p[6:9]
-    v = u @ lower.T
-    jac = np.empty((len(mag), 9))
-    np.multiply(v[:, _TRI_ROWS], u[:, _TRI_COLS], out=jac[:, :6])
-    jac[:, 6:] = -(v @ lower)
-    if squared:
-        jac *= 2.0
-    else:
-        norm = np.sqrt(np.einsum("ij,ij->i", v, v))
-        jac /= norm[:, None]
-    return jac
+    return magnitude_jacobian(_tri_matrix(p), p[6:9], mag, squared, (_TRI_ROWS, _TRI_COLS))
 
 
 _TRI_BASIS = FULL_BASIS[[3 * i + j for i, j in _TRI_IDX]]
@@ -441,7 +426,6 @@ def fit_nls_tri(
     signs = np.where(np.diag(lower) < 0, -1.0, 1.0)  # row-sign gauge → positive diagonal
     lower = signs[:, None] * lower
     offset_u = p[6:9]
-    offset, matrix = norm.physical(offset_u, lower)
     success = result.converged and bool(np.all(np.diag(lower) > 0))
     if not result.converged:
         message = f"did not converge: {result.message}"
@@ -449,10 +433,9 @@ def fit_nls_tri(
         message = "the fitted triangular matrix is singular (a zero diagonal entry)"
     else:
         message = ""
-    return Calibration(
-        hard_iron_offset=offset,
-        soft_iron_matrix=matrix,
-        field_strength=norm.field,
+    return norm.calibration(
+        offset_u,
+        lower,
         frame="sensor",
         residual_rms=norm.residual_rms(offset_u, lower),
         success=success,
@@ -536,15 +519,13 @@ def _sum_fit(
         }
     )
     name, n, better = note
-    offset, matrix = norm.physical(offset_u, matrix_u)
     success = result.converged
     message = _D_NOTE.format(name=name, n=n, flag=returned_init, better=better)
     if not success:
         message = f"did not converge: {result.message}; " + message
-    return Calibration(
-        hard_iron_offset=offset,
-        soft_iron_matrix=matrix,
-        field_strength=norm.field,
+    return norm.calibration(
+        offset_u,
+        matrix_u,
         frame=frame,
         residual_rms=norm.residual_rms(offset_u, matrix_u),
         success=success,

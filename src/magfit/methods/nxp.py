@@ -35,6 +35,7 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.linear import QuadricDesign
 from magfit.core.numeric import UPPER_PAIRS, symmetric_matrix
+from magfit.methods.lsq import Normalised, normalise
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
 
@@ -102,9 +103,7 @@ def smallest_vector(u: np.ndarray, design: QuadricDesign) -> tuple[np.ndarray, f
 
 
 def _finish(
-    problem: FitProblem,
-    mu: np.ndarray,
-    scale: float,
+    norm: Normalised,
     a: np.ndarray,
     lin: np.ndarray,
     const: float,
@@ -123,30 +122,18 @@ def _finish(
         if not b2 > 0:
             failed = "the fitted quadric is an imaginary ellipsoid (B² <= 0)"
     if failed:
-        return Calibration(
-            hard_iron_offset=mu + scale * offset_u,
-            soft_iron_matrix=np.full((3, 3), np.nan),
-            field_strength=problem.field_strength,
-            frame="spd",
-            success=False,
-            message=failed,
-            diagnostics=diagnostics,
+        return norm.calibration(
+            offset_u, None, success=False, message=failed, diagnostics=diagnostics
         )
     det_a = float(np.prod(eig_a))
     b_norm = float(np.sqrt(b2) * det_a ** (-1.0 / 6.0))
-    diagnostics["radius"] = b_norm * scale
+    diagnostics["radius"] = b_norm * norm.scale
     diagnostics["fit_error_percent"] = float(
-        50.0 * np.sqrt(lam_min / problem.n) / (b_norm * b_norm)
+        50.0 * np.sqrt(lam_min / len(norm.u)) / (b_norm * b_norm)
     )
     lam, vec = np.linalg.eigh(a / b2)
     w_u = (vec * np.sqrt(lam)) @ vec.T
-    return Calibration(
-        hard_iron_offset=mu + scale * offset_u,
-        soft_iron_matrix=0.5 * (w_u + w_u.T) * (problem.field_strength / scale),
-        field_strength=problem.field_strength,
-        frame="spd",
-        diagnostics=diagnostics,
-    )
+    return norm.calibration(offset_u, 0.5 * (w_u + w_u.T), diagnostics=diagnostics)
 
 
 @register(
@@ -169,12 +156,11 @@ def fit_nxp7(problem: FitProblem) -> Calibration:
         Diagonal ``W``, frame ``"spd"``; diagnostics ``radius``, ``fit_error_percent``,
         ``condition_number``.
     """
-    mu, scale = problem.precondition()
-    u = (problem.mag - mu) / scale
-    v, lam_min, cond = smallest_vector(u, DESIGN7)
+    norm = normalise(problem, references=False)
+    v, lam_min, cond = smallest_vector(norm.u, DESIGN7)
     if v[0] * v[1] * v[2] < 0:
         v = -v
-    return _finish(problem, mu, scale, np.diag(v[0:3]), v[3:6], v[6], lam_min, cond)
+    return _finish(norm, np.diag(v[0:3]), v[3:6], v[6], lam_min, cond)
 
 
 @register(
@@ -196,11 +182,10 @@ def fit_nxp10(problem: FitProblem) -> Calibration:
         Symmetric positive definite ``W``, frame ``"spd"``; diagnostics ``radius``,
         ``fit_error_percent``, ``condition_number``.
     """
-    mu, scale = problem.precondition()
-    u = (problem.mag - mu) / scale
-    v, lam_min, cond = smallest_vector(u, DESIGN10)
+    norm = normalise(problem, references=False)
+    v, lam_min, cond = smallest_vector(norm.u, DESIGN10)
     a = symmetric_matrix(v[:6], UPPER_PAIRS)
     if np.linalg.det(a) < 0:
         v = -v
         a = -a
-    return _finish(problem, mu, scale, a, v[6:9], v[9], lam_min, cond)
+    return _finish(norm, a, v[6:9], v[9], lam_min, cond)

@@ -45,7 +45,7 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.linear import lstsq_rows, quadric_parts, quadric_to_ellipsoid
-from magfit.methods.lsq import robust_diagnostics, robust_weights
+from magfit.methods.lsq import normalise, robust_diagnostics, robust_weights
 from magfit.methods.options import Option, max_iter
 from magfit.methods.problem import FitProblem
 from magfit.methods.quadric import quadric_rows
@@ -278,8 +278,8 @@ def fit_robust_quadric(
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
     if not (0 < weight_threshold <= 1):
         raise InputError(f"option 'weight_threshold' must be in (0, 1], got {weight_threshold!r}")
-    mu, scale = problem.precondition()
-    u = (problem.mag - mu) / scale
+    norm = normalise(problem, references=False)
+    u = norm.u
     cache: dict = {}
     phi = quadric_rows(u)
 
@@ -306,29 +306,22 @@ def fit_robust_quadric(
     diagnostics = {
         "iterations": out.iterations,
         "converged": out.converged,
-        "scale": out.scale * scale,
+        "scale": out.scale * norm.scale,
         "loss": loss,
         **robust_diagnostics(out.weights, weight_threshold),
         "condition_number": cache.get("cond", math.nan),
     }
     if message or not np.all(np.isfinite(w_u)):
-        return Calibration(
-            hard_iron_offset=mu + scale * offset_u,
-            soft_iron_matrix=np.full((3, 3), np.nan),
-            field_strength=problem.field_strength,
-            frame="spd",
-            success=False,
-            message=f"robust-quadric: {message or out.message}",
-            diagnostics=diagnostics,
+        message = f"robust-quadric: {message or out.message}"
+        return norm.calibration(
+            offset_u, None, success=False, message=message, diagnostics=diagnostics
         )
     inliers = out.weights >= weight_threshold
     res = np.linalg.norm((u[inliers] - offset_u) @ w_u, axis=1) - 1.0
-    return Calibration(
-        hard_iron_offset=mu + scale * offset_u,
-        soft_iron_matrix=w_u * (problem.field_strength / scale),
-        field_strength=problem.field_strength,
-        frame="spd",
-        residual_rms=float(np.sqrt(np.mean(res * res))) * problem.field_strength,
+    return norm.calibration(
+        offset_u,
+        w_u,
+        residual_rms=float(np.sqrt(np.mean(res * res))) * norm.field,
         success=out.converged,
         message="" if out.converged else f"robust-quadric: {out.message}",
         diagnostics=diagnostics,
