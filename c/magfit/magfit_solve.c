@@ -162,6 +162,21 @@ static magfit_status solve_nxp10(const magfit_real *g, magfit_real o[3], magfit_
     magfit_real s10[100], v[100], e[10], vec[10], a[9], s[3];
     magfit_status st;
     int i, k;
+    /* Planar samples (to rounding: covariance determinant ≤ 64 ε (trace/3)³) leave S10 a
+     * null space of dimension ≥ 4 (every quadric through the plane): no eigenvector to
+     * find, and inverse iteration and Jacobi would only grind. Singular, as for the
+     * Cholesky-based methods. */
+    for (i = 0; i < 3; i++) {
+        for (k = 0; k < 3; k++) {
+            a[i * 3 + k] = g[(Q_X + i) * 10 + Q_X + k];
+        }
+    }
+    {
+        const magfit_real third = (a[0] + a[4] + a[8]) / MAGFIT_R(3.0);
+        if (!(magfit_det3(a) > MAGFIT_R(64.0) * MAGFIT_EPSILON * third * third * third)) {
+            return MAGFIT_ERR_SINGULAR;
+        }
+    }
     for (i = 0; i < 10; i++) {
         for (k = 0; k < 10; k++) {
             s10[i * 10 + k] = d[i] * g[i * 10 + k] * d[k];

@@ -10,8 +10,8 @@
  * |---------------------|-----------------------------------------|--------------------------|
  * | MAGFIT_SPHERE       | Cholesky of the 4×4 normal matrix (S1)  | SPD, B² > 0              |
  * | MAGFIT_QUADRIC      | Cholesky of the 9×9 ΦᵀΦ (A2), closed form of §3.1.3 | SPD, all λ/q > 0 |
- * | MAGFIT_NXP10        | smallest eigenvector of S10 (N10): inverse iteration on the Cholesky factor of S10 + σI, Jacobi fallback | det(A) > 0 after the sign fix, all λ/q > 0 |
- * | MAGFIT_LI_GRIFFITHS | Cholesky of S22 and of the Schur complement X; inverse iteration on X⁻¹C1, Jacobi eigen of L⁻¹C1L⁻ᵀ as the fallback (LG) | SPD, all λ/q > 0 |
+ * | MAGFIT_NXP10        | smallest eigenvector of S10 (N10): inverse iteration on the Cholesky factor of S10 + σI, Jacobi fallback | samples not planar (else ERR_SINGULAR), det(A) > 0 after the sign fix, all λ/q > 0 |
+ * | MAGFIT_LI_GRIFFITHS | Cholesky of S22 and of the Schur complement X; inverse iteration on X⁻¹C1, then Newton on the secular equation of the one positive eigenvalue, Jacobi eigen of L⁻¹C1L⁻ᵀ as the last resort (LG) | SPD, all λ/q > 0 |
  */
 #ifndef MAGFIT_SOLVE_H
 #define MAGFIT_SOLVE_H

@@ -418,6 +418,33 @@ static void test_weight_limit(void)
           "%lu samples: offset error %.3g, matrix error %.3g vs one pass", n_total, err_o, err_w);
 }
 
+/* NXP-10 on planar samples: singular (the other methods fail their Cholesky), without
+ * running the eigen-solvers: axis-aligned (the planar vector) and a tilted plane. */
+static void test_planar_nxp10(void)
+{
+    const vec_case *vc = &vec_cases[4];
+    magfit_settings s = magfit_settings_default;
+    magfit_accumulator accum;
+    magfit_calibration cal;
+    int k;
+    CHECK(strcmp(vc->name, "planar") == 0, "vector 4 is %s", vc->name);
+    s.field_nominal = R(vc->field_nominal);
+    magfit_accum_init(&accum, &s);
+    feed(&accum, vc->mag, vc->n);
+    CHECK(magfit_solve(&accum, MAGFIT_NXP10, &cal) == MAGFIT_ERR_SINGULAR, "nxp10 planar vector");
+    magfit_accum_init(&accum, &s);
+    for (k = 0; k < 200; k++) {
+        /* circle of radius 40 in the plane through (5, -3, 12) spanned by (1, 2, 2)/3 and (2, 1, −2)/3 */
+        const double c = 40.0 * cos(0.0314159 * k), d = 40.0 * sin(0.0314159 * k);
+        magfit_real y[3];
+        y[0] = R(5.0 + (c + 2.0 * d) / 3.0);
+        y[1] = R(-3.0 + (2.0 * c + d) / 3.0);
+        y[2] = R(12.0 + (2.0 * c - 2.0 * d) / 3.0);
+        CHECK(magfit_accum_update(&accum, y) == MAGFIT_OK, "tilted plane %d", k);
+    }
+    CHECK(magfit_solve(&accum, MAGFIT_NXP10, &cal) == MAGFIT_ERR_SINGULAR, "nxp10 tilted plane");
+}
+
 static void test_gate(void)
 {
     magfit_gate gate;
@@ -479,6 +506,7 @@ int main(void)
     test_linalg();
     test_moments_and_recentre();
     test_weight_limit();
+    test_planar_nxp10();
     test_gate();
     printf("%s: %d checks, %d failures (magfit_real = %s)\n", failures ? "FAILED" : "OK", checks,
            failures, sizeof(magfit_real) == 4 ? "float" : "double");
