@@ -163,3 +163,99 @@ def test_ml_robust_counts_both_passes():
     d = magfit.fit(y, "ml", field_strength=F_MG, loss="soft_l1").diagnostics
     assert d["passes"] == 2 and d["solver"] == "trf"
     assert d["nfev"] >= 2 and d["iterations"] >= 2
+
+
+# ---------------------------------------------------------------------- core kernels
+def _monomials(u):
+    x, y, z = u.T
+    return np.c_[x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones(len(u))]
+
+
+def test_quadric_design_is_the_monomials_in_one_order():
+    from magfit.core.linear import QUADRIC_TERMS, quadric_design
+
+    u = np.random.default_rng(0).normal(size=(50, 3))
+    want = _monomials(u)
+    assert len(QUADRIC_TERMS) == 10
+    np.testing.assert_array_equal(quadric_design(u), want)
+    np.testing.assert_array_equal(quadric_design(u.T, transposed=True), want.T)
+    cols, scale = (6, 0, 3), (2.0, -1.0, 2.0)
+    np.testing.assert_array_equal(
+        quadric_design(u, columns=cols, scale=scale), want[:, cols] * np.array(scale)
+    )
+
+
+def test_every_design_is_a_scaled_selection_of_the_quadric_design():
+    """TWOSTEP's L_k, NXP's, Li–Griffiths', Method A's rows, written out by hand."""
+    from magfit.methods import ligriffiths, nxp, quadric, twostep
+
+    u = np.random.default_rng(1).normal(size=(40, 3))
+    x, y, z = u.T
+    one = np.ones(len(u))
+    expected = {
+        "L": np.c_[2 * x, 2 * y, 2 * z, -x * x, -y * y, -z * z, -2 * x * y, -2 * x * z, -2 * y * z],
+        "A": np.c_[_monomials(u)[:, :9], -one],
+        "N7": np.c_[x * x, y * y, z * z, x, y, z, one],
+        "N10": np.c_[x * x, 2 * x * y, 2 * x * z, y * y, 2 * y * z, z * z, x, y, z, one],
+        "LG": np.c_[2 * x, 2 * y, 2 * z, one, x * x, y * y, z * z, 2 * y * z, 2 * x * z, 2 * x * y],
+    }
+    got = {
+        "L": twostep.linear_rows(u),
+        "A": quadric.quadric_rows(u),
+        "N7": nxp.DESIGN7.rows(u),
+        "N10": nxp.DESIGN10.rows(u),
+        "LG": ligriffiths.DESIGN.rows(u),
+    }
+    for name, want in expected.items():
+        np.testing.assert_array_equal(got[name], want, err_msg=name)
+
+
+def test_design_gram_and_r_factor_are_chunk_independent(monkeypatch):
+    from magfit.core import linear
+
+    u = np.random.default_rng(2).normal(size=(700, 3))
+    design = linear.QuadricDesign()
+    phi = design.rows(u)
+    gram, r = design.gram(u), design.r_factor(u)
+    monkeypatch.setattr(linear, "CHUNK", 64)
+    np.testing.assert_allclose(design.gram(u), gram, rtol=1e-13)
+    r64 = design.r_factor(u)
+    np.testing.assert_allclose(r64.T @ r64, phi.T @ phi, rtol=1e-12)
+    np.testing.assert_allclose(r.T @ r, phi.T @ phi, rtol=1e-12)
+
+
+def test_one_symmetric_table():
+    from magfit.core.numeric import (
+        SYM_FLAT,
+        SYM_PAIRS,
+        UPPER_PAIRS,
+        symmetric_basis,
+        symmetric_matrix,
+        symmetric_values,
+    )
+
+    assert SYM_PAIRS == ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+    assert UPPER_PAIRS == ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    np.testing.assert_array_equal(SYM_FLAT, [0, 4, 8, 1, 2, 5])
+    v = np.arange(1.0, 7.0)
+    for pairs in (SYM_PAIRS, UPPER_PAIRS):
+        m = symmetric_matrix(v, pairs)
+        np.testing.assert_array_equal(m, m.T)
+        np.testing.assert_array_equal(symmetric_values(m, pairs), v)
+        np.testing.assert_array_equal(np.einsum("i,ijk->jk", v, symmetric_basis(pairs)), m)
+    stacked = symmetric_matrix(np.stack([v, 2 * v]))
+    assert stacked.shape == (2, 3, 3)
+
+
+def test_one_preconditioning_kernel():
+    from magfit.core.linear import precondition
+    from magfit.methods.problem import FitProblem
+
+    y = ellipsoid_data(300, noise=2.0)
+    problem = FitProblem(mag=y)
+    mu, s = precondition(y)
+    assert problem.precondition() == (pytest.approx(mu, abs=0), s)
+    np.testing.assert_allclose(mu, y.mean(axis=0), rtol=1e-12)
+    assert s == pytest.approx(np.sqrt(np.mean(np.sum((y - mu) ** 2, axis=1))), rel=1e-12)
+    norm = lsq.normalise(problem)
+    np.testing.assert_array_equal(norm.u, (y - mu) / s)

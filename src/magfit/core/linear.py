@@ -2,10 +2,10 @@ r"""Linear-algebra building blocks shared by the algebraic fits.
 
 * :func:`precondition` — centre and scale (docs/theory.md §2.2), the one kernel (a
   :class:`~magfit.methods.registry.FitProblem` caches its result).
-* :func:`quadric_design` / :func:`quadric_design_t` — the quadric design rows in their one
-  column order :data:`QUADRIC_TERMS`; every other design (TWOSTEP's ``L_k``, NXP's,
-  Li–Griffiths', the symmetric form of the NLS compression) is a documented selection and
-  scaling of these columns.
+* :func:`quadric_design` — the quadric design in its one column order
+  :data:`QUADRIC_TERMS`; every other design (:class:`QuadricDesign`: TWOSTEP's ``L_k``,
+  NXP's, Li–Griffiths', the symmetric form of the NLS compression) is a documented
+  selection and scaling of these columns.
 * :func:`chunked_gram` — the Gram matrix ``ΦᵀΦ`` of a design built chunk by chunk.
 * :func:`design_r_factor` — the triangular factor of a design by chunked stacked QR, so a
   million samples never materialise the full design matrix (memory stays a few times one
@@ -37,7 +37,6 @@ __all__ = [
     "lstsq_rows",
     "precondition",
     "quadric_design",
-    "quadric_design_t",
     "quadric_parts",
     "quadric_to_ellipsoid",
     "row_norms",
@@ -76,73 +75,51 @@ def precondition(
     return mu, float(np.sqrt(max(np.trace(scatter), 0.0) / len(mag)))
 
 
-def quadric_design_t(
-    ut: np.ndarray,
-    out: np.ndarray | None = None,
+def quadric_design(
+    u: np.ndarray,
     *,
     columns: Sequence[int] | None = None,
-    scale: np.ndarray | None = None,
+    scale: Sequence[float] | np.ndarray | None = None,
+    out: np.ndarray | None = None,
+    transposed: bool = False,
 ) -> np.ndarray:
-    r"""Quadric design, column-major: row ``l`` is the monomial ``QUADRIC_TERMS[columns[l]]``.
+    r"""The quadric design: column ``l`` is ``scale[l]`` times ``QUADRIC_TERMS[columns[l]]``.
 
     Parameters
     ----------
-    ut : ndarray, shape (3, n)
-        Samples as columns (usually pre-conditioned, ``(y − μ)ᵀ/s``).
-    out : ndarray, shape (k, n), optional
-        Filled in place (a view of a larger array is fine).
+    u : ndarray, shape (n, 3), or (3, n) with ``transposed``
+        Samples (usually pre-conditioned, ``(y − μ)/s``).
     columns : sequence of int, optional
         Which monomials of :data:`QUADRIC_TERMS`, in which order (default all ten).
-    scale : ndarray, shape (k,), optional
-        Factors applied to the rows after they are built (e.g. :data:`SYMMETRIC_FORM`;
+    scale : sequence of float, optional
+        Factors applied to the columns after they are built (e.g. :data:`SYMMETRIC_FORM`;
         factors ±1, ±2 are exact in floating point).
+    out : ndarray, shape (n, k), or (k, n) with ``transposed``, optional
+        Filled in place (a view of a larger array is fine).
+    transposed : bool
+        Column-major: samples and design rows as columns (the layout of the Gram
+        accumulation, :func:`chunked_gram`).
 
     Returns
     -------
-    ndarray, shape (k, n)
-        ``out``.
+    ndarray, shape (n, k), or (k, n) with ``transposed``
+        ``out`` when given.
     """
     terms = range(len(QUADRIC_TERMS)) if columns is None else columns
+    ut = u if transposed else u.T
     if out is None:
-        out = np.empty((len(terms), ut.shape[1]))
+        out = np.empty((len(terms), ut.shape[1]) if transposed else (ut.shape[1], len(terms)))
+    out_t = out if transposed else out.T
     for row, term in enumerate(terms):
         axes = _TERM_AXES[term]
         if len(axes) == 2:
-            np.multiply(ut[axes[0]], ut[axes[1]], out=out[row])
+            np.multiply(ut[axes[0]], ut[axes[1]], out=out_t[row])
         elif axes:
-            out[row] = ut[axes[0]]
+            out_t[row] = ut[axes[0]]
         else:
-            out[row] = 1.0
+            out_t[row] = 1.0
     if scale is not None:
-        out *= np.asarray(scale, dtype=float)[:, None]
-    return out
-
-
-def quadric_design(
-    u: np.ndarray,
-    out: np.ndarray | None = None,
-    *,
-    columns: Sequence[int] | None = None,
-    scale: np.ndarray | None = None,
-) -> np.ndarray:
-    r"""Quadric design rows ``φ(u_k)``, row-major; the transpose of :func:`quadric_design_t`.
-
-    Parameters
-    ----------
-    u : ndarray, shape (n, 3)
-    out : ndarray, shape (n, k), optional
-    columns, scale
-        As for :func:`quadric_design_t`.
-
-    Returns
-    -------
-    ndarray, shape (n, k)
-        Column ``l`` is ``scale[l]`` times the monomial ``QUADRIC_TERMS[columns[l]]``.
-    """
-    k = len(QUADRIC_TERMS) if columns is None else len(columns)
-    if out is None:
-        out = np.empty((len(u), k))
-    quadric_design_t(u.T, out.T, columns=columns, scale=scale)
+        out_t *= np.asarray(scale, dtype=float)[:, None]
     return out
 
 
@@ -175,7 +152,7 @@ class QuadricDesign:
 
     def rows_t(self, ut: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Column-major design of ``ut`` (3, n), filling ``out`` (p, n) when given."""
-        return quadric_design_t(ut, out, columns=self.columns, scale=self.scale)
+        return quadric_design(ut, columns=self.columns, scale=self.scale, out=out, transposed=True)
 
     def gram(self, u: np.ndarray) -> np.ndarray:
         """``ΦᵀΦ`` (p, p) of the samples ``u`` (N, 3), chunk by chunk (:func:`chunked_gram`)."""

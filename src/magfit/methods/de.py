@@ -49,7 +49,7 @@ from scipy.optimize import differential_evolution
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
-from magfit.core.linear import quadric_design_t
+from magfit.core.linear import quadric_design
 from magfit.core.numeric import symmetric_matrix
 from magfit.methods.lsq import full_jacobian, full_residual, normalise, solve
 from magfit.methods.options import Option
@@ -96,7 +96,7 @@ class _Cost:
     """
 
     def __init__(self, u: np.ndarray, ref: float | np.ndarray, squared: bool) -> None:
-        self.monomials = quadric_design_t(u.T)
+        self.monomials = quadric_design(u.T, transposed=True)
         self.ref = ref
         self.squared = squared
         self.evaluations = 0

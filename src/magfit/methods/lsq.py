@@ -76,7 +76,7 @@ from scipy.optimize import least_squares
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitWarning
-from magfit.core.linear import SYMMETRIC_FORM, chunked_gram, quadric_design_t
+from magfit.core.linear import SYMMETRIC_FORM, chunked_gram, quadric_design
 from magfit.core.numeric import SYM_FLAT
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import run
@@ -93,11 +93,13 @@ __all__ = [
     "ROBUST_KEYS",
     "SOLVER_ERROR",
     "SOLVER_KEYS",
+    "DataRows",
     "LsqResult",
     "Normalised",
     "check_choice",
     "check_positive",
     "compressed_problem",
+    "data_rows",
     "design_r",
     "failed_fit",
     "fit_full_normalised",
@@ -172,6 +174,15 @@ def check_positive(name: str, value: Any, *, integer: bool = False) -> None:
     if not ok:
         kind = "a positive integer" if integer else "a positive number"
         raise InputError(f"option `{name}` must be {kind}, got {value!r}")
+
+
+def _check_common(residual: str, init: str, loss: str, f_scale: Any, tol: Any, max_nfev: Any):
+    check_choice("residual", residual, RESIDUALS)
+    check_choice("init", init, INITS)
+    check_choice("loss", loss, LOSSES)
+    check_positive("f_scale", f_scale)
+    check_positive("tol", tol)
+    check_positive("max_nfev", max_nfev, integer=True)
 
 
 # ---------------------------------------------------------------------- robust weights
@@ -513,6 +524,13 @@ class Normalised:
             **fields,
         )
 
+    def fitted(
+        self, offset_u: np.ndarray, matrix_u: np.ndarray, *, frame: str = "spd", **fields: Any
+    ) -> Calibration:
+        """:meth:`calibration` with ``residual_rms`` against the targets ``|H_k|``."""
+        rms = self.residual_rms(offset_u, matrix_u)
+        return self.calibration(offset_u, matrix_u, frame=frame, residual_rms=rms, **fields)
+
     def residual_rms(self, offset_u: np.ndarray, matrix_u: np.ndarray) -> float:
         """RMS of ``|m_k| − |H_k|`` in physical units."""
         v = (self.u - offset_u) @ matrix_u.T
@@ -718,7 +736,7 @@ def design_r(u: np.ndarray, ref2: float | np.ndarray) -> np.ndarray:
 
     The squared residual is linear in the quadric coefficients,
     ``r_k = φ_kᵀ θ(p) − |H_k|²`` with ``φ = [x², y², z², 2xy, 2xz, 2yz, x, y, z, 1]`` (the
-    quadric design :func:`~magfit.core.linear.quadric_design_t` with the column scaling
+    quadric design :func:`~magfit.core.linear.quadric_design` with the column scaling
     :data:`~magfit.core.linear.SYMMETRIC_FORM`), so with ``A = [Φ | h²]`` and any ``R``
     such that ``RᵀR = AᵀA``, ``Σ_k r_k² = |R [θ; −1]|²`` exactly: the N-row least-squares
     problem has the same cost, gradient and Gauss–Newton matrix ``JᵀJ`` as the 11-row
@@ -739,7 +757,7 @@ def design_r(u: np.ndarray, ref2: float | np.ndarray) -> np.ndarray:
     ref2 = np.broadcast_to(np.asarray(ref2, dtype=float), (len(u),))
 
     def build_t(ct: np.ndarray, out: np.ndarray) -> None:
-        quadric_design_t(ct[:3], out[:10], scale=SYMMETRIC_FORM)
+        quadric_design(ct[:3], scale=SYMMETRIC_FORM, out=out[:10], transposed=True)
         out[10] = ct[3]
 
     gram = chunked_gram(np.column_stack((u, ref2)), build_t, 11)
@@ -822,6 +840,77 @@ def compressed_problem(
     return fun, jac
 
 
+@dataclass(frozen=True)
+class DataRows:
+    """What a magnitude fit hands to :func:`solve` (:func:`data_rows`)."""
+
+    fun: Callable[[np.ndarray], np.ndarray]
+    jac: Callable[[np.ndarray], np.ndarray]
+    size: int
+    compressed: bool
+    method: str
+    f_scale: float
+    cost_scale: float
+
+    @property
+    def solver(self) -> dict:
+        """``method`` and ``f_scale`` for :func:`solve`."""
+        return {"method": self.method, "f_scale": self.f_scale}
+
+
+def data_rows(
+    norm: Normalised,
+    residual: str,
+    loss: str,
+    f_scale: float,
+    basis: np.ndarray,
+    model: tuple[Callable[..., np.ndarray], Callable[..., np.ndarray]],
+) -> DataRows:
+    r"""The data rows of a magnitude fit ``h = A(p) (u − b)`` and its solver settings.
+
+    Parameters
+    ----------
+    norm : Normalised
+    residual : {"squared", "distance"}
+    loss : str
+        ``least_squares`` loss.
+    f_scale : float
+        Robust soft margin as a fraction of the field: ``2·f_scale`` for the squared
+        residual (the same point to first order), ``f_scale`` for the distance.
+    basis : ndarray, shape (k, 3, 3)
+        ``A = Σ_l p_l basis_l`` (:data:`FULL_BASIS` or a subset).
+    model : (callable, callable)
+        ``(residual(p, u, ref, squared), jacobian(p, u, ref, squared))`` of the N rows.
+
+    Returns
+    -------
+    DataRows
+        The exact compression of :func:`design_r` (``size`` max(11, k + 3) rows) for the
+        squared residual with the linear loss, else the N rows; ``method`` LM for the
+        linear loss, trust-region reflective otherwise; ``cost_scale`` ``F⁴`` or ``F²``.
+    """
+    squared = residual == "squared"
+    n_params = len(basis) + 3
+    common = {
+        "method": "lm" if loss == "linear" else "trf",
+        "f_scale": float(f_scale) * (2.0 if squared else 1.0),
+        "cost_scale": norm.field ** (4 if squared else 2),
+    }
+    if squared and loss == "linear":
+        fun, jac = compressed_problem(design_r(norm.u, norm.ref2), basis, n_params)
+        return DataRows(fun, jac, max(11, n_params), True, **common)
+    u, ref = norm.u, norm.ref
+    model_fun, model_jac = model
+
+    def n_fun(p: np.ndarray) -> np.ndarray:
+        return model_fun(p, u, ref, squared)
+
+    def n_jac(p: np.ndarray) -> np.ndarray:
+        return model_jac(p, u, ref, squared)
+
+    return DataRows(n_fun, n_jac, len(u), False, **common)
+
+
 # ---------------------------------------------------------------------- B's 12-parameter fit
 def gauge_rows(matrix0: np.ndarray) -> np.ndarray:
     r"""Jacobian (3, 12) of the gauge rows ``skew(R₀ᵀD) = 0`` for ``p = [vec(D), b]``.
@@ -880,23 +969,9 @@ def fit_full_normalised(
     units over the data rows, gauge rows excluded), ``compressed``, ``gauge``,
     ``jtj_singular_values``, ``jtj_rank`` and ``rotation_from_spd_deg``.
     """
-    squared = residual == "squared"
-    u, ref = norm.u, norm.ref
-    method = "lm" if loss == "linear" else "trf"
-    threshold = f_scale * (2.0 if squared else 1.0)
-
-    def fun(p: np.ndarray) -> np.ndarray:
-        return full_residual(p, u, ref, squared)
-
-    def jac(p: np.ndarray) -> np.ndarray:
-        return full_jacobian(p, u, ref, squared)
-
-    compress = squared and loss == "linear"
-    if compress:
-        d_fun, d_jac = compressed_problem(design_r(u, norm.ref2), FULL_BASIS, 12)
-    else:
-        d_fun, d_jac = fun, jac
-    diagnostics["compressed"] = compress
+    rows = data_rows(norm, residual, loss, f_scale, FULL_BASIS, (full_residual, full_jacobian))
+    d_fun, d_jac = rows.fun, rows.jac
+    diagnostics["compressed"] = rows.compressed
     diagnostics["gauge"] = gauge
     p0 = np.r_[np.asarray(matrix0, dtype=float).ravel(), offset0]
     if gauge == "pin":
@@ -911,13 +986,10 @@ def fit_full_normalised(
 
     else:
         s_fun, s_jac = d_fun, d_jac
-    result = solve(
-        s_fun, p0, s_jac, method=method, loss=loss, f_scale=threshold, tol=tol, max_nfev=max_nfev
-    )
-    data_rows = slice(0, len(d_fun(p0)) if compress else len(u))
-    field_power = norm.field ** (4 if squared else 2)
+    result = solve(s_fun, p0, s_jac, loss=loss, tol=tol, max_nfev=max_nfev, **rows.solver)
+    data = slice(0, rows.size)
     diagnostics.update(
-        result.diagnostics(cost_scale=field_power, rows=data_rows, downweight=margin_weight(loss))
+        result.diagnostics(cost_scale=rows.cost_scale, rows=data, downweight=margin_weight(loss))
     )
     if not result.ok:
         return failed_fit(norm.field, "full", result.message, diagnostics)
@@ -937,14 +1009,8 @@ def fit_full_normalised(
             "the result is the last iterate"
         )
         warnings.warn(f"full-matrix LM: {message}", MagfitWarning, stacklevel=4)
-    return norm.calibration(
-        b_u,
-        d_u,
-        frame="full",
-        residual_rms=norm.residual_rms(b_u, d_u),
-        success=success,
-        message=message,
-        diagnostics=diagnostics,
+    return norm.fitted(
+        b_u, d_u, frame="full", success=success, message=message, diagnostics=diagnostics
     )
 
 

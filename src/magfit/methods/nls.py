@@ -88,8 +88,7 @@ from magfit.methods.lsq import (
     LOSSES,
     RESIDUALS,
     Normalised,
-    compressed_problem,
-    design_r,
+    data_rows,
     failed_fit,
     fit_full_normalised,
     full_jacobian,
@@ -382,42 +381,17 @@ def fit_nls_tri(
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
     diagnostics: dict = {"init_used": used}
-    squared = residual == "squared"
-    u, ref = norm.u, norm.ref
-    method = "lm" if loss == "linear" else "trf"
-    threshold = float(f_scale) * (2.0 if squared else 1.0)
     try:
         lower0 = lower_triangular_part(matrix0)
     except np.linalg.LinAlgError:
         return failed_fit(norm.field, "sensor", "initial matrix is singular", diagnostics)
     p0 = np.r_[lower0[_TRI_ROWS, _TRI_COLS], offset0]
-
-    def fun(p: np.ndarray) -> np.ndarray:
-        return tri_residual(p, u, ref, squared)
-
-    def jac(p: np.ndarray) -> np.ndarray:
-        return tri_jacobian(p, u, ref, squared)
-
-    compress = squared and loss == "linear"
-    if compress:
-        s_fun, s_jac = compressed_problem(design_r(u, norm.ref2), _TRI_BASIS, 9)
-    else:
-        s_fun, s_jac = fun, jac
-    diagnostics["compressed"] = compress
-    result = solve(
-        s_fun,
-        p0,
-        s_jac,
-        method=method,
-        loss=loss,
-        f_scale=threshold,
-        tol=float(tol),
-        max_nfev=int(max_nfev),
-    )
+    rows = data_rows(norm, residual, loss, f_scale, _TRI_BASIS, (tri_residual, tri_jacobian))
+    diagnostics["compressed"] = rows.compressed
+    limits = {"tol": float(tol), "max_nfev": int(max_nfev)}
+    result = solve(rows.fun, p0, rows.jac, loss=loss, **limits, **rows.solver)
     diagnostics.update(
-        result.diagnostics(
-            cost_scale=norm.field ** (4 if squared else 2), downweight=margin_weight(loss)
-        )
+        result.diagnostics(cost_scale=rows.cost_scale, downweight=margin_weight(loss))
     )
     if not result.ok:
         return failed_fit(norm.field, "sensor", result.message, diagnostics)
@@ -433,14 +407,8 @@ def fit_nls_tri(
         message = "the fitted triangular matrix is singular (a zero diagonal entry)"
     else:
         message = ""
-    return norm.calibration(
-        offset_u,
-        lower,
-        frame="sensor",
-        residual_rms=norm.residual_rms(offset_u, lower),
-        success=success,
-        message=message,
-        diagnostics=diagnostics,
+    return norm.fitted(
+        offset_u, lower, frame="sensor", success=success, message=message, diagnostics=diagnostics
     )
 
 
@@ -466,9 +434,7 @@ _D_NOTE = (
 )
 
 
-def _sum_common(
-    problem: FitProblem, init: str, solver: str, tol: Any, max_nfev: Any
-) -> tuple[Normalised, np.ndarray, np.ndarray, dict]:
+def _sum_common(problem: FitProblem, init: str) -> tuple[Normalised, np.ndarray, np.ndarray, dict]:
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
     return norm, matrix0, offset0, {"init_used": used}
@@ -478,26 +444,24 @@ def _sum_fit(
     norm: Normalised,
     diagnostics: dict,
     p0: np.ndarray,
-    fun: Callable[[np.ndarray], np.ndarray],
-    jac: Callable[[np.ndarray], np.ndarray],
-    unpack: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-    *,
-    solver: str,
-    tol: float,
-    max_nfev: int,
+    model: tuple[Callable[[np.ndarray], Any], ...],
+    limits: dict,
     frame: str,
     note: tuple[str, int, str],
 ) -> Calibration:
     """Solve the one summed equation ``fun(p) = [E(p)]`` from ``p0`` and report it (D, D′).
 
-    ``unpack(p)`` gives ``(o_u, W_u)`` in normalised units (it may raise
-    :class:`numpy.linalg.LinAlgError` for a singular model matrix).
+    ``model`` is ``(fun, jac, unpack)``: ``unpack(p)`` gives ``(o_u, W_u)`` in normalised
+    units (it may raise :class:`numpy.linalg.LinAlgError` for a singular model matrix);
+    ``limits`` holds the options ``solver``, ``tol`` and ``max_nfev``.
     """
+    fun, jac, unpack = model
     try:
         e0 = float(fun(p0)[0])
     except np.linalg.LinAlgError:
         return failed_fit(norm.field, frame, "initial matrix is singular", diagnostics)
-    result = solve(fun, p0, jac, method=solver, tol=float(tol), max_nfev=int(max_nfev))
+    method, tol, max_nfev = limits["solver"], float(limits["tol"]), int(limits["max_nfev"])
+    result = solve(fun, p0, jac, method=method, tol=tol, max_nfev=max_nfev)
     diagnostics.update(result.diagnostics(cost_scale=norm.field**4))
     if not result.ok:
         return failed_fit(norm.field, frame, result.message, diagnostics)
@@ -523,14 +487,8 @@ def _sum_fit(
     message = _D_NOTE.format(name=name, n=n, flag=returned_init, better=better)
     if not success:
         message = f"did not converge: {result.message}; " + message
-    return norm.calibration(
-        offset_u,
-        matrix_u,
-        frame=frame,
-        residual_rms=norm.residual_rms(offset_u, matrix_u),
-        success=success,
-        message=message,
-        diagnostics=diagnostics,
+    return norm.fitted(
+        offset_u, matrix_u, frame=frame, success=success, message=message, diagnostics=diagnostics
     )
 
 
@@ -575,7 +533,7 @@ def fit_nls_sum(
         ``per_sample_rms`` (RMS of ``F_k`` in field units²). Reproduction only: the result
         is (near) its initial guess by construction.
     """
-    norm, matrix0, offset0, diagnostics = _sum_common(problem, init, solver, tol, max_nfev)
+    norm, matrix0, offset0, diagnostics = _sum_common(problem, init)
     try:
         lower0 = lower_triangular_part(matrix0)
     except np.linalg.LinAlgError:
@@ -598,18 +556,9 @@ def fit_nls_sum(
         lower = np.tril(np.linalg.inv(_angle_matrix(p)))
         return p[6:9], np.where(np.diag(lower) < 0, -1.0, 1.0)[:, None] * lower
 
+    limits = {"solver": solver, "tol": tol, "max_nfev": max_nfev}
     return _sum_fit(
-        norm,
-        diagnostics,
-        p0,
-        fun,
-        jac,
-        unpack,
-        solver=solver,
-        tol=tol,
-        max_nfev=max_nfev,
-        frame="sensor",
-        note=("D", 9, "nls-tri"),
+        norm, diagnostics, p0, (fun, jac, unpack), limits, "sensor", ("D", 9, "nls-tri")
     )
 
 
@@ -645,7 +594,7 @@ def fit_nls_sum_full(
     Calibration
         Frame ``"full"``; diagnostics as for :func:`fit_nls_sum`.
     """
-    norm, matrix0, offset0, diagnostics = _sum_common(problem, init, solver, tol, max_nfev)
+    norm, matrix0, offset0, diagnostics = _sum_common(problem, init)
     u, ref = norm.u, norm.ref
 
     def fun(p: np.ndarray) -> np.ndarray:
@@ -657,18 +606,10 @@ def fit_nls_sum_full(
     def unpack(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return p[9:12], p[:9].reshape(3, 3)
 
+    p0 = np.r_[matrix0.ravel(), offset0]
+    limits = {"solver": solver, "tol": tol, "max_nfev": max_nfev}
     return _sum_fit(
-        norm,
-        diagnostics,
-        np.r_[matrix0.ravel(), offset0],
-        fun,
-        jac,
-        unpack,
-        solver=solver,
-        tol=tol,
-        max_nfev=max_nfev,
-        frame="full",
-        note=("D'", 12, "nls-full"),
+        norm, diagnostics, p0, (fun, jac, unpack), limits, "full", ("D'", 12, "nls-full")
     )
 
 

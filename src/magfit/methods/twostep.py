@@ -431,10 +431,9 @@ def fit_twostep(
     diagnostics["centred_estimate_offset"] = (norm.mu + norm.scale * centred).tolist()
     if not np.all(np.isfinite(q_u)) or not np.all(np.isfinite(offset_u)):
         return failed_fit(norm.field, "spd", message, diagnostics)
-    return norm.calibration(
+    return norm.fitted(
         offset_u,
         q_u,
-        residual_rms=norm.residual_rms(offset_u, q_u),
         success=ok,
         message=message,
         diagnostics=diagnostics,
