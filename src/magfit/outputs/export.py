@@ -66,6 +66,7 @@ from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.files import atomic_write_text
 from magfit.core.version import __version__
+from magfit.outputs.formats import FORMATS
 
 __all__ = [
     "FORMATS",
@@ -75,8 +76,6 @@ __all__ = [
     "write_export",
 ]
 
-#: Export format keys, in the order the CLI lists them.
-FORMATS = ("json", "c-header", "fusion", "ardupilot", "px4", "matlab", "ros")
 
 #: One unit of each physical label expressed in gauss (1 G = 100 µT = 1e5 nT = 1e-4 T).
 UNIT_IN_GAUSS = {"G": 1.0, "mG": 1e-3, "uT": 1e-2, "nT": 1e-5}

@@ -52,6 +52,7 @@ from magfit.core.files import atomic_write_text
 from magfit.core.recording import Recording
 from magfit.core.rotations import accumulate, as_scalar_first
 from magfit.io.tables import write_csv
+from magfit.studies.scenarios import PLANAR_TAUS_DEG, SCENARIOS
 
 __all__ = [
     "B_SOFT",
@@ -85,8 +86,6 @@ O_SENSOR = np.array([-35.0, 60.0, 20.0])
 B_SOFT = np.array([450.0, -350.0, 250.0])
 #: Software soft-iron distortion ``C`` (3.2° polar rotation).
 C_GEN = np.array([[1.30, 0.15, -0.10], [0.05, 0.80, 0.20], [-0.10, 0.25, 1.20]])
-#: Tilt standard deviations of the planar-calibration experiment, degrees (§7.3 step 8).
-PLANAR_TAUS_DEG = (0.0, 0.5, 2.0, 5.0, 15.0)
 
 _DISTORTIONS = {
     "none": (np.eye(3), np.zeros(3)),
@@ -526,24 +525,6 @@ class Scenario:
     name: str
     recordings: dict
     truth: SimulationTruth
-
-
-def _scenario_table() -> dict[str, tuple[str, str, float | None, str]]:
-    table = {
-        "paper-b": ("b", "hand", None, "hand-held calibration, 'b only' (Tests 1-1, 2-1)"),
-        "paper-cb": ("Cb", "hand", None, "hand-held calibration, 'C and b' (Tests 1-2, 2-2)"),
-        "paper-b-uniform": ("b", "uniform", None, "i.i.d. uniform attitudes, 'b only'"),
-        "paper-cb-uniform": ("Cb", "uniform", None, "i.i.d. uniform attitudes, 'C and b'"),
-        "paper-csym": ("Csym", "hand", None, "hand-held, symmetric C (no rotation) and b"),
-        "native": ("none", "hand", None, "hand-held, sensor-native errors only"),
-    }
-    for tau in PLANAR_TAUS_DEG:
-        table[f"planar-{tau:g}"] = ("b", "planar", tau, f"planar calibration, tilt s.d. {tau:g}°")
-    return table
-
-
-#: Scenario name → (distortion, calibration trajectory, τ in degrees, description).
-SCENARIOS = _scenario_table()
 
 
 def simulate_scenario(name: str, seed: int = 0, *, sensor: SensorModel | None = None) -> Scenario:
