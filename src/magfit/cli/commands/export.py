@@ -1,0 +1,41 @@
+r"""``magfit export``: write a calibration for firmware or another tool."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from magfit.cli.exitcodes import EXIT_OK
+from magfit.core.calibration import Calibration
+from magfit.outputs.export import write_export
+
+__all__ = ["run"]
+
+
+def run(args: argparse.Namespace) -> int:
+    r"""Write the export to ``-o`` (reported on stderr) or to standard output.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``magfit export`` arguments.
+
+    Returns
+    -------
+    int
+        The exit code, 0.
+    """
+    text = write_export(
+        Calibration.from_json(args.calibration),
+        args.format,
+        args.output,
+        approximate=args.approximate,
+        field_strength=args.field_strength,
+        name=args.name,
+        instance=args.instance,
+    )
+    if args.output:
+        print(f"wrote {args.output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK

@@ -1,0 +1,108 @@
+r"""``magfit fit``: fit a calibration to a recording, judge it and print or write it.
+
+The quality verdict of :func:`magfit.analysis.diagnostics.assess` is stored under
+``diagnostics["quality"]`` of the written calibration (the command line's contract; the
+library's :func:`magfit.fit` stays cheap and does not assess).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+
+from magfit.analysis.diagnostics import assess
+from magfit.cli.common import field_choice, fmt_vec, options, read_recording
+from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
+from magfit.core.calibration import Calibration
+from magfit.methods.fitting import fit
+from magfit.methods.online.streaming import Progress, reporting
+
+__all__ = ["run", "summary"]
+
+
+def summary(cal: Calibration) -> str:
+    r"""The human-readable result: method, success, samples, offset, matrix, residual.
+
+    Parameters
+    ----------
+    cal : Calibration
+
+    Returns
+    -------
+    str
+        Several lines, without a trailing newline.
+    """
+    lines = [
+        f"method          {cal.method}"
+        + (f" (alias {cal.diagnostics['alias']})" if "alias" in cal.diagnostics else ""),
+        f"success         {'yes' if cal.success else 'NO'}"
+        + (f" - {cal.message}" if cal.message else ""),
+        f"samples         {cal.n_samples}",
+        f"offset          {fmt_vec(cal.hard_iron_offset)}" + (f" {cal.unit}" if cal.unit else ""),
+        f"matrix ({cal.frame})",
+    ]
+    lines += ["                " + fmt_vec(row) for row in cal.soft_iron_matrix]
+    lines.append(f"field strength  {cal.field_strength:.6g}")
+    lines.append(f"residual rms    {cal.residual_rms:.4g}")
+    return "\n".join(lines)
+
+
+def _print_progress(p: Progress) -> None:
+    """One ``--progress`` line of an online method on stderr."""
+    unit = f" {p.unit}" if p.unit else ""
+    print(
+        f"magfit: {p.method} {p.n_seen:>{len(str(p.n_total))}}/{p.n_total}  offset "
+        f"{fmt_vec(p.hard_iron_offset)}{unit}  residual {p.residual_rms:.4g}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _progress_reporting(enabled: bool) -> contextlib.AbstractContextManager:
+    """``--progress``: the online methods call :func:`_print_progress` (stderr only)."""
+    if not enabled:
+        return contextlib.nullcontext()
+    return reporting(_print_progress)
+
+
+def run(args: argparse.Namespace) -> int:
+    r"""Fit, assess, then print the summary (or ``--json``) and write ``-o``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``magfit fit`` arguments.
+
+    Returns
+    -------
+    int
+        0 when the fit succeeded, 1 when it ran but ``success`` is false.
+    """
+    rec = read_recording(args.data, args, args.time_range)
+    choice = field_choice(args, rec.unit, args.field_strength)
+    with _progress_reporting(args.progress):
+        cal = fit(
+            rec,
+            args.method,
+            field_strength=choice.field_strength,
+            inclination=choice.inclination,
+            **options(args.option),
+        )
+    quality = assess(cal, rec, inclination=choice.inclination)
+    cal.diagnostics["quality"] = quality.to_dict()
+    if args.output:
+        cal.to_json(args.output)
+    if args.json:
+        sys.stdout.write(cal.to_json())
+    else:
+        print(summary(cal))
+        print(
+            f"quality         {quality.verdict}"
+            + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
+        )
+        for tip in quality.advice:
+            print(f"advice          {tip}")
+        if args.output:
+            print(f"wrote {args.output}")
+    return EXIT_OK if cal.success else EXIT_FAILED

@@ -1,0 +1,42 @@
+r"""``magfit report``: write a self-contained HTML report of a calibration."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from magfit.cli.common import read_recording
+from magfit.cli.exitcodes import EXIT_OK
+from magfit.core.calibration import Calibration
+from magfit.outputs.report import write_report
+
+__all__ = ["run"]
+
+
+def run(args: argparse.Namespace) -> int:
+    r"""Read the calibration, its data and the tests; write ``-o`` (reported on stderr).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``magfit report`` arguments.
+
+    Returns
+    -------
+    int
+        The exit code, 0.
+    """
+    cal = Calibration.from_json(args.calibration)
+    data = read_recording(args.data, args)
+    tests = [read_recording(path, args) for path in args.tests]
+    write_report(
+        cal,
+        data,
+        args.output,
+        tests,
+        world=args.world,
+        forward=args.forward,
+        gravity_sign=args.gravity_sign,
+    )
+    print(f"wrote {args.output}", file=sys.stderr)
+    return EXIT_OK

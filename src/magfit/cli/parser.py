@@ -1,0 +1,292 @@
+r"""Every argument of the ``magfit`` command line (argparse only, nothing runs here).
+
+:func:`build_parser` declares the commands in the order ``magfit --help`` lists them;
+each command has an ``_add_<name>`` function. The module imports argparse, the core
+errors/version and two tables of plain names (the simulated scenarios and the export
+formats), so building the parser loads none of the code the commands call.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from magfit.cli.exitcodes import EXIT_USAGE
+from magfit.core.version import __version__
+from magfit.outputs.formats import FORMATS
+from magfit.studies.scenarios import SCENARIOS
+
+__all__ = ["COMMANDS", "build_parser"]
+
+#: The sub-parsers' action object (``ArgumentParser.add_subparsers`` returns it).
+_Sub = Any
+
+
+class UsageParser(argparse.ArgumentParser):
+    r"""ArgumentParser whose usage errors are one line and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        r"""Print ``magfit: error: MESSAGE`` on standard error and exit with code 2.
+
+        Parameters
+        ----------
+        message : str
+            argparse's description of the usage error.
+        """
+        self.exit(EXIT_USAGE, f"magfit: error: {message}\n")
+
+
+# ---------------------------------------------------------------------- shared groups
+def _add_column_args(p: argparse.ArgumentParser, *, acc: bool = True) -> None:
+    """``--mag-columns``, optionally ``--acc-columns``, and ``--unit``."""
+    p.add_argument("--mag-columns", metavar="X,Y,Z", help="magnetometer columns (mx,my,mz)")
+    if acc:
+        p.add_argument("--acc-columns", metavar="X,Y,Z", help="accelerometer columns (ax,ay,az)")
+    p.add_argument("--unit", help="unit label of the magnetometer data (uT, mG, G, nT, LSB)")
+
+
+def _add_log_args(p: argparse.ArgumentParser) -> None:
+    """Options for ROS bags and PX4 ULog inputs (read through ``magfit.io.read_any``)."""
+    g = p.add_argument_group("ROS bags and PX4 ULog")
+    g.add_argument("--mag-topic", help="sensor_msgs/MagneticField topic (default: the only one)")
+    g.add_argument("--imu-topic", help="sensor_msgs/Imu topic (default: the only one, if any)")
+    g.add_argument(
+        "--mag-instance", type=int, default=0, metavar="N", help="ULog sensor_mag instance"
+    )
+
+
+def _add_field_args(p: argparse.ArgumentParser, *, true_north: bool = False) -> None:
+    """``--lat/--lon/--alt/--date`` (World Magnetic Model), optionally ``--true-north``."""
+    g = p.add_argument_group("local field from the World Magnetic Model (needs magfit[wmm])")
+    g.add_argument("--lat", type=float, metavar="DEG", help="geodetic latitude, degrees north")
+    g.add_argument("--lon", type=float, metavar="DEG", help="longitude, degrees east")
+    g.add_argument("--alt", type=float, metavar="KM", help="height above WGS-84, km (default 0)")
+    g.add_argument("--date", metavar="YYYY-MM-DD", help="date of the recording (default today)")
+    if true_north:
+        g.add_argument(
+            "--true-north",
+            action="store_true",
+            help="add the model's declination: headings relative to true north",
+        )
+
+
+def _add_world_args(p: argparse.ArgumentParser) -> None:
+    """The evaluation conventions: reference world frame, forward axis, gravity sign."""
+    p.add_argument("--world", choices=("enu", "ned"), default="enu", help="reference world frame")
+    p.add_argument("--forward", choices=("x", "y", "z"), default="x", help="body forward axis")
+    p.add_argument(
+        "--gravity-sign",
+        action="store_const",
+        const=-1.0,
+        default=1.0,
+        help="the accelerometer reports gravity (+g on the down axis), not specific force",
+    )
+
+
+# ---------------------------------------------------------------------- commands
+def _add_methods(sub: _Sub) -> None:
+    p = sub.add_parser("methods", help="list the calibration methods")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _add_fit(sub: _Sub) -> None:
+    p = sub.add_parser("fit", help="fit a calibration to a recording")
+    p.add_argument("data", help="CSV (plain or .gz), ROS bag (.bag, folder, .db3, .mcap), .ulg")
+    p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
+    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
+    p.add_argument(
+        "--field-strength",
+        type=float,
+        help="target |m| in the data's unit (default 1, or the WMM's with --lat/--lon)",
+    )
+    p.add_argument("--inclination", type=float, help="magnetic inclination, degrees")
+    p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
+    p.add_argument("-o", "--output", metavar="CAL.json", help="write the calibration JSON")
+    p.add_argument("--json", action="store_true", help="print the calibration JSON")
+    p.add_argument(
+        "--progress",
+        action="store_true",
+        help="online methods (ekf, rls): print the running offset and residual to stderr",
+    )
+    _add_column_args(p)
+    _add_field_args(p)
+    _add_log_args(p)
+
+
+def _add_apply(sub: _Sub) -> None:
+    p = sub.add_parser("apply", help="apply a calibration to a recording")
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("data", help="CSV file (plain or .gz)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.csv")
+    p.add_argument("--mag-columns", metavar="X,Y,Z", help="magnetometer columns (mx,my,mz)")
+    p.add_argument("--unit", help="unit label of the data (checked against the calibration)")
+
+
+def _add_evaluate(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="heading/azimuth RMSE of a calibration on test recordings",
+        description="Heading (tilt from the accelerometer) and azimuth (tilt from the "
+        "reference quaternion) RMSE after removing the circular-mean offset. Give 'none' "
+        "as CAL.json to evaluate the raw data.",
+    )
+    p.add_argument("calibration", metavar="CAL.json", help="calibration JSON, or 'none'")
+    p.add_argument("tests", nargs="+", metavar="TEST", help="CSV files with a reference")
+    _add_world_args(p)
+    p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
+    p.add_argument("--static-only", action="store_true", help="quasi-static rows only")
+    _add_field_args(p, true_north=True)
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _add_simulate(sub: _Sub) -> None:
+    names = ", ".join(SCENARIOS)
+    p = sub.add_parser(
+        "simulate",
+        help="write a simulated scenario (CSV files and a truth JSON)",
+        description=f"Scenarios: {names}. Writes PREFIX_<part>.csv and PREFIX_truth.json.",
+    )
+    p.add_argument(
+        "scenario", choices=tuple(SCENARIOS), metavar="SCENARIO", help="one of the names above"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="PREFIX", help="output prefix")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _add_reproduce(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="re-run the paper's Table 2 and planar experiment on simulation",
+    )
+    p.add_argument("--quick", action="store_true", help="few runs, for a quick look (< 30 s)")
+    p.add_argument("--runs", type=int, help="Monte-Carlo runs (default 10, --quick 3)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--methods", metavar="M1,M2,...", help="extra methods beyond A..Dp")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _add_compare(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="fit several methods on one recording, compare heading errors on others",
+        description="Fit every method on CALIB and report heading and azimuth RMSE on "
+        "each TEST (needs qw,qx,qy,qz), with rows for the raw data ('before') and, with "
+        "--baseline-offset-columns, the device's own offsets ('device'). Default methods: "
+        "all registered keys except 'de', plus the paper aliases with their own options. "
+        "Failed fits are listed with their messages; exit code 1 only when every fit failed.",
+    )
+    p.add_argument("calib", metavar="CALIB", help="calibration recording (CSV or .gz)")
+    p.add_argument("tests", nargs="+", metavar="TEST", help="test recordings with a reference")
+    p.add_argument("--methods", metavar="M1,M2,...", help="method keys or aliases")
+    _add_world_args(p)
+    p.add_argument("--fit-range", metavar="A:B", help="seconds of t in CALIB to fit on")
+    p.add_argument("--test-range", metavar="A:B", help="seconds of t in each TEST to evaluate")
+    p.add_argument("--static-only", action="store_true", help="evaluate quasi-static rows only")
+    p.add_argument(
+        "--baseline-offset-columns",
+        metavar="X,Y,Z",
+        help="per-row offset columns of the device's own calibration in the TEST files",
+    )
+    p.add_argument("--unit", help="unit label of the magnetometer data (uT, mG, G, nT, LSB)")
+    p.add_argument(
+        "--metric",
+        choices=("both", "heading", "azimuth"),
+        default="both",
+        help="columns of the table (default both)",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+    _add_field_args(p)
+
+
+def _add_export(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a calibration for firmware or another tool",
+        description="Formats: json (magfit's own), c-header (C99 header with an apply "
+        "function), fusion (x-io Fusion softIronMatrix/hardIronOffset), ardupilot "
+        "(.parm COMPASS_OFS/DIA/ODI/SCALE, milligauss), px4 (.params CAL_MAGn_*, gauss), "
+        "matlab (magcal A, b: C = (D - b) A), ros (ROS 2 parameter YAML, tesla).",
+    )
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("--format", required=True, choices=FORMATS, help="target format")
+    p.add_argument("-o", "--output", metavar="FILE", help="write here (default stdout)")
+    p.add_argument(
+        "--approximate",
+        action="store_true",
+        help="ardupilot/px4: export the symmetric part of a rotated ('aligned') matrix",
+    )
+    p.add_argument(
+        "--field-strength",
+        type=float,
+        help="ardupilot/px4: local field in the calibration's unit (scales the output)",
+    )
+    p.add_argument("--name", default="magfit_cal", help="c-header: C identifier prefix")
+    p.add_argument(
+        "--instance", type=int, default=0, help="ardupilot/px4: compass index (default 0)"
+    )
+
+
+def _add_field(sub: _Sub) -> None:
+    p = sub.add_parser("field", help="the local geomagnetic field (World Magnetic Model)")
+    p.add_argument("--lat", type=float, required=True, help="geodetic latitude, degrees north")
+    p.add_argument("--lon", type=float, required=True, help="longitude, degrees east")
+    p.add_argument("--alt", type=float, default=0.0, metavar="KM", help="height, km (WGS-84)")
+    p.add_argument("--date", metavar="YYYY-MM-DD", help="date (default today, UTC)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _add_report(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="write a self-contained HTML report (figures, diagnostics, verdict, tests)",
+    )
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("data", help="the recording the calibration was fitted on")
+    p.add_argument("tests", nargs="*", metavar="TEST", help="test recordings with a reference")
+    p.add_argument("-o", "--output", required=True, metavar="REPORT.html")
+    _add_world_args(p)
+    _add_column_args(p)
+
+
+# ---------------------------------------------------------------------- the parser
+_ADDERS = {
+    "methods": _add_methods,
+    "fit": _add_fit,
+    "apply": _add_apply,
+    "evaluate": _add_evaluate,
+    "simulate": _add_simulate,
+    "reproduce": _add_reproduce,
+    "compare": _add_compare,
+    "export": _add_export,
+    "field": _add_field,
+    "report": _add_report,
+}
+
+#: Command names in ``magfit --help`` order; ``magfit.cli.commands.<name>`` runs each.
+COMMANDS = tuple(_ADDERS)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    r"""The ``magfit`` argument parser with every command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        Parsing sets ``command`` (``None`` when no command was given), ``debug`` and the
+        command's own arguments. Usage errors exit with code 2 and one line on stderr.
+
+    Examples
+    --------
+    >>> build_parser().parse_args(["simulate", "paper-b", "-o", "x"]).command
+    'simulate'
+    """
+    parser = UsageParser(
+        prog="magfit",
+        description="Magnetometer calibration and heading-accuracy evaluation.",
+    )
+    parser.add_argument("--version", action="version", version=f"magfit {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=UsageParser)
+    for add in _ADDERS.values():
+        add(sub)
+    return parser
