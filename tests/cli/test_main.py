@@ -1,4 +1,4 @@
-"""The command line: `magfit methods`, `fit`, `apply` per the DESIGN contract."""
+"""The command line: `magfit methods`, `fit`, `apply` per the DESIGN contract (magfit.cli.main)."""
 
 from __future__ import annotations
 
