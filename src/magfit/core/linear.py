@@ -23,7 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from magfit.core.numeric import CHUNK, centre_and_scatter, row_norms, symmetric_matrix
+from magfit.core.numeric import (
+    CHUNK,
+    SYM_PAIRS,
+    centre_and_scatter,
+    row_norms,
+    symmetric_matrix,
+)
 
 __all__ = [
     "CHUNK",
@@ -50,7 +56,7 @@ QUADRIC_TERMS = ("x²", "y²", "z²", "xy", "xz", "yz", "x", "y", "z", "1")
 #: Column scaling of :data:`QUADRIC_TERMS` to the symmetric form
 #: ``uᵀMu + lᵀu + c = Σ_l m_l φ_l`` with ``M`` in ``SYM_PAIRS`` order (cross terms doubled).
 SYMMETRIC_FORM = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0])
-_TERM_AXES = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2), (0,), (1,), (2,), ())
+_TERM_AXES = (*SYM_PAIRS, (0,), (1,), (2,), ())
 
 
 def precondition(

@@ -1,7 +1,8 @@
 r"""Nonlinear least-squares ellipsoid fits — the paper's Methods B, D and D′.
 
-Every fit here goes through :func:`scipy.optimize.least_squares` with an analytic
-Jacobian; there is no hand-written solver. Registry keys and aliases:
+Every fit here goes through :func:`scipy.optimize.least_squares` (by
+:func:`magfit.methods.lsq.solve`) with an analytic Jacobian; there is no hand-written
+solver. Registry keys and aliases:
 
 ``nls-full`` (alias ``B``) — 12-parameter full-matrix NLS (docs/theory.md §3.2)
     Model ``h = D (y − b)`` with a full 3×3 ``D`` and offset ``b`` (eq. B1 context),
@@ -50,10 +51,10 @@ Jacobian; there is no hand-written solver. Registry keys and aliases:
 Exact compression of the squared residual [proposed]
     ``|A(y − b)|² − |H|²`` is linear in the ten quadric coefficients ``θ(p)``, so
     ``Σ_k r_k² = |R [θ(p); −1]|²`` with ``RᵀR`` the 11×11 Gram matrix of the monomial
-    design (:func:`design_r`). With the linear loss the squared residual is therefore
-    solved as an 11-row problem with the same cost, gradient and ``JᵀJ`` as the N-row
-    one (hence the same LM iterates up to rounding): the cost per iteration does not
-    depend on N. The distance residual and robust losses use the N-row form.
+    design (:func:`~magfit.methods.lsq.design_r`). With the linear loss the squared
+    residual is therefore solved as an 11-row problem with the same cost, gradient and
+    ``JᵀJ`` as the N-row one (hence the same LM iterates up to rounding): the cost per
+    iteration does not depend on N. The distance residual and robust losses use the N-row form.
 Common to all
     Samples are pre-conditioned (``u = (y − μ)/s``, §2.2) and the targets normalised
     (``F = 1``) before solving, then mapped back (``o = μ + s·o_u``, ``W = F·W_u/s``); this
@@ -65,6 +66,9 @@ Common to all
     as a fraction of the field strength: residuals beyond ``f_scale·F`` (distance) or
     ``2·f_scale·F²`` (squared, the same point to first order) are down-weighted and listed
     in the diagnostics [proposed].
+    The shared machinery (pre-conditioning, starts, the full-matrix model, the compression,
+    the gauge rows, the solver wrapper and its diagnostics keys) is
+    :mod:`magfit.methods.lsq`.
 Minimum data
     9 samples (12 for the full-matrix model) with 3-D coverage; planar data are refused by
     the registry, near-planar data warn (:class:`~magfit.core.errors.MagfitWarning`).
@@ -286,8 +290,8 @@ def fit_nls_full(
         target magnitude.
     residual : {"squared", "distance"}
         ``|D(y − b)|² − F²`` (B1, the paper; default, solved in the exact compressed form
-        of :func:`design_r`, cost independent of N) or ``|D(y − b)| − F`` ([proposed],
-        near-ML weighting, N-row problem).
+        of :func:`~magfit.methods.lsq.design_r`, cost independent of N) or
+        ``|D(y − b)| − F`` ([proposed], near-ML weighting, N-row problem).
     init : {"quadric", "sphere", "mean"}
         Starting point (§3.2.4); ``"mean"`` is the crude user guess the alias ``B`` uses.
     loss : {"linear", "huber", "cauchy", "soft_l1"}
@@ -299,10 +303,11 @@ def fit_nls_full(
     max_nfev : int
         Maximum number of residual evaluations.
     gauge : {"pin", "free"}
-        ``"pin"`` (default) adds the three gauge rows of :func:`gauge_rows`, which vanish
-        on the solution set, so that ``D`` keeps the rotation of its start and the
-        result is reproducible; ``"free"`` leaves the rotation to the solver path (and to
-        rounding noise), see :func:`fit_full_normalised`.
+        ``"pin"`` (default) adds the three gauge rows of
+        :func:`~magfit.methods.lsq.gauge_rows`, which vanish on the solution set, so that
+        ``D`` keeps the rotation of its start and the result is reproducible; ``"free"``
+        leaves the rotation to the solver path (and to rounding noise), see
+        :func:`~magfit.methods.lsq.fit_full_normalised`.
     on_limit : {"fail", "accept"}
         What to do when the solver stops at ``max_nfev``: report ``success=False``
         (default) or, like MATLAB ``fsolve`` (exit flag 0), return the last iterate with a
@@ -312,12 +317,12 @@ def fit_nls_full(
     Returns
     -------
     Calibration
-        Frame ``"full"`` (as returned). ``diagnostics``: ``solver``, ``iterations``
-        (Jacobian evaluations), ``nfev``, ``njev``, ``cost`` (½Σr², physical units),
-        ``status``, ``solver_message``, ``init_used``, ``jtj_singular_values`` and
-        ``jtj_rank`` (9: the 3-dimensional rotation gauge), ``rotation_from_spd_deg``;
-        with a robust loss ``downweighted`` (count), ``downweighted_fraction``,
-        ``downweighted_indices``, ``min_weight``.
+        Frame ``"full"`` (as returned). ``diagnostics``: the solver and robust-weight keys
+        of :meth:`magfit.methods.lsq.LsqResult.diagnostics` (``iterations`` = Jacobian
+        evaluations, ``cost`` = ½Σρ(r²) in physical units, the down-weighted samples those
+        beyond the soft margin), ``init_used``, ``compressed``, ``gauge``,
+        ``jtj_singular_values`` and ``jtj_rank`` (9: the 3-dimensional rotation gauge),
+        ``rotation_from_spd_deg``.
     """
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
