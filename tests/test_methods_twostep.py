@@ -2,7 +2,7 @@
 
 Oracles: the intermediate-parameter identity (C2) checked on hand-built (Q, b), central
 finite differences for ∂β/∂θ′, ``scipy.linalg.sqrtm`` for the extraction (C5), the
-constant-|H| degeneracy of ALGORITHMS.md §3.3.5 (cond F̃ ≫ 1e8 yet step 2 converges), data
+constant-|H| degeneracy of docs/theory.md §3.3.5 (cond F̃ ≫ 1e8 yet step 2 converges), data
 with a known per-sample reference magnitude, and the real Nexus 5 calibration recording.
 """
 
@@ -197,7 +197,7 @@ def test_linear_algebra_failure_becomes_message(method, monkeypatch):
 
 def test_step2_singular_start_is_reported():
     """A start with I + E singular stops step 2 with a message instead of raising."""
-    from magfit.methods.nls import normalise
+    from magfit.methods.lsq import normalise
     from magfit.methods.problem import FitProblem
 
     norm = normalise(FitProblem(mag=ellipsoid_data(200)))
