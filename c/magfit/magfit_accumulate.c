@@ -96,8 +96,13 @@ MAGFIT_HOT_INLINE void shift_chain_by(magfit_real *m, const unsigned char *idx, 
     }
 }
 
-/* First index past the moments of degree d (d = 0..4). */
-static const unsigned char degree_end[5] = {1, 4, 10, 20, 35};
+/* Degree of the moment stored at each index (storage order, MAGFIT_MOMENT_INDEX). */
+static const unsigned char moment_degree[MAGFIT_N_MOMENTS] = {
+    0, 1, 1, 2, 2, 2, 3, 3, 3, 3, /* q */
+    1, 2, 2, 3, 3, 3, 4, 4, 4, 4, /* x·q */
+    2, 3, 3, 4, 4, 4,             /* x²·q */
+    3, 4, 4, 4,                   /* x³·q, x⁴ */
+    4, 4, 4, 4, 4};               /* q of degree 4 */
 
 int magfit_moment_index(int a, int b, int c)
 {
@@ -105,7 +110,7 @@ int magfit_moment_index(int a, int b, int c)
     if (a < 0 || b < 0 || c < 0 || a > 4 || b > 4 || c > 4 || a + b + c > 4) {
         return -1;
     }
-    return MAGFIT_MOMENT_INDEX(a, b, c); /* graded order, see magfit_internal.h */
+    return MAGFIT_MOMENT_INDEX(a, b, c); /* storage order, see magfit_internal.h */
 }
 
 /* Halve every moment: exact (a power of two), and the moments of the same samples at half
@@ -139,42 +144,42 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magf
     x = (y[0] - accum->reference[0]) * accum->inv_nominal;
     yy = (y[1] - accum->reference[1]) * accum->inv_nominal;
     z = (y[2] - accum->reference[2]) * accum->inv_nominal;
-    /* All monomials of degree ≤ 4, graded order (see magfit_moment_index), written as
-     * scalar × contiguous block so that compilers vectorise them (SLP). */
+    /* All monomials of degree ≤ 4 in the storage order (MAGFIT_MOMENT_INDEX): the
+     * yz-monomials q of degree ≤ 3 at 0..9, x·q at 10..19, x²·q (deg q ≤ 2) at 20..25, x³·q
+     * (deg q ≤ 1) at 26..28, x⁴ at 29, the yz-monomials of degree 4 at 30..34. Each block is
+     * a scalar times an earlier contiguous block (x·q and x²·q in one loop: p[10 + i] =
+     * x·p[i], a recurrence of distance 10), so compilers vectorise it. Each monomial is one
+     * product of a lower one: x³y = x·x²y, x²yy = x·xyy, y⁴ = y·y³, z⁴ = z·z³, … */
     p[0] = MAGFIT_R(1.0);
-    p[1] = x;
-    p[2] = yy;
-    p[3] = z;
+    p[1] = yy;
+    p[2] = z;
+    p[3] = yy * yy;
+    p[4] = yy * z;
+    p[5] = z * z;
     MAGFIT_UNROLL
     for (i = 0; i < 3; i++) {
-        p[4 + i] = x * p[1 + i]; /* xx xy xz */
+        p[6 + i] = yy * p[3 + i]; /* yyy yyz yzz */
     }
-    p[7] = yy * yy;
-    p[8] = yy * z;
-    p[9] = z * z;
+    p[9] = z * p[5];
     MAGFIT_UNROLL
-    for (i = 0; i < 6; i++) {
-        p[10 + i] = x * p[4 + i]; /* xxx xxy xxz xyy xyz xzz */
+    for (i = 0; i < 16; i++) {
+        p[10 + i] = x * p[i]; /* x·q (10), then x·(x·q) for deg q ≤ 2 (6) */
     }
     MAGFIT_UNROLL
     for (i = 0; i < 3; i++) {
-        p[16 + i] = yy * p[7 + i]; /* yyy yyz yzz */
+        p[26 + i] = x * p[20 + i]; /* x³, x³y, x³z */
     }
-    p[19] = z * p[9];
-    MAGFIT_UNROLL
-    for (i = 0; i < 10; i++) {
-        p[20 + i] = x * p[10 + i]; /* x · (all cubes) */
-    }
+    p[29] = x * p[26];
     MAGFIT_UNROLL
     for (i = 0; i < 4; i++) {
-        p[30 + i] = yy * p[16 + i]; /* yyyy yyyz yyzz yzzz */
+        p[30 + i] = yy * p[6 + i]; /* yyyy yyyz yyzz yzzz */
     }
-    p[34] = z * p[19];
+    p[34] = z * p[9];
     p[35] = MAGFIT_R(0.0);
     {
         /* x⁴ + y⁴ + z⁴ is NaN or inf exactly when a coordinate is NaN/inf or a monomial
          * overflows; reject before touching the state (bit test: survives -ffast-math). */
-        const magfit_real q = p[20] + p[30] + p[34];
+        const magfit_real q = p[29] + p[30] + p[34];
         if (!magfit_is_finite(q)) {
             return MAGFIT_ERR_NOT_FINITE;
         }
@@ -199,9 +204,9 @@ MAGFIT_HOT_INLINE magfit_status accumulate(magfit_accumulator *accum, const magf
     if (accum->count == accum->recentre_after) {
         magfit_real mean[3];
         const magfit_real inv_w = MAGFIT_R(1.0) / m[0];
-        mean[0] = accum->reference[0] + m[1] * inv_w / accum->inv_nominal;
-        mean[1] = accum->reference[1] + m[2] * inv_w / accum->inv_nominal;
-        mean[2] = accum->reference[2] + m[3] * inv_w / accum->inv_nominal;
+        mean[0] = accum->reference[0] + m[MAGFIT_MOMENT_INDEX(1, 0, 0)] * inv_w / accum->inv_nominal;
+        mean[1] = accum->reference[1] + m[MAGFIT_MOMENT_INDEX(0, 1, 0)] * inv_w / accum->inv_nominal;
+        mean[2] = accum->reference[2] + m[MAGFIT_MOMENT_INDEX(0, 0, 1)] * inv_w / accum->inv_nominal;
         return magfit_accum_recentre(accum, mean);
     }
     return MAGFIT_OK;
@@ -263,13 +268,14 @@ void magfit_moments_transform(const magfit_real in[MAGFIT_N_MOMENTS], const magf
 
 void magfit_moments_scale(magfit_real m[MAGFIT_N_MOMENTS], magfit_real scale, magfit_real factor)
 {
-    magfit_real sp = factor;
-    int d, i = 0;
-    for (d = 0; d <= 4; d++) {
-        for (; i < degree_end[d]; i++) {
-            m[i] *= sp;
-        }
-        sp *= scale;
+    magfit_real sp[5];
+    int d, i;
+    sp[0] = factor;
+    for (d = 1; d <= 4; d++) {
+        sp[d] = sp[d - 1] * scale;
+    }
+    for (i = 0; i < MAGFIT_N_MOMENTS; i++) {
+        m[i] *= sp[moment_degree[i]];
     }
 }
 

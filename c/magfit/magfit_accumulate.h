@@ -68,7 +68,7 @@ extern const magfit_settings magfit_settings_default;
 
 /** Caller-owned accumulator state (treat members as private). */
 typedef struct {
-    magfit_real moment[MAGFIT_MOMENT_STORAGE]; /**< Σ w u^α, |α| ≤ 4, graded order (moment[0] = Σ w; moment[35] = 0 padding), dimensionless */
+    magfit_real moment[MAGFIT_MOMENT_STORAGE]; /**< Σ w u^α, |α| ≤ 4, at magfit_moment_index() (moment[0] = Σ w; moment[35] = 0 padding), dimensionless */
     magfit_real reference[3];   /**< y_ref, raw units (first sample until re-centred) */
     magfit_real inv_nominal;    /**< 1/F_nominal, 1/raw unit */
     magfit_real field_strength; /**< F, output units */

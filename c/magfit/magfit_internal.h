@@ -37,12 +37,19 @@ extern "C" {
 
 /**
  * Index of the moment Σ x^a y^b z^c in magfit_accumulator::moment as a constant expression
- * (for tables; no range check, see magfit_moment_index()). Graded order: degree d starts at
- * d(d+1)(d+2)/6; inside a degree, a descending, then b descending.
+ * (for tables; no range check, see magfit_moment_index()). Storage order, chosen so that
+ * the per-sample monomials are scalar × contiguous block (vectorisable): with q = y^b z^c
+ * and j = (b+c)(b+c+1)/2 + c its index among the yz-monomials in graded order,
+ * q (b + c ≤ 3) at j (0..9), x·q at 10 + j, x²·q at 20 + j, x³·q at 26 + j, x⁴ at 29, and
+ * the yz-monomials of degree 4 at 30 + c (30..34). moment[35] is padding (0).
  */
+#define MAGFIT_YZ_INDEX(b, c) (((b) + (c)) * ((b) + (c) + 1) / 2 + (c))
 #define MAGFIT_MOMENT_INDEX(a, b, c)                                                          \
-    (((a) + (b) + (c)) * ((a) + (b) + (c) + 1) * ((a) + (b) + (c) + 2) / 6 +                 \
-     ((b) + (c)) * ((b) + (c) + 1) / 2 + (c))
+    ((a) == 0   ? ((b) + (c) < 4 ? MAGFIT_YZ_INDEX(b, c) : 30 + (c))                          \
+     : (a) == 1 ? 10 + MAGFIT_YZ_INDEX(b, c)                                                  \
+     : (a) == 2 ? 20 + MAGFIT_YZ_INDEX(b, c)                                                  \
+     : (a) == 3 ? 26 + MAGFIT_YZ_INDEX(b, c)                                                  \
+                : 29)
 
 /* The finiteness tests below read the IEEE-754 bit pattern of magfit_real. */
 #ifdef MAGFIT_USE_DOUBLE

@@ -478,11 +478,12 @@ magfit_status magfit_solve(const magfit_accumulator *accum, magfit_method method
     }
     /* Pre-conditioning (§2.2): mean μ and RMS radius s, exactly as the batch reference. */
     inv_w = MAGFIT_R(1.0) / accum->moment[0];
-    for (i = 0; i < 3; i++) {
-        mean[i] = accum->moment[1 + i] * inv_w;
-    }
+    mean[0] = accum->moment[MAGFIT_MOMENT_INDEX(1, 0, 0)] * inv_w;
+    mean[1] = accum->moment[MAGFIT_MOMENT_INDEX(0, 1, 0)] * inv_w;
+    mean[2] = accum->moment[MAGFIT_MOMENT_INDEX(0, 0, 1)] * inv_w;
     magfit_moments_transform(accum->moment, mean, MAGFIT_R(1.0), m);
-    var = (m[4] + m[7] + m[9]) * inv_w;
+    var = (m[MAGFIT_MOMENT_INDEX(2, 0, 0)] + m[MAGFIT_MOMENT_INDEX(0, 2, 0)] +
+           m[MAGFIT_MOMENT_INDEX(0, 0, 2)]) * inv_w;
     if (!(var > MAGFIT_R(0.0))) {
         return MAGFIT_ERR_SINGULAR;
     }

@@ -344,6 +344,37 @@ static void test_moments_and_recentre(void)
         }
     }
     CHECK(ok, "moment index bijective");
+    {
+        /* Storage order: after the samples (0, 0, 0) (the reference) and (2, 3, 5), moment
+         * magfit_moment_index(a, b, c) is 2^a 3^b 5^c (plus 1 for the constant), exactly. */
+        const magfit_real origin[3] = {0, 0, 0}, sample[3] = {2, 3, 5};
+        int layout_ok = 1;
+        s = magfit_settings_default;
+        s.recentre_after = 0u;
+        magfit_accum_init(&accum, &s);
+        magfit_accum_update(&accum, origin);
+        magfit_accum_update(&accum, sample);
+        for (a = 0; a <= 4; a++) {
+            for (b = 0; a + b <= 4; b++) {
+                for (c = 0; a + b + c <= 4; c++) {
+                    long want = 1;
+                    int e;
+                    for (e = 0; e < a; e++) {
+                        want *= 2;
+                    }
+                    for (e = 0; e < b; e++) {
+                        want *= 3;
+                    }
+                    for (e = 0; e < c; e++) {
+                        want *= 5;
+                    }
+                    want += (a + b + c == 0); /* the reference sample adds only to Σw */
+                    layout_ok = layout_ok && (double)accum.moment[magfit_moment_index(a, b, c)] == (double)want;
+                }
+            }
+        }
+        CHECK(layout_ok && accum.moment[MAGFIT_N_MOMENTS] == 0, "moments stored at magfit_moment_index");
+    }
     /* Out of range: the sentinel −1, also where a + b + c would overflow int. */
     CHECK(magfit_moment_index(-1, 0, 0) == -1 && magfit_moment_index(0, -1, 2) == -1 &&
               magfit_moment_index(0, 0, -1) == -1, "negative exponent");
