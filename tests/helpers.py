@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-#: A general distortion with a 3.2° polar rotation (ALGORITHMS.md §2, §7.3), raw mG.
+#: A general distortion with a 3.2° polar rotation (docs/theory.md §2, §7.3), raw mG.
 T_GEN = np.array([[1.30, 0.15, -0.10], [0.05, 0.80, 0.20], [-0.10, 0.25, 1.20]])
 O_GEN = np.array([450.0, -350.0, 250.0])
 F_MG = 507.7

@@ -24,7 +24,7 @@ DEFAULT_TOL = 1e-6
 TOLERANCE = {"ekf": 1e-4, "de": 1e-4}
 #: Methods whose published form is not translation equivariant on noisy data, and why.
 NOT_TRANSLATION_EQUIVARIANT = {
-    "A": "the paper's raw j = 1 normalisation is not translation invariant (ALGORITHMS §2.2)",
+    "A": "the paper's raw j = 1 normalisation is not translation invariant (docs/theory.md §2.2)",
 }
 
 T_BY_KIND = {

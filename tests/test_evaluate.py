@@ -45,7 +45,7 @@ def test_noise_floor_is_sigma_over_h():
     d = inertial_data(20000, T=np.eye(3), noise=sigma, seed=5)
     cal = Calibration(O_GEN, np.eye(3) / F_MG)
     ev = evaluate(cal, Recording(mag=d["mag"], acc=d["acc"], quat=d["quat"]), world="ned")
-    floor = math.degrees(sigma / H_MG)  # ALGORITHMS.md (F1): 0.38°
+    floor = math.degrees(sigma / H_MG)  # docs/theory.md (F1): 0.38°
     assert ev.azimuth_rmse_deg == pytest.approx(floor, rel=0.05)
     assert ev.heading_rmse_deg == pytest.approx(floor, rel=0.05)
 

@@ -1,4 +1,4 @@
-"""Heading formulas (ALGORITHMS.md §5) against each other, scipy and closed forms."""
+"""Heading formulas (docs/theory.md §5) against each other, scipy and closed forms."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Differential evolution (ALGORITHMS.md §10.2): global search, no initial value needed.
+"""Differential evolution (docs/theory.md §10.2): global search, no initial value needed.
 
 DE is slow, so the fits here use a few hundred samples and are shared between tests
 through module-level fixtures.

@@ -1,4 +1,4 @@
-"""Li & Griffiths ellipsoid-specific least squares (ALGORITHMS.md §4.3).
+"""Li & Griffiths ellipsoid-specific least squares (docs/theory.md §4.3).
 
 Oracles: noise-free exact recovery; the constraint matrix against the hand-expanded
 ``kJ − I²``; an independent normal-equation implementation of eq. LG with numpy; a

@@ -1,4 +1,4 @@
-"""MAG.I.C.AL alternating least squares (ALGORITHMS.md §4.5).
+"""MAG.I.C.AL alternating least squares (docs/theory.md §4.5).
 
 Oracles: noise-free exact recovery; the fixed-point property of eq. MG checked with an
 independent ``numpy.linalg.lstsq`` step in raw units; agreement with ``ml`` on noisy data;

@@ -1,4 +1,4 @@
-"""minmax / swing (ALGORITHMS.md §10.1): exact on the data it is made for, flagged otherwise.
+"""minmax / swing (docs/theory.md §10.1): exact on the data it is made for, flagged otherwise.
 
 Data are built directly from the model ``y = T h + o`` with the six axis extremes put in
 by hand, so the expected offsets and matrices are closed forms.

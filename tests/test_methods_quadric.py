@@ -37,7 +37,7 @@ def test_hand_computed_axis_aligned_ellipsoid():
 
 
 def test_paper_validity_uses_ratios_not_signs():
-    # raw mG data with the origin inside the ellipsoid: all λ < 0 and q < 0 (ALGORITHMS §3.1.4)
+    # raw mG data with the origin inside the ellipsoid: all λ < 0 and q < 0 (docs/theory.md §3.1.4)
     y = ellipsoid_data(2300, offset=np.array([45.0, -35.0, 25.0]), noise=2.0)
     cal = magfit.fit(y, "A")
     assert cal.success
@@ -58,7 +58,7 @@ def test_paper_validity_uses_ratios_not_signs():
 
 
 def test_eigen_route_equals_closed_form():
-    # (A4) vs the closed form o = −½A⁻¹s, r = oᵀAo − j, W = sqrtm(A/r) (ALGORITHMS §3.1.3)
+    # (A4) vs the closed form o = −½A⁻¹s, r = oᵀAo − j, W = sqrtm(A/r) (docs/theory.md §3.1.3)
     rng = np.random.default_rng(1)
     m = rng.normal(size=(3, 3))
     a_q = -(m @ m.T + 3 * np.eye(3)) * 1e-5

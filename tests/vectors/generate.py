@@ -4,12 +4,12 @@ Each case is simulated data (never a recording) of a few hundred samples plus th
 of the float64 Python reference on it:
 
 * ``sphere``, ``quadric``, ``nxp10``, ``li-griffiths`` (``k_search=False``: the C core
-  uses the fixed k = 4 of ``ALGORITHMS.md`` §4.3) through :func:`magfit.fit`;
+  uses the fixed k = 4 of docs/theory.md §4.3) through :func:`magfit.fit`;
 * for the forgetting-factor case, weighted least squares with weights
   ``λ^(N−1−k)`` (:func:`weighted_reference`, checked against :func:`magfit.fit` with unit
   weights by ``tests/test_c_core.py``);
 * for the gating case, :func:`gate_reference`, a Python port of ``c/magfit/magfit_gate.c``;
-* headings from scipy's ZYX yaw of the simulated attitude (eq. H3, ``ALGORITHMS.md`` §5.2),
+* headings from scipy's ZYX yaw of the simulated attitude (eq. H3, docs/theory.md §5.2),
   which eq. H1 must reproduce for a true field.
 
 Writes ``tests/vectors/<case>.json`` and the C header ``c/tests/vectors.h``. Run::
@@ -157,7 +157,7 @@ def gate_reference(
     min_step: float,
     max_per_bin: int,
 ) -> np.ndarray:
-    """Boolean accept mask of the direction-binned gate (``ALGORITHMS.md`` §4.7 rule 4)."""
+    """Boolean accept mask of the direction-binned gate (docs/theory.md §4.7 rule 4)."""
     counts = np.zeros(6 * GATE_CELLS * GATE_CELLS, dtype=int)
     step_sq = (min_step * field_nominal) ** 2
     last = None

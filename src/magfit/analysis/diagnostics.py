@@ -1,6 +1,6 @@
 r"""Coverage and quality diagnostics of a calibration and the data it was fitted on.
 
-Numbers (``ALGORITHMS.md`` §2.4) [proposed]:
+Numbers (docs/theory.md §2.4) [proposed]:
 
 ``planarity_index``
     ``sqrt(λ_min/λ_max)`` of the covariance of the raw samples: ≈ 1 for full-sphere
@@ -69,7 +69,7 @@ def planarity_index(mag: np.ndarray) -> float:
     The registry's implementation (:func:`magfit.methods.registry.planarity_index`) after input
     validation.
     """
-    from magfit.methods.registry import planarity_index as _planarity
+    from magfit.methods.problem import planarity_index as _planarity
 
     return _planarity(as_mag_array(mag))
 
@@ -341,7 +341,7 @@ def assess(
     else:
         flag(2, f"the fit failed: {calibration.message}")
         # Directions about a sphere-fit centre (§2.4 item 2) still show what is missing.
-        from magfit.methods.registry import fit
+        from magfit.methods.fitting import fit
 
         try:
             u = _directions(fit(mag, "sphere"), mag)

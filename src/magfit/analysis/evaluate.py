@@ -1,6 +1,6 @@
 r"""Heading accuracy of a calibration on test recordings with a reference orientation.
 
-Metrics (``DESIGN.md`` "Metrics", ``ALGORITHMS.md`` §5):
+Metrics (``DESIGN.md`` "Metrics", docs/theory.md §5):
 
 ``heading_rmse_deg`` — the paper's metric
     Tilt from the accelerometer, field from the calibration, heading of the body forward
@@ -49,7 +49,7 @@ from magfit.core.recording import Recording
 
 __all__ = ["MAX_FORWARD_PITCH_DEG", "Evaluation", "evaluate", "evaluate_files", "static_mask"]
 
-#: Heading of the forward axis is not evaluated above this pitch (``ALGORITHMS.md`` §5.1).
+#: Heading of the forward axis is not evaluated above this pitch (docs/theory.md §5.1).
 MAX_FORWARD_PITCH_DEG = 80.0
 
 

@@ -1,6 +1,6 @@
 r"""Inertial alignment: the rotation from the calibrated-magnetometer frame to the IMU frame.
 
-Magnitude-only fits determine ``W`` only up to a left rotation (``ALGORITHMS.md`` §2); the
+Magnitude-only fits determine ``W`` only up to a left rotation (docs/theory.md §2); the
 SPD representative leaves the rotation part of the distortion (and any mag-to-accelerometer
 misalignment) uncorrected, which costs heading accuracy (§5.4: ≈ ``tan I`` × the component
 about the north axis). This module fixes the rotation with inertial data.

@@ -1,6 +1,6 @@
 r"""The Earth's main field from the World Magnetic Model (WMM).
 
-What a calibration needs from the geomagnetic model (``ALGORITHMS.md`` §2.3, §4.6.1):
+What a calibration needs from the geomagnetic model (docs/theory.md §2.3, §4.6.1):
 the local field magnitude ``F`` (to give ``|m|`` a physical scale), the inclination ``I``
 (for the dot-product alignment and as a check) and the declination ``D`` (to turn a
 magnetic heading into a true one). In NED with ``x`` = geographic north,

@@ -1,6 +1,6 @@
 r"""Tilt-compensated heading and reference heading from an orientation quaternion.
 
-Implements ``ALGORITHMS.md`` §5:
+Implements docs/theory.md §5:
 
 * (H1) vector form, valid in any right-handed body frame and for any forward axis
   **[verified]**::

@@ -1,4 +1,4 @@
-r"""Swing / min–max calibration — the hobbyist baseline (``ALGORITHMS.md`` §10.1).
+r"""Swing / min–max calibration — the hobbyist baseline (docs/theory.md §10.1).
 
 Model
     Per axis ``i``: offset ``o_i = (max_i + min_i)/2`` and half-range

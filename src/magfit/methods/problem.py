@@ -33,7 +33,7 @@ __all__ = [
 
 #: Planarity index below which data count as exactly planar (rounding-level thickness).
 PLANAR_EXACT = 1e-6
-#: Planarity index below which a full-matrix fit warns (``ALGORITHMS.md`` §2.4: 0.3 is
+#: Planarity index below which a full-matrix fit warns (docs/theory.md §2.4: 0.3 is
 #: "warn", 0.1 "refuse 9-parameter fits"; magfit warns at 0.1 and leaves refusing to
 #: ``auto`` because the paper's planar experiment must still be able to run every method).
 PLANAR_WARN = 0.1
@@ -99,7 +99,7 @@ class FitProblem:
 
 
 def planarity_index(mag: np.ndarray, scatter: np.ndarray | None = None) -> float:
-    r"""``sqrt(λ_min/λ_max)`` of the sample covariance (``ALGORITHMS.md`` §2.4).
+    r"""``sqrt(λ_min/λ_max)`` of the sample covariance (docs/theory.md §2.4).
 
     ≈ 1 for full-sphere coverage, → 0 for samples on one plane; 0 for identical samples.
     ``scatter`` (3, 3) may be passed when already known.

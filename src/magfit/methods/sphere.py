@@ -1,4 +1,4 @@
-r"""Sphere fit: hard iron only (NXP/Freescale "4-element"), ``ALGORITHMS.md`` §4.1.
+r"""Sphere fit: hard iron only (NXP/Freescale "4-element"), docs/theory.md §4.1.
 
 Model
     ``W = (F/B)·I``: unknown offset ``o`` (3) and radius ``B`` (1).

@@ -7,7 +7,7 @@ files carry the device's own per-row offset estimate, a ``"device"`` row (e.g. A
 ``TYPE_MAGNETIC_FIELD_UNCALIBRATED`` bias columns). Failed fits stay in the result with
 ``success = False`` and their message; they are never dropped.
 
-Metrics per test file (``ALGORITHMS.md`` §5, via :func:`magfit.analysis.evaluate.evaluate`):
+Metrics per test file (docs/theory.md §5, via :func:`magfit.analysis.evaluate.evaluate`):
 
 * ``heading_rmse_deg`` — tilt from the accelerometer, field from the calibration,
   azimuth of the body forward axis (H1), against the reference heading (H3); the paper's
@@ -22,7 +22,7 @@ Metrics per test file (``ALGORITHMS.md`` §5, via :func:`magfit.analysis.evaluat
   ``None`` for the RMSEs.
 
 Design ([proposed], ``DESIGN.md`` "Command line", ``compare --json``): the calibration is
-fitted with ``field_strength = 1`` (heading uses only the direction, ``ALGORITHMS.md``
+fitted with ``field_strength = 1`` (heading uses only the direction, docs/theory.md
 §2.3); ``fit_range`` selects the fit window of the calibration file and ``test_range``
 the evaluation window of every test file, so one recording can provide both (BROAD's
 attached-magnet trials). Accelerometer data of the calibration file are multiplied by
@@ -303,7 +303,7 @@ def _heading_track_stats(mag: np.ndarray, rec: Recording, eval_opts: dict) -> tu
             mag, rec.acc, forward=eval_opts["forward"], gravity_sign=eval_opts["gravity_sign"]
         )
     )
-    # heading is undefined near a vertical forward axis (ALGORITHMS.md §5.1): leave out
+    # heading is undefined near a vertical forward axis (docs/theory.md §5.1): leave out
     # samples whose forward axis is more than MAX_FORWARD_PITCH_DEG from the horizontal
     fwd = forward_vector(eval_opts["forward"])
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -1,4 +1,4 @@
-r"""Sensor and trajectory simulator for the paper's experiment (``ALGORITHMS.md`` §7.3).
+r"""Sensor and trajectory simulator for the paper's experiment (docs/theory.md §7.3).
 
 Sensor model (raw units mG, world ENU with y = true north, body frame any right-handed
 frame with the accelerometer's axes):
