@@ -16,10 +16,10 @@ import pytest
 import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product, unit_vectors
 from magfit.cli.main import main
+from magfit.core import linear as core_linear
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
 from magfit.core.recording import Recording
 from magfit.io import write_csv
-from magfit.core import linear as core_linear
 from magfit.methods import lsq, nls
 from magfit.methods.problem import FitProblem
 
