@@ -41,9 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from magfit.core.calibration import Calibration
+from magfit.analysis.uncertainty import predicted_heading_error
+from magfit.core.calibration import Calibration, _jsonable
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
+from magfit.core.linear import sphere_lstsq
+from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter
+from magfit.core.numeric import planarity_index as _planarity
 from magfit.core.recording import Recording, as_mag_array
 
 __all__ = [
@@ -66,12 +70,30 @@ _AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 def planarity_index(mag: np.ndarray) -> float:
     r"""``sqrt(λ_min/λ_max)`` of the covariance of ``mag`` (shape (N, 3)); §2.4 item 1.
 
-    The registry's implementation (:func:`magfit.methods.registry.planarity_index`) after input
-    validation.
+    :func:`magfit.core.numeric.planarity_index` after input validation.
     """
-    from magfit.methods.problem import planarity_index as _planarity
-
     return _planarity(as_mag_array(mag))
+
+
+def _sphere_directions(mag: np.ndarray) -> np.ndarray | None:
+    """Unit directions (N, 3) about a sphere-fit centre; ``None`` when no sphere is determined.
+
+    The fallback of :func:`assess` when the calibration failed: fewer than 4 samples,
+    identical samples or exactly planar samples determine no centre.
+    """
+    if len(mag) < 4:
+        return None
+    mu, scatter = centre_and_scatter(mag)
+    scale = math.sqrt(max(float(np.trace(scatter)), 0.0) / len(mag))
+    if scale <= 1e-12 * (float(np.abs(mu).max()) + 1e-300):
+        return None
+    if _planarity(mag, scatter) < PLANAR_EXACT:
+        return None
+    centre, _, _ = sphere_lstsq(mag, mu, scale)
+    d = mag - (mu + scale * centre)
+    norms = np.linalg.norm(d, axis=1, keepdims=True)
+    norms[norms == 0] = 1.0
+    return d / norms
 
 
 def _directions(calibration: Calibration, mag: np.ndarray) -> np.ndarray:
@@ -183,7 +205,6 @@ def predicted_error(
     units) and matrix entries (inverse raw units) of comparable size, so that the
     information matrix is not judged singular merely because the data are in mG or LSB.
     """
-    from magfit.analysis.uncertainty import predicted_heading_error
 
     mu = mag.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((mag - mu) ** 2, axis=1))))
@@ -224,7 +245,6 @@ class Quality:
 
     def to_dict(self) -> dict:
         """Plain-JSON form (for ``diagnostics["quality"]``)."""
-        from magfit.core.calibration import _jsonable
 
         return {
             "verdict": self.verdict,
@@ -341,11 +361,8 @@ def assess(
     else:
         flag(2, f"the fit failed: {calibration.message}")
         # Directions about a sphere-fit centre (§2.4 item 2) still show what is missing.
-        from magfit.methods.fitting import fit
-
-        try:
-            u = _directions(fit(mag, "sphere"), mag)
-        except InputError:
+        u = _sphere_directions(mag)
+        if u is None:
             return Quality(VERDICTS[worst], advice, reasons, metrics)
     metrics["coverage_fraction"] = coverage_fraction(u)
     metrics["hemispheres"] = hemisphere_shares(u)

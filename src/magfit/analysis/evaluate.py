@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from magfit.attitude.heading import (
+    _check_world,
     azimuth_in_world,
     forward_vector,
     heading_errors,
@@ -46,6 +47,7 @@ from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.recording import Recording
+from magfit.io.tables import read_any
 
 __all__ = ["MAX_FORWARD_PITCH_DEG", "Evaluation", "evaluate", "evaluate_files", "static_mask"]
 
@@ -128,8 +130,6 @@ def _as_recording(recording: Recording | str | os.PathLike) -> Recording:
     if isinstance(recording, Recording):
         return recording
     if isinstance(recording, (str, os.PathLike)):
-        from magfit.io.tables import read_any
-
         return read_any(recording)
     raise InputError(
         f"`recording` must be a Recording or a path (CSV, bag, ULog), got "
@@ -209,7 +209,6 @@ def evaluate(
     >>> round(evaluate(None, rec).heading_rmse_deg, 9)
     0.0
     """
-    from magfit.attitude.heading import _check_world
 
     world = _check_world(world)
     fwd = forward_vector(forward)

@@ -385,3 +385,47 @@ def quadric_to_ellipsoid(
         f"the fitted quadric is {kind} (λ/q = {np.array2string(ratios, precision=3)}), "
         "not an ellipsoid",
     )
+
+
+def _sphere_rows(u: np.ndarray) -> np.ndarray:
+    out = np.empty((len(u), 5))
+    out[:, :3] = u
+    out[:, 3] = 1.0
+    out[:, 4] = np.einsum("ij,ij->i", u, u)
+    return out
+
+
+def _sphere_columns(ut: np.ndarray, out: np.ndarray) -> None:
+    out[:3] = ut
+    out[3] = 1.0
+    out[4] = np.einsum("ij,ij->j", ut, ut)
+
+
+def sphere_lstsq(
+    mag: np.ndarray, mu: np.ndarray, scale: float, centred_t: np.ndarray | None = None
+) -> tuple[np.ndarray, float, float]:
+    r"""Linear sphere fit ``|u|² = 2 cᵀu + (r² − |c|²)`` of ``u = (y − μ)/s`` (docs/theory.md §4.1).
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+        Raw samples.
+    mu : ndarray, shape (3,)
+        Centre of the pre-conditioning (raw units); zeros for none.
+    scale : float
+        Scale of the pre-conditioning (raw units); 1 for none.
+    centred_t : ndarray, shape (3, N), optional
+        ``(y − μ)ᵀ`` when already computed.
+
+    Returns
+    -------
+    centre : ndarray, shape (3,)
+        Sphere centre ``c`` in pre-conditioned units (raw: ``μ + s·c``).
+    radius_sq : float
+        ``r²`` in pre-conditioned units; not positive when the data make no sphere.
+    condition : float
+        Condition number of the design.
+    """
+    beta, cond = gram_lstsq(mag, mu, scale, _sphere_columns, 4, _sphere_rows, centred_t)
+    centre = 0.5 * beta[:3]
+    return centre, float(beta[3] + centre @ centre), cond

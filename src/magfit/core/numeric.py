@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -129,3 +131,21 @@ def symmetric_values(
     """
     rows, cols = _pair_index(pairs)
     return np.asarray(matrix, dtype=float)[..., rows, cols]
+
+
+#: Planarity index below which data count as exactly planar (rounding-level thickness).
+PLANAR_EXACT = 1e-6
+
+
+def planarity_index(mag: np.ndarray, scatter: np.ndarray | None = None) -> float:
+    r"""``sqrt(λ_min/λ_max)`` of the sample covariance (docs/theory.md §2.4).
+
+    ≈ 1 for full-sphere coverage, → 0 for samples on one plane; 0 for identical samples.
+    ``scatter`` (3, 3) may be passed when already known.
+    """
+    if scatter is None:
+        scatter = centre_and_scatter(np.asarray(mag, dtype=float))[1]
+    eig = np.linalg.eigvalsh(scatter)
+    if eig[-1] <= 0:
+        return 0.0
+    return float(math.sqrt(max(eig[0], 0.0) / eig[-1]))

@@ -46,7 +46,7 @@ import warnings
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from magfit.analysis.diagnostics import _directions, coverage_fraction
+from magfit.analysis.diagnostics import _directions, coverage_fraction, predicted_error
 from magfit.attitude.align import align_calibration, down_vectors
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
@@ -356,8 +356,6 @@ def fit_auto(problem: FitProblem, *, robust: bool) -> Calibration:
             f"planarity index {kp:.3f} < {PLANAR_WARN}: a full ellipsoid is not determined"
         )
         try:
-            from magfit.analysis.diagnostics import predicted_error
-
             quad = _run(problem, "quadric")
             if quad.success:
                 info["unconstrained_predicted_heading_error_deg"] = predicted_error(

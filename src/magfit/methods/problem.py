@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
-from magfit.core.numeric import centre_and_scatter
+from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter, planarity_index
 from magfit.core.recording import Recording, as_mag_array
 from magfit.io.tables import recording_from_frame
 
@@ -31,8 +31,6 @@ __all__ = [
     "planarity_index",
 ]
 
-#: Planarity index below which data count as exactly planar (rounding-level thickness).
-PLANAR_EXACT = 1e-6
 #: Planarity index below which a full-matrix fit warns (docs/theory.md §2.4: 0.3 is
 #: "warn", 0.1 "refuse 9-parameter fits"; magfit warns at 0.1 and leaves refusing to
 #: ``auto`` because the paper's planar experiment must still be able to run every method).
@@ -96,20 +94,6 @@ class FitProblem:
         r"""Centre ``μ`` and scale ``s`` (RMS of ``|y − μ|``) of §2.2, computed once."""
         mu, scatter = self.stats()
         return mu, float(np.sqrt(max(np.trace(scatter), 0.0) / self.n))
-
-
-def planarity_index(mag: np.ndarray, scatter: np.ndarray | None = None) -> float:
-    r"""``sqrt(λ_min/λ_max)`` of the sample covariance (docs/theory.md §2.4).
-
-    ≈ 1 for full-sphere coverage, → 0 for samples on one plane; 0 for identical samples.
-    ``scatter`` (3, 3) may be passed when already known.
-    """
-    if scatter is None:
-        scatter = centre_and_scatter(np.asarray(mag, dtype=float))[1]
-    eig = np.linalg.eigvalsh(scatter)
-    if eig[-1] <= 0:
-        return 0.0
-    return float(math.sqrt(max(eig[0], 0.0) / eig[-1]))
 
 
 def build_problem(data: Any, field_strength: float, unit: str | None, extras: dict) -> FitProblem:

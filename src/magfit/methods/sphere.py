@@ -17,27 +17,13 @@ from __future__ import annotations
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.linear import gram_lstsq
+from magfit.core.linear import sphere_lstsq
 from magfit.core.numeric import calibrated_norms
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
 
 __all__ = ["fit_sphere"]
-
-
-def _rows(u: np.ndarray) -> np.ndarray:
-    out = np.empty((len(u), 5))
-    out[:, :3] = u
-    out[:, 3] = 1.0
-    out[:, 4] = np.einsum("ij,ij->i", u, u)
-    return out
-
-
-def _columns(ut: np.ndarray, out: np.ndarray) -> None:
-    out[:3] = ut
-    out[3] = 1.0
-    out[4] = np.einsum("ij,ij->j", ut, ut)
 
 
 OPTIONS = (Option("precondition", True, bool, "centre and scale the samples before solving"),)
@@ -69,11 +55,9 @@ def fit_sphere(problem: FitProblem, *, precondition: bool) -> Calibration:
     """
     mag = problem.mag
     mu, scale = problem.precondition() if precondition else (np.zeros(3), 1.0)
-    beta, cond = gram_lstsq(
-        mag, mu, scale, _columns, 4, _rows, problem.centred_t() if precondition else None
+    centre, radius_sq, cond = sphere_lstsq(
+        mag, mu, scale, problem.centred_t() if precondition else None
     )
-    centre = 0.5 * beta[:3]
-    radius_sq = beta[3] + centre @ centre
     diagnostics = {"condition_number": cond, "iterations": 0}
     if not radius_sq > 0:
         return Calibration(
