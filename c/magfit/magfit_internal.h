@@ -1,8 +1,9 @@
 /**
  * @file magfit_internal.h
- * @brief Library-internal declarations: small dense linear algebra on caller buffers
+ * @brief Library-internal declarations: the moment storage order (MAGFIT_MOMENT_INDEX),
+ * the bit-pattern finiteness test, and small dense linear algebra on caller buffers
  * (row-major, n ≤ 10): Cholesky, triangular solves, cyclic Jacobi eigen-solver, inverse
- * iteration, 3×3 helpers. No heap.
+ * iteration, 3×3 helpers, and inline fixed-size kernels. No heap.
  *
  * Not part of the public API: magfit.h does not include this header, and its functions
  * may change between versions. Only the library sources and the C tests include it.

@@ -236,8 +236,9 @@ static magfit_status lg_secular(const magfit_real x[36], const magfit_real *l, m
         FORWARD(factor, 6, v);
         BACK(factor, 6, v);
         g = v[0] + v[1] + v[2];
-        znz = MAGFIT_R(2.0) * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) - g * g * MAGFIT_R(2.0) / MAGFIT_R(3.0) +
-              MAGFIT_R(4.0) * (v[3] * v[3] + v[4] * v[4] + v[5] * v[5]);
+        znz = MAGFIT_R(2.0) * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) -
+              g * g * MAGFIT_R(2.0) / MAGFIT_R(3.0) +
+              MAGFIT_R(4.0) * (v[3] * v[3] + v[4] * v[4] + v[5] * v[5]); /* zᵀNz */
         next = lam - (lam * g - MAGFIT_R(3.0)) / (g - lam * znz);
         if (!magfit_is_finite(next) || !(next > lam)) {
             /* converged to rounding (Newton rises monotonically), or broke down */
@@ -252,7 +253,8 @@ static magfit_status lg_secular(const magfit_real x[36], const magfit_real *l, m
         }
         for (i = 0; i < 3; i++) {
             for (j = 0; j < 3; j++) {
-                k[i * 6 + j] += lam * ((i == j) ? MAGFIT_R(4.0) / MAGFIT_R(3.0) : MAGFIT_R(-2.0) / MAGFIT_R(3.0));
+                k[i * 6 + j] += lam * ((i == j) ? MAGFIT_R(4.0) / MAGFIT_R(3.0)
+                                                : MAGFIT_R(-2.0) / MAGFIT_R(3.0)); /* + λN */
             }
             k[(i + 3) * 6 + i + 3] += MAGFIT_R(4.0) * lam;
         }
