@@ -145,7 +145,7 @@ static void test_heading_vectors(void)
         double d;
         int i;
         for (i = 0; i < 3; i++) {
-            a[i] = R(vec_heading_acc[3 * k + i]);
+            a[i] = R(vec_heading_accel[3 * k + i]);
             m[i] = R(vec_heading_m[3 * k + i]);
         }
         CHECK(magfit_heading(a, m, fwd, &psi) == MAGFIT_OK, "heading %d status", k);

@@ -393,7 +393,7 @@ def render_header(cases: list[dict], heading: dict) -> str:
         "",
         f"#define VEC_N_HEADING {len(heading['heading'])}",
         f"static const double vec_heading_forward[3] = {_arr(heading['forward'])};",
-        f"static const double vec_heading_acc[] = {_arr(heading['acc'])};",
+        f"static const double vec_heading_accel[] = {_arr(heading['acc'])};",
         f"static const double vec_heading_m[] = {_arr(heading['m'])};",
         f"static const double vec_heading_expected[] = {_arr(heading['heading'])};",
         "",
