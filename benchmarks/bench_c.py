@@ -10,7 +10,7 @@ Builds ``c/`` in the firmware configuration (float, -O2) with CMake, then runs
   the benchmark's generated samples at each ``--solve-n`` (default 1,000 and 10,240) and on
   every test vector in ``tests/vectors`` (gated through ``magfit_gate`` where the vector is);
   the target applies to the largest of them. The programs run with ``LD_BIND_NOW=1``, so
-  that the dynamic linker's lazy binding of ``cbrtf`` (≈ 420 instructions on the first
+  that the dynamic linker's lazy binding of ``cbrtf`` (≈ 620 instructions on the first
   call, absent on a microcontroller) is not charged to the first solve;
 * ``sizeof`` of the state structs;
 * code size for Cortex-M4F (``-mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os``,

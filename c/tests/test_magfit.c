@@ -391,7 +391,7 @@ static void test_moments_and_recentre(void)
  * below MAGFIT_ACCUM_WEIGHT_LIMIT by exact halving, and the fit stays the fit of the data.
  * The samples are 256 of a vector case fed over and over, so every halving (when Σw reaches
  * the limit, a multiple of 256) falls between two passes: each pass weighs the same inside,
- * and the weighted fit is exactly the fit of one pass. ≈ 2.5e9 instructions. */
+ * and the weighted fit is exactly the fit of one pass. ≈ 2.3e9 instructions. */
 static void test_weight_limit(void)
 {
     enum { CYCLE = 256 };
