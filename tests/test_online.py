@@ -20,13 +20,15 @@ from magfit.cli import main as cli
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
 from magfit.core.linear import precondition
 from magfit.methods.online.ekf import (
+    EKFCalibrator,
     ekf_update,
     extract,
     linear_rows,
     reference_sphere,
     state_from_ellipsoid,
 )
-from magfit.methods.online.streaming import EKFCalibrator, Progress, RLSCalibrator, reporting, track
+from magfit.methods.online.rls import RLSCalibrator
+from magfit.methods.online.streaming import Progress, reporting, track
 from magfit.methods.quadric import quadric_rows
 
 STEP = np.array([0.2, -0.1, 0.05]) * F_MG

@@ -44,8 +44,8 @@ _PUBLIC = {
     "fit": "magfit.methods.fitting",
     "available": "magfit.methods.registry",
     "describe": "magfit.methods.registry",
-    "EKFCalibrator": "magfit.methods.online.streaming",
-    "RLSCalibrator": "magfit.methods.online.streaming",
+    "EKFCalibrator": "magfit.methods.online.ekf",
+    "RLSCalibrator": "magfit.methods.online.rls",
 }
 
 

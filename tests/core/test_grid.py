@@ -13,8 +13,7 @@ from helpers import F_MG, ellipsoid_data, unit_vectors
 from magfit.analysis.diagnostics import assess, coverage_fraction, motioncal_metrics
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
-from magfit.methods.online.rls import GATE_GRID
-from magfit.methods.online.streaming import RLSCalibrator
+from magfit.methods.online.rls import GATE_GRID, RLSCalibrator
 
 
 def _cell_by_latitude(u: np.ndarray, n_bands: int, n_sectors: int) -> np.ndarray:

@@ -71,10 +71,18 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.core.linear import precondition
+from magfit.core.linear import (
+    precondition,
+)
 from magfit.core.numeric import calibrated_norms
+from magfit.methods.online.streaming import (
+    _Streaming,
+    check_count,
+    check_nonnegative,
+    run_batch,
+)
 from magfit.methods.options import Option
-from magfit.methods.problem import FitProblem
+from magfit.methods.problem import FitProblem, planarity_index
 from magfit.methods.registry import register, run
 from magfit.methods.twostep import (
     beta_and_gradient,
@@ -91,6 +99,9 @@ NOT_CONVERGED_RATIO = 1.25
 
 __all__ = [
     "P0_SCALE",
+    "START_SPREAD",
+    "WARMUP_PLANARITY",
+    "EKFCalibrator",
     "beta_and_gradient",
     "ekf_update",
     "extract",
@@ -236,22 +247,6 @@ def _positive_definite(theta: np.ndarray, margin: float) -> bool:
     return det > 0
 
 
-def check_nonnegative(name: str, value: float) -> float:
-    """Validate a finite non-negative option; raise :class:`InputError` naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise InputError(f"option `{name}` must be a non-negative number, got {value!r}")
-    if not (math.isfinite(float(value)) and float(value) >= 0):
-        raise InputError(f"option `{name}` must be a non-negative number, got {value!r}")
-    return float(value)
-
-
-def check_count(name: str, value: int, low: int = 1) -> int:
-    """Validate an integer option ``>= low``; raise :class:`InputError` naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise InputError(f"option `{name}` must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 def reference_sphere(mag: np.ndarray) -> tuple[np.ndarray, float]:
     r"""Centre (3,) and radius of a sphere fit (§4.1), falling back to mean / RMS radius.
 
@@ -287,6 +282,242 @@ OPTIONS = (
     Option("passes", 1, int, "passes over the data", low=1, unit="passes"),
     Option("warmup", 50, int, "samples that fix the starting state", low=9, unit="samples"),
 )
+
+
+#: Planarity index (§2.4) the EKF's first samples need before they fix the normalisation.
+WARMUP_PLANARITY = 0.05
+#: The EKF starts only once the normalised samples' rms spread about their mean reaches
+#: this (a full sphere gives 1, a 60° cap about 0.45): a short arc plus noise looks well
+#: conditioned once centred and scaled, but determines no ellipsoid.
+START_SPREAD = 0.5
+
+
+class EKFCalibrator(_Streaming):
+    r"""Real-time attitude-independent EKF calibrator (docs/theory.md §10.3).
+
+    Parameters
+    ----------
+    field_strength : float
+        Target ``|m|`` of the result (1.0 = normalised, or a physical value).
+    noise : float
+        Measurement noise std as a fraction of the field magnitude (default 0.01).
+    process_noise : float
+        ``q``: variance added to every state per sample (normalised units, default 0 =
+        constant calibration). In a trial (σ = 0.4 % of the field, a 0.2 F step)
+        1e-7 followed the step to 0.1 % of F within about 300 samples and 1e-6 within
+        100, at the price of a noisier estimate (0.2–0.5 % of F).
+    warmup : int
+        Minimum number of first samples that fix the normalisation and the starting
+        state (default 50, at least 9); more are buffered while they do not determine
+        an ellipsoid well.
+    centre, scale : array_like (3,) and float, optional
+        Fix the normalisation ``u = (y − centre)/scale`` (raw units) instead of taking
+        it from a sphere fit of the first samples.
+    unit : str, optional
+        Unit label stored in the solution.
+
+    Attributes
+    ----------
+    state : ndarray, shape (9,)
+        ``θ' = [c₁, c₂, c₃, E₁₁, E₂₂, E₃₃, E₁₂, E₁₃, E₂₃]`` (normalised units).
+    covariance : ndarray, shape (9, 9)
+        ``P`` of :attr:`state`.
+    n_seen : int
+        Samples processed (buffered warm-up samples included once they are processed).
+
+    Raises
+    ------
+    InputError
+        Non-positive ``field_strength`` or ``noise``, negative ``process_noise``,
+        ``warmup`` < 9, a half-given or invalid reference.
+    """
+
+    method = "ekf"
+
+    def __init__(
+        self,
+        field_strength: float = 1.0,
+        *,
+        noise: float = 0.01,
+        process_noise: float = 0.0,
+        warmup: int = 50,
+        centre: object = None,
+        scale: float | None = None,
+        unit: str | None = None,
+    ) -> None:
+        super().__init__(field_strength, warmup, centre, scale, unit)
+        self.noise = check_nonnegative("noise", noise)
+        if self.noise == 0:
+            raise InputError("option `noise` must be positive, got 0")
+        self.process_noise = check_nonnegative("process_noise", process_noise)
+        self.state = np.zeros(9)
+        self.covariance = P0_SCALE * np.eye(9)
+        self.passes = 1
+        self.skipped = 0
+        self.shrunk = 0
+        self.start = ""
+        self.start_condition = math.nan
+        self._start_block: tuple[np.ndarray, np.ndarray] | None = None
+
+    def restart_covariance(self) -> int:
+        r"""Start a further pass over the same data from the current state.
+
+        The covariance is rebuilt from the start block's information, re-linearised at
+        the current state (:func:`~magfit.methods.online.ekf.start_covariance`), so no sample
+        is counted twice; after a sphere start it is reset to ``P₀``.
+
+        Returns
+        -------
+        int
+            How many leading samples of the data that information already holds (feed
+            the pass from there); 0 after a sphere start or before the warm-up.
+        """
+        self.passes += 1
+        if self._start_block is None:
+            self.covariance = P0_SCALE * np.eye(9)
+            return 0
+        rows, u = self._start_block
+        self.covariance = start_covariance(self.state, rows, u, self.noise)
+        self.n_used += len(u)
+        return len(u)
+
+    def update(self, samples: object) -> EKFCalibrator:
+        r"""Process one sample (shape (3,)) or a block (shape (n, 3)) of raw samples.
+
+        Returns the calibrator itself.
+
+        Raises
+        ------
+        InputError
+            Wrong shape or non-finite values.
+        """
+        super().update(samples)
+        return self
+
+    def _steps(self, u: np.ndarray) -> None:
+        rows = linear_rows(u)
+        for row, uk in zip(rows, u, strict=True):
+            self._step_row(row, uk)
+            self.n_seen += 1
+
+    def _step_row(self, row: np.ndarray, u: np.ndarray) -> None:
+        try:
+            theta, cov, _, step = ekf_update(
+                self.state, self.covariance, row, u, self.noise, self.process_noise
+            )
+        except np.linalg.LinAlgError:
+            self.skipped += 1
+            return
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))):
+            self.skipped += 1
+            return
+        self.state, self.covariance = theta, cov
+        self.shrunk += step < 1.0
+        self.n_used += 1
+
+    def _try_start(self, buffer: np.ndarray, forced: bool) -> bool:
+        if self._given_centre is not None:
+            centre, scale = self._given_centre, self._given_scale
+        else:
+            kappa = planarity_index(buffer)
+            if kappa < WARMUP_PLANARITY and not forced:
+                return False
+            centre, scale = reference_sphere(buffer)
+        centre, scale = np.asarray(centre, dtype=float), float(scale)
+        u = (buffer - centre) / scale
+        # the start needs samples spread over a good part of the sphere, not a short arc
+        if not forced and not np.sqrt(np.trace(np.cov(u.T))) >= START_SPREAD:
+            return False
+        theta, cond = start_state(u)
+        good = theta is not None and cond < START_CONDITION
+        if not (good or forced):
+            return False
+        if theta is not None and not cond < FORCED_START_CONDITION:
+            theta = None
+        self.centre, self.scale = centre, scale
+        self.start_condition = cond
+        rows = linear_rows(u)
+        if theta is None:
+            self._warn_forced(
+                f"do not determine an ellipsoid (condition number {cond:.3g}); starting "
+                "from a sphere"
+            )
+            self.start = "sphere"
+            self.state = np.zeros(9)
+            self.covariance = P0_SCALE * np.eye(9)
+            for row, uk in zip(rows, u, strict=True):
+                self._step_row(row, uk)
+            return True
+        if not good:
+            self._warn_forced(f"determine the start poorly (condition number {cond:.3g})")
+        self.start = "quadric"
+        self.state = theta
+        self._start_block = (rows, u)
+        self.covariance = start_covariance(theta, rows, u, self.noise)
+        self.n_used += len(u)
+        return True
+
+    @property
+    def offset_covariance(self) -> np.ndarray:
+        r"""Covariance of the offset ``o`` (3, 3), raw units², from ``P``.
+
+        First-order propagation through ``b = (I + E)⁻¹c``:
+        ``∂b/∂c = (I+E)⁻¹``, ``∂b/∂E_ij = −(I+E)⁻¹(e_i b_j + e_j b_i)`` (halved for
+        ``i = j``); NaN before the warm-up or when ``I + E`` is singular.
+        """
+        if not self.ready:
+            return np.full((3, 3), np.nan)
+        a = np.eye(3) + symmetric_from_state(self.state)
+        try:
+            a_inv = np.linalg.inv(a)
+        except np.linalg.LinAlgError:
+            return np.full((3, 3), np.nan)
+        b = a_inv @ self.state[:3]
+        jac = np.zeros((3, 9))
+        jac[:, :3] = a_inv
+        for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            col = np.zeros(3)
+            col[i] += b[j]
+            if i != j:
+                col[j] += b[i]
+            jac[:, 3 + k] = -a_inv @ col
+        cov = jac @ self.covariance @ jac.T
+        return 0.5 * (cov + cov.T) * self.scale**2
+
+    def solution(self) -> Calibration:
+        r"""The current calibration.
+
+        Returns
+        -------
+        Calibration
+            Frame ``"spd"``, method ``"ekf"``; ``success`` is false when ``I + E`` is not
+            positive definite. ``residual_rms`` is NaN (the samples are not kept).
+            ``diagnostics``: ``offset_std`` (raw units), ``samples_seen``,
+            ``samples_used``, ``samples_skipped``, ``passes``, ``iterations``,
+            ``reference_centre``, ``reference_scale``, ``start``, ``start_condition``,
+            ``steps_shrunk``.
+
+        Raises
+        ------
+        DegenerateDataError
+            Fewer than 9 samples so far.
+        """
+        self.finish_warmup()
+        offset_u, matrix_u, ok = extract(self.state)
+        std = np.sqrt(np.clip(np.diag(self.offset_covariance), 0.0, None))
+        message = "" if ok else "EKF state is not an ellipsoid (I + E not positive definite)"
+        diag = {
+            "offset_std": std.tolist(),
+            "samples_skipped": self.skipped,
+            "passes": self.passes,
+            "iterations": self.passes,
+            "start": self.start,
+            "start_condition": self.start_condition,
+            "steps_shrunk": int(self.shrunk),
+        }
+        if not ok:
+            offset_u = np.where(np.isfinite(offset_u), offset_u, 0.0)
+        return self._calibration(offset_u, matrix_u, ok, message, diag)
 
 
 @register(
@@ -337,8 +568,6 @@ def fit_ekf(
         Negative ``noise``/``process_noise``, ``passes`` < 1, ``warmup`` < 9.
     """
     noise = noise_fraction
-    from magfit.methods.online.streaming import EKFCalibrator, run_batch
-
     passes = check_count("passes", passes)
     centre, radius = reference_sphere(problem.mag)
     calibrator = EKFCalibrator(

@@ -59,9 +59,21 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, EqualAreaGrid
+from magfit.core.linear import (
+    design_r_factor,
+    precondition,
+    quadric_parts,
+    quadric_to_ellipsoid,
+    triangular_condition,
+)
 from magfit.methods.online.ekf import reference_sphere
+from magfit.methods.online.streaming import (
+    _Streaming,
+    run_batch,
+)
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
+from magfit.methods.quadric import quadric_rows
 from magfit.methods.registry import register
 
 __all__ = [
@@ -69,6 +81,8 @@ __all__ = [
     "GATE_GRID",
     "GATE_SECTORS",
     "RESYMMETRISE",
+    "RLS_START_CONDITION",
+    "RLSCalibrator",
     "check_forgetting",
     "fit_rls",
     "rls_update",
@@ -123,6 +137,187 @@ OPTIONS = (
 )
 
 
+#: Condition number below which RLS's first samples count as determining all coefficients.
+RLS_START_CONDITION = 1e8
+
+
+class RLSCalibrator(_Streaming):
+    r"""Recursive least-squares form of Method A (docs/theory.md §10.4).
+
+    Parameters
+    ----------
+    field_strength : float
+        Target ``|m|`` of the result (1.0 = normalised, or a physical value).
+    forgetting : float
+        λ in (0, 1], applied per accepted sample (default 1: batch-equivalent).
+        ``1 − 1/N_eff`` keeps roughly the last ``N_eff`` samples.
+    gating : bool
+        Direction-binned gating against dwell bias (default ``False``).
+    warmup : int
+        Samples that fix the pre-conditioning and the exact start (default 50, ≥ 9).
+    centre, scale : array_like (3,) and float, optional
+        Fix the pre-conditioning ``u = (y − centre)/scale`` (raw units) instead of the
+        mean and RMS radius of the first samples.
+    unit : str, optional
+        Unit label stored in the solution.
+
+    Attributes
+    ----------
+    coefficients : ndarray, shape (9,)
+        Quadric coefficients ``θ`` in pre-conditioned units.
+    covariance : ndarray, shape (9, 9)
+        ``P = (ΦᵀΛΦ)⁻¹`` (unscaled: multiply by the residual variance for a covariance).
+
+    Raises
+    ------
+    InputError
+        Non-positive ``field_strength``, ``forgetting`` outside (0, 1], ``warmup`` < 9,
+        a half-given or invalid reference.
+    """
+
+    method = "rls"
+
+    def __init__(
+        self,
+        field_strength: float = 1.0,
+        *,
+        forgetting: float = 1.0,
+        gating: bool = False,
+        warmup: int = 50,
+        centre: object = None,
+        scale: float | None = None,
+        unit: str | None = None,
+    ) -> None:
+        super().__init__(field_strength, warmup, centre, scale, unit)
+        self.forgetting = check_forgetting(forgetting)
+        if not isinstance(gating, (bool, np.bool_)):
+            raise InputError(f"option `gating` expects true or false, got {gating!r}")
+        self.gating = bool(gating)
+        self.coefficients = np.zeros(9)
+        self.covariance = np.full((9, 9), np.nan)
+        self.start_condition = math.nan
+        self._bins = np.full(GATE_GRID.n_cells, -1, dtype=np.int64)
+        self._reopen = math.inf if self.forgetting == 1.0 else 1.0 / (1.0 - self.forgetting)
+        self._since_sym = 0
+        self._now = 0
+
+    # ------------------------------------------------------------ helpers
+    def _accept(self, b: int) -> bool:
+        """Gate: is direction cell ``b`` (of :data:`GATE_GRID`, −1: none) open? (Marks it.)"""
+        if b < 0:
+            return False
+        last = self._bins[b]
+        if last >= 0 and self._now - last < self._reopen:
+            return False
+        self._bins[b] = self._now
+        return True
+
+    @staticmethod
+    def _batch(rows: np.ndarray, forgetting: float) -> tuple[np.ndarray, np.ndarray, float]:
+        n = len(rows)
+        w = np.sqrt(forgetting ** np.arange(n - 1, -1, -1, dtype=float))
+        r = design_r_factor(rows * w[:, None], np.asarray)
+        r11, rhs = r[:9, :9], r[:9, 9]
+        cond = triangular_condition(r11)
+        if not math.isfinite(cond) or cond > 1e15:
+            return np.zeros(9), np.full((9, 9), np.nan), cond
+        theta = np.linalg.solve(r11, rhs)
+        r_inv = np.linalg.inv(r11)
+        return theta, r_inv @ r_inv.T, cond
+
+    # ------------------------------------------------------------ life cycle
+    def _try_start(self, buffer: np.ndarray, forced: bool) -> bool:
+        if self._given_centre is not None:
+            centre, scale = self._given_centre, self._given_scale
+        else:
+            centre, scale = precondition(buffer)  # as quadric's (docs/theory.md §2.2)
+            if not scale > 0:
+                if not forced:
+                    return False
+                scale = 1.0
+        u = (buffer - centre) / scale
+        rows = quadric_rows(u)
+        theta, cov, cond = self._batch(rows, self.forgetting)
+        if not cond < RLS_START_CONDITION:
+            if not forced:
+                return False
+            self._warn_forced(
+                f"do not determine the nine quadric coefficients (condition number {cond:.3g})"
+            )
+        self.centre, self.scale = np.asarray(centre, dtype=float), float(scale)
+        self.start_condition = cond
+        used = np.arange(len(u))
+        if self.gating:
+            keep = []
+            # directions from the fixed reference centre (u = 0)
+            for k, cell in enumerate(GATE_GRID.cell_index(u)):
+                self._now = k
+                if self._accept(int(cell)):
+                    keep.append(k)
+            keep = np.asarray(keep, dtype=np.int64)
+            if len(keep) >= 9:
+                g_theta, g_cov, g_cond = self._batch(rows[keep], self.forgetting)
+                if g_cond < RLS_START_CONDITION:
+                    theta, cov, used = g_theta, g_cov, keep
+                    self.start_condition = g_cond
+        if not np.all(np.isfinite(cov)):
+            cov = 1e6 * np.eye(9)  # §4.7 rule 5 prior when the start is singular
+        self.coefficients, self.covariance = theta, cov
+        self.n_used = len(used)
+        return True
+
+    def _steps(self, u: np.ndarray) -> None:
+        cells = GATE_GRID.cell_index(u) if self.gating else np.full(len(u), -1)
+        for phi, cell in zip(quadric_rows(u)[:, :9], cells.tolist(), strict=True):
+            self._step(phi, cell)
+            self.n_seen += 1
+
+    def _step(self, phi: np.ndarray, cell: int = -1) -> None:
+        """One update with the design row ``φ`` (9,) of a normalised sample."""
+        self._now = self.n_seen
+        if self.gating and not self._accept(cell):
+            return
+        self.coefficients, self.covariance = rls_update(
+            self.coefficients, self.covariance, phi, self.forgetting
+        )
+        self.n_used += 1
+        self._since_sym += 1
+        if self._since_sym >= RESYMMETRISE:
+            self.covariance = 0.5 * (self.covariance + self.covariance.T)
+            self._since_sym = 0
+
+    def solution(self) -> Calibration:
+        r"""The current calibration.
+
+        Returns
+        -------
+        Calibration
+            Frame ``"spd"``, method ``"rls"``; ``success`` is false when the quadric is
+            not an ellipsoid (message says what it is). ``residual_rms`` is NaN (the
+            samples are not kept). ``diagnostics``: ``lambda_over_q``,
+            ``samples_seen``, ``samples_used``, ``bins_filled`` (gating),
+            ``condition_number`` (of the start), ``iterations`` = 0.
+
+        Raises
+        ------
+        DegenerateDataError
+            Fewer than 9 samples so far.
+        """
+        self.finish_warmup()
+        a_q, s = quadric_parts(self.coefficients)
+        offset_u, matrix_u, ratios, message = quadric_to_ellipsoid(a_q, s, 1.0)
+        diag: dict = {
+            "lambda_over_q": ratios.tolist(),
+            "condition_number": self.start_condition,
+            "iterations": 0,
+        }
+        if self.gating:
+            diag["bins_filled"] = int(np.count_nonzero(self._bins >= 0))
+        if not np.all(np.isfinite(offset_u)):
+            offset_u = np.zeros(3)
+        return self._calibration(offset_u, matrix_u, not message, message, diag)
+
+
 @register(
     "rls",
     summary="recursive least squares form of Method A (streaming quadric, forgetting, gating)",
@@ -154,8 +349,6 @@ def fit_rls(problem: FitProblem, *, forgetting: float, gating: bool) -> Calibrat
     InputError
         ``forgetting`` outside (0, 1].
     """
-    from magfit.methods.online.streaming import RLSCalibrator, run_batch
-
     forgetting = check_forgetting(forgetting)
     if gating:
         mu, scale = reference_sphere(problem.mag)
