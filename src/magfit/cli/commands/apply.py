@@ -15,15 +15,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Write the calibrated CSV; report the row count on stderr.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit apply`` arguments.
-
-    Returns
-    -------
-    int
-        The exit code, 0.
+    Exit code 0.
     """
     cal = Calibration.from_json(args.calibration)
     n = apply_to_csv(cal, args.data, args.output, mag_columns=args.mag_columns, unit=args.unit)

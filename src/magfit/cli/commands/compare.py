@@ -14,15 +14,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Print the comparison table (``--json``: the whole result).
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit compare`` arguments.
-
-    Returns
-    -------
-    int
-        1 when every fit failed, else 0.
+    Exit code: 1 when every fit failed, else 0.
     """
     choice = field_choice(args, args.unit)
     # Called through the module, so a replaced ``magfit.studies.compare.compare`` is used.

@@ -15,15 +15,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Write the export to ``-o`` (reported on stderr) or to standard output.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit export`` arguments.
-
-    Returns
-    -------
-    int
-        The exit code, 0.
+    Exit code 0.
     """
     text = write_export(
         Calibration.from_json(args.calibration),

@@ -14,15 +14,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Print the model's field strength, inclination and declination (or ``--json``).
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit field`` arguments.
-
-    Returns
-    -------
-    int
-        The exit code, 0.
+    Exit code 0.
     """
     e = earth_field(args.lat, args.lon, args.alt, args.date)
     if args.json:

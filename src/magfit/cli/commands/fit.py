@@ -69,15 +69,7 @@ def _progress_reporting(enabled: bool) -> contextlib.AbstractContextManager:
 def run(args: argparse.Namespace) -> int:
     r"""Fit, assess, then print the summary (or ``--json``) and write ``-o``.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit fit`` arguments.
-
-    Returns
-    -------
-    int
-        0 when the fit succeeded, 1 when it ran but ``success`` is false.
+    Exit code: 0 when the fit succeeded, 1 when it ran but ``success`` is false.
     """
     rec = read_recording(args.data, args, args.time_range)
     choice = field_choice(args, rec.unit, args.field_strength)

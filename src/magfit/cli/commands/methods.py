@@ -14,15 +14,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Print one line per method (``--json``: ``{"methods": [...]}``).
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit methods`` arguments.
-
-    Returns
-    -------
-    int
-        The exit code, 0.
+    Exit code 0.
     """
     rows = describe()
     if args.json:

@@ -16,15 +16,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Read the calibration, its data and the tests; write ``-o`` (reported on stderr).
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit report`` arguments.
-
-    Returns
-    -------
-    int
-        The exit code, 0.
+    Exit code 0.
     """
     cal = Calibration.from_json(args.calibration)
     data = read_recording(args.data, args)

@@ -15,15 +15,7 @@ __all__ = ["run"]
 def run(args: argparse.Namespace) -> int:
     r"""Print the report (``--json``: the whole document); a bar on a terminal's stderr.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``magfit reproduce`` arguments.
-
-    Returns
-    -------
-    int
-        The exit code, 0.
+    Exit code 0.
     """
     bar = None
     if not args.json and sys.stderr.isatty():
