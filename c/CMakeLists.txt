@@ -80,7 +80,7 @@ if(MAGFIT_BUILD_TESTS)
   target_compile_options(magfit_bench PRIVATE ${MAGFIT_WARNINGS})
   target_link_libraries(magfit_bench PRIVATE magfit)
 
-  # Shared library for tests/test_c_core.py (ctypes): the library plus size queries.
+  # Shared library for tests/c/test_c_core.py (ctypes): the library plus size queries.
   add_library(magfit_ffi SHARED ${MAGFIT_SOURCES} tests/ffi_shim.c)
   target_include_directories(magfit_ffi PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/magfit)
   target_compile_options(magfit_ffi PRIVATE ${MAGFIT_WARNINGS})

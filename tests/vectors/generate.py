@@ -7,7 +7,7 @@ of the float64 Python reference on it:
   uses the fixed k = 4 of docs/theory.md §4.3) through :func:`magfit.fit`;
 * for the forgetting-factor case, weighted least squares with weights
   ``λ^(N−1−k)`` (:func:`weighted_reference`, checked against :func:`magfit.fit` with unit
-  weights by ``tests/test_c_core.py``);
+  weights by ``tests/c/test_c_core.py``);
 * for the gating case, :func:`gate_reference`, a Python port of ``c/magfit/magfit_gate.c``;
 * headings from scipy's ZYX yaw of the simulated attitude (eq. H3, docs/theory.md §5.2),
   which eq. H1 must reproduce for a true field.
@@ -16,7 +16,7 @@ Writes ``tests/vectors/<case>.json`` and the C header ``c/tests/vectors.h``. Run
 
     python tests/vectors/generate.py
 
-``tests/test_c_core.py`` regenerates everything in memory and fails when the files on disk
+``tests/c/test_c_core.py`` regenerates everything in memory and fails when the files on disk
 differ.
 """
 

@@ -12,7 +12,7 @@ The model is evaluated by the optional dependency `pygeomag
 <https://pypi.org/project/pygeomag/>`_ (``pip install "magfit[wmm]"``), a pure-Python
 port of NOAA/NCEI's WMM code that ships the WMM2025 coefficients (valid 2025.0–2030.0)
 and the earlier WMM2010/2015v2/2020 sets; the set is chosen by the date. Results are
-checked against NOAA's published WMM2025 test values in ``tests/test_field.py``
+checked against NOAA's published WMM2025 test values in ``tests/attitude/test_field.py``
 [confirmed to the table's rounding].
 
 Heights are kilometres above the WGS-84 ellipsoid, latitude/longitude geodetic degrees.

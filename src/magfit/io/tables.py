@@ -396,10 +396,8 @@ def read_any(
     is_ulog = p.suffix.lower() == ".ulg"
     if is_ulog or is_rosbag(p):
         if is_ulog:
-
             rec = read_ulog(p, instance=instance)
         else:
-
             rec = read_rosbag(p, mag_topic=mag_topic, imu_topic=imu_topic)
         if unit is not None and unit != rec.unit:
             raise InputError(

@@ -12,7 +12,7 @@ Model
     ``f_scale`` is in units of σ. [proposed; the ML2 estimator is close to the Cramér–Rao
     bound of eq. F2: 150 Monte Carlo runs (N = 2300, σ = 2 mG, level test) gave a
     calibration-induced heading RMSE 5.7 % above it; 30 runs are checked in
-    ``tests/test_methods_ml.py``.]
+    ``tests/methods/test_ml.py``.]
 Parameters
     9: offset ``o`` (3) and symmetric ``W`` (6); ``F`` = ``field_strength`` fixed.
 Solver

@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 import magfit
 from helpers import ellipsoid_data, inertial_data
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 C_DIR = REPO / "c"
 VECTORS = REPO / "tests" / "vectors"
 _spec = importlib.util.spec_from_file_location("magfit_c_vectors", VECTORS / "generate.py")
