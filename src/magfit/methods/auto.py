@@ -51,6 +51,8 @@ from magfit.attitude.align import align_calibration, down_vectors
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import MagfitWarning
+from magfit.core.linear import precondition
+from magfit.core.numeric import UPPER_PAIRS, symmetric_matrix, symmetric_values
 from magfit.methods.lsq import solve
 from magfit.methods.options import Option
 from magfit.methods.problem import PLANAR_WARN, FitProblem, planarity_index
@@ -150,10 +152,6 @@ def plane_ellipse_fit(mag: np.ndarray, field_strength: float = 1.0) -> Calibrati
     )
 
 
-def _sym(x: np.ndarray) -> np.ndarray:
-    return np.array([[x[0], x[1], x[2]], [x[1], x[3], x[4]], [x[2], x[4], x[5]]])
-
-
 def tilt_aided_fit(
     mag: np.ndarray,
     acc: np.ndarray,
@@ -199,8 +197,7 @@ def tilt_aided_fit(
     h1 = np.cross(dbar, [1.0, 0.0, 0.0] if abs(dbar[0]) < 0.9 else [0.0, 1.0, 0.0])
     h1 /= np.linalg.norm(h1)
     h2 = np.cross(dbar, h1)
-    mu = mag.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((mag - mu) ** 2, axis=1))))
+    mu, scale = precondition(mag)
     u = (mag - mu) / scale
     o0 = (init.hard_iron_offset - mu) / scale
     s0u = s0 * scale
@@ -215,12 +212,14 @@ def tilt_aided_fit(
     else:
         kappa0 = vert
     free_kappa = inclination is None
-    x0 = np.r_[o0, s0u[np.triu_indices(3)], 0.0, 0.0, 0.0, (kappa0 if free_kappa else [])]
+    x0 = np.r_[
+        o0, symmetric_values(s0u, UPPER_PAIRS), 0.0, 0.0, 0.0, (kappa0 if free_kappa else [])
+    ]
 
     def unpack(x):
         rot = Rotation.from_rotvec(x[9] * h1 + x[10] * h2 + x[11] * dbar).as_matrix()
         kap = x[12] if free_kappa else kappa0
-        return x[:3], rot @ _sym(x[3:9]), kap
+        return x[:3], rot @ symmetric_matrix(x[3:9], UPPER_PAIRS), kap
 
     def resid(x):
         o, w, kap = unpack(x)

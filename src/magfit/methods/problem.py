@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from magfit.core import linear
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter, planarity_index
 from magfit.core.recording import Recording, as_mag_array
@@ -92,8 +93,7 @@ class FitProblem:
 
     def precondition(self) -> tuple[np.ndarray, float]:
         r"""Centre ``μ`` and scale ``s`` (RMS of ``|y − μ|``) of §2.2, computed once."""
-        mu, scatter = self.stats()
-        return mu, float(np.sqrt(max(np.trace(scatter), 0.0) / self.n))
+        return linear.precondition(self.mag, self.stats())
 
 
 def build_problem(data: Any, field_strength: float, unit: str | None, extras: dict) -> FitProblem:

@@ -74,7 +74,7 @@ from magfit.core.errors import InputError
 from magfit.core.linear import (
     precondition,
 )
-from magfit.core.numeric import calibrated_norms
+from magfit.core.numeric import SYM_PAIRS, calibrated_norms
 from magfit.methods.online.streaming import (
     _Streaming,
     check_count,
@@ -475,7 +475,7 @@ class EKFCalibrator(_Streaming):
         b = a_inv @ self.state[:3]
         jac = np.zeros((3, 9))
         jac[:, :3] = a_inv
-        for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+        for k, (i, j) in enumerate(SYM_PAIRS):
             col = np.zeros(3)
             col[i] += b[j]
             if i != j:
