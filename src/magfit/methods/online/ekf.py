@@ -50,6 +50,10 @@ Start [proposed]
     the start block's information re-linearised there and continues after that block,
     so no sample is counted twice in ``P`` (restarting at ``P₀ = I`` instead made a
     second pass worse than one).
+Diagnostics
+    ``iterations`` follows the package convention (updates of the estimate): the number
+    of accepted filter updates, summed over all passes (skipped samples and the start
+    block's information do not count); ``passes`` is reported separately.
 Minimum data
     9 samples with 3-D coverage; a single pass over a tumbling set converges.
     The constant-|H| scale degeneracy of §3.3.5 does not arise (uncentred measurement).
@@ -353,6 +357,7 @@ class EKFCalibrator(_Streaming):
         self.state = np.zeros(9)
         self.covariance = P0_SCALE * np.eye(9)
         self.passes = 1
+        self.updates = 0
         self.skipped = 0
         self.shrunk = 0
         self.start = ""
@@ -414,6 +419,7 @@ class EKFCalibrator(_Streaming):
         self.state, self.covariance = theta, cov
         self.shrunk += step < 1.0
         self.n_used += 1
+        self.updates += 1
 
     def _try_start(self, buffer: np.ndarray, forced: bool) -> bool:
         if self._given_centre is not None:
@@ -493,7 +499,8 @@ class EKFCalibrator(_Streaming):
             Frame ``"spd"``, method ``"ekf"``; ``success`` is false when ``I + E`` is not
             positive definite. ``residual_rms`` is NaN (the samples are not kept).
             ``diagnostics``: ``offset_std`` (raw units), ``samples_seen``,
-            ``samples_used``, ``samples_skipped``, ``passes``, ``iterations``,
+            ``samples_used``, ``samples_skipped``, ``passes``, ``iterations`` (accepted
+            filter updates),
             ``reference_centre``, ``reference_scale``, ``start``, ``start_condition``,
             ``steps_shrunk``.
 
@@ -510,7 +517,7 @@ class EKFCalibrator(_Streaming):
             "offset_std": std.tolist(),
             "samples_skipped": self.skipped,
             "passes": self.passes,
-            "iterations": self.passes,
+            "iterations": self.updates,
             "start": self.start,
             "start_condition": self.start_condition,
             "steps_shrunk": int(self.shrunk),
@@ -558,8 +565,8 @@ def fit_ekf(
     -------
     Calibration
         Frame ``"spd"``. ``diagnostics``: ``offset_std`` (raw units, from ``P``),
-        ``passes``, ``iterations`` (= passes), ``reference_centre``,
-        ``reference_scale``, ``start`` (``"quadric"`` or ``"sphere"``),
+        ``passes``, ``iterations`` (accepted filter updates over all passes),
+        ``reference_centre``, ``reference_scale``, ``start`` (``"quadric"`` or ``"sphere"``),
         ``start_condition``, ``steps_shrunk``, ``samples_seen``, ``samples_used``.
 
     Raises
