@@ -46,7 +46,7 @@ import numpy as np
 from scipy.ndimage import minimum_filter1d, uniform_filter1d
 
 from magfit.core.errors import InputError
-from magfit.core.recording import Recording
+from magfit.core.recording import Recording, as_rows
 
 __all__ = ["ACC_TOL", "GRAVITY", "GYR_TOL", "WINDOW_S", "static_mask"]
 
@@ -58,16 +58,6 @@ ACC_TOL = 0.2
 GYR_TOL = 0.1
 #: Default window length, s.
 WINDOW_S = 0.2
-
-
-def _rows(value: object, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"Expected `{name}` to be numeric with shape (N, 3).") from None
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InputError(f"Expected `{name}` to have shape (N, 3), got {arr.shape}.")
-    return arr
 
 
 def _positive(name: str, value: object) -> float:
@@ -139,8 +129,8 @@ def static_mask(
         raise InputError(
             f"{where}static detection needs accelerometer or gyro data (ax,ay,az or gx,gy,gz)"
         )
-    acc = None if acc is None else _rows(acc, "acc")
-    gyr = None if gyr is None else _rows(gyr, "gyr")
+    acc = None if acc is None else as_rows(acc, "acc")
+    gyr = None if gyr is None else as_rows(gyr, "gyr")
     n = len(acc) if acc is not None else len(gyr)
     if acc is not None and gyr is not None and len(gyr) != n:
         raise InputError(f"`gyr` has {len(gyr)} rows but `acc` has {n}")

@@ -15,6 +15,23 @@ from magfit.core.errors import InputError
 __all__ = ["Recording", "as_mag_array", "parse_range"]
 
 
+def as_rows(value: object, name: str) -> np.ndarray:
+    """Convert ``value`` to a float64 array of shape (N, 3); non-finite values are kept.
+
+    Raises
+    ------
+    InputError
+        On a wrong shape or a non-numeric value.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"Expected `{name}` to be numeric with shape (N, 3).") from None
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(f"Expected `{name}` to have shape (N, 3), got {arr.shape}.")
+    return arr
+
+
 def as_mag_array(mag: object, name: str = "mag") -> np.ndarray:
     """Validate and convert ``mag`` to a float64 array of shape (N, 3).
 
@@ -23,12 +40,7 @@ def as_mag_array(mag: object, name: str = "mag") -> np.ndarray:
     InputError
         On a wrong shape, a non-numeric value or a non-finite value.
     """
-    try:
-        arr = np.asarray(mag, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"Expected `{name}` to be numeric with shape (N, 3).") from None
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InputError(f"Expected `{name}` to have shape (N, 3), got {arr.shape}.")
+    arr = as_rows(mag, name)
     if not np.isfinite(arr).all():
         bad = int(np.count_nonzero(~np.all(np.isfinite(arr), axis=1)))
         raise InputError(f"`{name}` has {bad} row(s) with NaN or infinite values.")
