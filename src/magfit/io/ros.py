@@ -47,6 +47,36 @@ def is_rosbag(path: str | os.PathLike) -> bool:
     return p.suffix.lower() in (".bag", ".db3", ".mcap")
 
 
+def keep_rows(
+    source: str, keep: np.ndarray, what: str, t: np.ndarray, values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""Keep the rows ``keep`` of ``t`` and ``values``, warning when any are dropped.
+
+    Parameters
+    ----------
+    source : str
+        File name for the warning.
+    keep : ndarray of bool, shape (N,)
+    what : str
+        What the dropped rows are, e.g. ``"magnetometer samples outside …"``.
+    t : ndarray, shape (N,)
+        Times, s.
+    values : ndarray, shape (N, 3)
+
+    Returns
+    -------
+    t, values : ndarray
+        The kept rows; the inputs themselves when none is dropped. A
+        :class:`~magfit.MagfitWarning` ``"<source>: dropped n of N <what>"`` is issued
+        for the caller of the reader otherwise.
+    """
+    n_out = int(np.count_nonzero(~keep))
+    if n_out:
+        warnings.warn(f"{source}: dropped {n_out} of {len(t)} {what}", MagfitWarning, stacklevel=3)
+        t, values = t[keep], values[keep]
+    return t, values
+
+
 def interpolate_onto(t: np.ndarray, t_src: np.ndarray, values: np.ndarray) -> np.ndarray:
     r"""Linear interpolation of ``values`` (shape (M, k), at times ``t_src``) onto ``t``.
 
@@ -175,16 +205,9 @@ def read_rosbag(
     t = (ns[order] - ns[order[0]]) * 1e-9
     mag_ut = np.asarray(mag, dtype=float)[order] * TESLA_TO_UT
     finite = np.all(np.isfinite(mag_ut), axis=1)
-    if not np.all(finite):
-        warnings.warn(
-            f"{source}: dropped {int(np.count_nonzero(~finite))} of {len(t)} magnetometer "
-            "messages with non-finite values",
-            MagfitWarning,
-            stacklevel=2,
-        )
-        t, mag_ut = t[finite], mag_ut[finite]
-        if len(t) == 0:
-            raise InputError(f"{source}: no magnetometer messages with finite values")
+    t, mag_ut = keep_rows(source, finite, "magnetometer messages with non-finite values", t, mag_ut)
+    if len(t) == 0:
+        raise InputError(f"{source}: no magnetometer messages with finite values")
     acc_arr = gyr_arr = None
     if t_imu:
         ti = (np.asarray(t_imu, dtype=np.int64) - ns[order[0]]) * 1e-9
@@ -193,15 +216,9 @@ def read_rosbag(
             raise InputError(
                 f"{source}: the IMU topic's time span does not overlap the magnetometer's"
             )
-        n_out = int(np.count_nonzero(~inside))
-        if n_out:
-            warnings.warn(
-                f"{source}: dropped {n_out} of {len(t)} magnetometer samples outside the "
-                "IMU topic's time span",
-                MagfitWarning,
-                stacklevel=2,
-            )
-            t, mag_ut = t[inside], mag_ut[inside]
+        t, mag_ut = keep_rows(
+            source, inside, "magnetometer samples outside the IMU topic's time span", t, mag_ut
+        )
         acc_arr = interpolate_onto(t, ti, np.asarray(acc, dtype=float))
         gyr_arr = interpolate_onto(t, ti, np.asarray(gyr, dtype=float))
     return Recording(mag=mag_ut, t=t - t[0], acc=acc_arr, gyr=gyr_arr, unit="uT", source=source)

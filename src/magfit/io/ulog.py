@@ -20,14 +20,13 @@ dropped with a :class:`~magfit.core.errors.MagfitWarning`.
 from __future__ import annotations
 
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from magfit.core.errors import InputError, MagfitError, MagfitWarning
+from magfit.core.errors import InputError, MagfitError
 from magfit.core.recording import Recording
-from magfit.io.ros import interpolate_onto
+from magfit.io.ros import interpolate_onto, keep_rows
 
 __all__ = ["read_ulog"]
 
@@ -115,15 +114,7 @@ def read_ulog(
         inside = (t >= lo) & (t <= hi)
         if not np.any(inside):
             raise InputError(f"{source}: the IMU's time span does not overlap sensor_mag's")
-        n_out = int(np.count_nonzero(~inside))
-        if n_out:
-            warnings.warn(
-                f"{source}: dropped {n_out} of {len(t)} sensor_mag samples outside the "
-                "IMU's time span",
-                MagfitWarning,
-                stacklevel=2,
-            )
-            t, mag = t[inside], mag[inside]
+        t, mag = keep_rows(source, inside, "sensor_mag samples outside the IMU's time span", t, mag)
     acc = interpolate_onto(t, *imu["sensor_accel"]) if "sensor_accel" in imu else None
     gyr = interpolate_onto(t, *imu["sensor_gyro"]) if "sensor_gyro" in imu else None
     return Recording(mag=mag, t=t - t[0], acc=acc, gyr=gyr, unit="G", source=source)
