@@ -138,14 +138,9 @@ def fit_aligned(
         return cal
     if source == "auto" and problem.acc is None and (problem.gyr is None or problem.t is None):
         return align_calibration(cal, problem.mag)
-    return align_calibration(
+    return problem.align_calibration(
         cal,
-        problem.mag,
-        acc=problem.acc,
-        gyr=problem.gyr,
-        t=problem.t,
-        inclination=problem.inclination,
-        source=source,
+        source,
         min_static=min_static,
         min_diversity=min_diversity,
         max_rotation_std_deg=max_rotation_std_deg,

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from magfit.attitude.align import align_calibration
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import calibrated_norms
@@ -124,15 +123,7 @@ def fit(
         and cal.success
         and "alignment" not in cal.diagnostics
     ):
-        cal = align_calibration(
-            cal,
-            problem.mag,
-            acc=problem.acc,
-            gyr=problem.gyr,
-            t=problem.t,
-            inclination=problem.inclination,
-            source="auto" if align is True else align,
-        )
+        cal = problem.align_calibration(cal, "auto" if align is True else align)
     return cal
 
 

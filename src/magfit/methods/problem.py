@@ -17,7 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from magfit.attitude.align import align_calibration
 from magfit.core import linear
+from magfit.core.calibration import Calibration
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter, planarity_index
 from magfit.core.recording import Recording, as_mag_array
@@ -90,6 +92,36 @@ class FitProblem:
         """``(y − μ)ᵀ``, shape (3, N), when N is small enough to keep it; else ``None``."""
         self.stats()
         return self._stats[2]
+
+    def align_calibration(self, cal: Calibration, source: str, **gates: float) -> Calibration:
+        r"""``cal`` aligned with this problem's attitude data.
+
+        Parameters
+        ----------
+        cal : Calibration
+            A successful fit of ``mag``.
+        source : str
+            Attitude source (``"auto"``, ``"acc"``, ``"gyr"``, …).
+        **gates : float
+            Gates and the gyro lag (``min_static``, ``lag_s`` (s), …) of
+            :func:`magfit.attitude.align.align_calibration`.
+
+        Returns
+        -------
+        Calibration
+            :func:`magfit.attitude.align.align_calibration` of ``cal`` with this problem's
+            ``mag``, ``acc``, ``gyr``, ``t`` and ``inclination``.
+        """
+        return align_calibration(
+            cal,
+            self.mag,
+            acc=self.acc,
+            gyr=self.gyr,
+            t=self.t,
+            inclination=self.inclination,
+            source=source,
+            **gates,
+        )
 
     def precondition(self) -> tuple[np.ndarray, float]:
         r"""Centre ``μ`` and scale ``s`` (RMS of ``|y − μ|``) of §2.2, computed once."""
