@@ -386,19 +386,6 @@ class EKFCalibrator(_Streaming):
         self.n_used += len(u)
         return len(u)
 
-    def update(self, samples: object) -> EKFCalibrator:
-        r"""Process one sample (shape (3,)) or a block (shape (n, 3)) of raw samples.
-
-        Returns the calibrator itself.
-
-        Raises
-        ------
-        InputError
-            Wrong shape or non-finite values.
-        """
-        super().update(samples)
-        return self
-
     def _steps(self, u: np.ndarray) -> None:
         rows = linear_rows(u)
         for row, uk in zip(rows, u, strict=True):

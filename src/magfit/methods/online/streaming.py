@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -44,6 +45,9 @@ __all__ = [
     "run_batch",
     "track",
 ]
+
+#: A streaming calibrator's own class (``update`` returns the calibrator itself).
+_S = TypeVar("_S", bound="_Streaming")
 
 #: The warm-up buffer grows to at most this many times ``warmup`` samples.
 MAX_WARMUP_FACTOR = 20
@@ -164,7 +168,7 @@ class _Streaming:
         """Whether the warm-up is over (normalisation fixed, estimate available)."""
         return self.centre is not None
 
-    def update(self, samples: object) -> _Streaming:
+    def update(self: _S, samples: object) -> _S:
         r"""Process one sample (shape (3,)) or a block (shape (n, 3)) of raw samples.
 
         Returns the calibrator itself.
