@@ -73,3 +73,77 @@ def inertial_data(
 def singular_values_of_product(W: np.ndarray, T: np.ndarray, field: float = 1.0) -> np.ndarray:
     """Singular values of ``W·T·field``: all 1 when W inverts T up to a rotation."""
     return np.linalg.svd(W @ np.asarray(T) * field, compute_uv=False)
+
+
+#: The symmetric part of :data:`T_GEN` (a distortion without polar rotation).
+T_SYM = 0.5 * (T_GEN + T_GEN.T)
+
+
+def soft_iron_sv(cal, T: np.ndarray, field: float = F_MG) -> np.ndarray:
+    """Singular values of ``W·T·field / F_cal`` of a calibration: all 1 when exact."""
+    return np.linalg.svd(cal.soft_iron_matrix @ T * field, compute_uv=False) / cal.field_strength
+
+
+def assert_recovers(
+    cal, tol: float = 1e-8, T: np.ndarray = T_GEN, offset: np.ndarray = O_GEN, field: float = F_MG
+) -> None:
+    """``cal`` succeeded and recovers ``offset`` and ``T`` (up to a rotation) to ``tol``."""
+    assert cal.success, cal.message
+    assert np.abs(cal.hard_iron_offset - offset).max() / np.linalg.norm(offset) < tol
+    sv = singular_values_of_product(cal.soft_iron_matrix, T, field / cal.field_strength)
+    np.testing.assert_allclose(sv, 1.0, atol=tol)
+
+
+def hyperboloid_data(n: int = 600, seed: int = 0) -> np.ndarray:
+    """Points of the one-sheet hyperboloid x² + y² − z²/4 = 1 (|z| < 0.5), radius 50."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-0.5, 0.5, n)
+    ang = rng.uniform(0, 2 * np.pi, n)
+    r = np.sqrt(1 + z**2 / 4)
+    return np.c_[r * np.cos(ang), r * np.sin(ang), z] * 50 + [5.0, 6.0, 7.0]
+
+
+def disturbed_data(
+    seed: int = 5, frac: float = 0.05, noise: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """2300 samples of ``T_SYM`` data with a fraction ``frac`` of the field vectors disturbed
+    by 0.25 F; returns ``(y, indices of the disturbed rows, |‖h‖ − F|)``."""
+    rng = np.random.default_rng(seed)
+    n = 2300
+    h = unit_vectors(n, rng) * F_MG
+    bad = np.sort(rng.choice(n, size=int(frac * n), replace=False))
+    h[bad] += unit_vectors(len(bad), rng) * 0.25 * F_MG
+    dev = np.abs(np.linalg.norm(h, axis=1) - F_MG)
+    y = h @ T_SYM.T + O_GEN + rng.normal(scale=noise, size=(n, 3))
+    return y, bad, dev
+
+
+def ring_data(
+    n: int = 1500, tilt_deg: float = 0.0, noise: float = 0.0, seed: int = 0
+) -> np.ndarray:
+    """Rotation about one axis (a level turn) with Gaussian tilt; raw mG."""
+    rng = np.random.default_rng(seed)
+    yaw = rng.uniform(0.0, 2.0 * np.pi, n)
+    tilt = np.deg2rad(tilt_deg) * rng.normal(size=n)
+    inc = np.deg2rad(53.7)
+    h = np.c_[np.cos(inc) * np.cos(yaw), np.cos(inc) * np.sin(yaw), np.full(n, np.sin(inc))]
+    hy = h[:, 1] * np.cos(tilt) - h[:, 2] * np.sin(tilt)
+    hz = h[:, 1] * np.sin(tilt) + h[:, 2] * np.cos(tilt)
+    h = np.c_[h[:, 0], hy, hz]
+    y = F_MG * h @ T_GEN.T + O_GEN
+    return y + rng.normal(scale=noise, size=y.shape) if noise else y
+
+
+def near_planar_data(
+    tau_deg: float = 3.0, n: int = 2300, seed: int = 0, acc_noise: float = 0.03
+) -> tuple[np.ndarray, np.ndarray]:
+    """Level turns with Gaussian tilt of ``tau_deg`` (σ = 2 mG); returns ``(mag, acc)``."""
+    rng = np.random.default_rng(seed)
+    rot = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi, n)[:, None]) * Rotation.from_euler(
+        "xy", rng.normal(scale=np.radians(tau_deg), size=(n, 2))
+    )
+    inc = np.radians(53.7)
+    h = rot.inv().apply(F_MG * np.array([np.cos(inc), 0, np.sin(inc)]))
+    y = h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
+    acc = rot.inv().apply([0, 0, -9.81]) + rng.normal(scale=acc_noise, size=(n, 3))
+    return y, acc

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
+from helpers import F_MG, ellipsoid_data, near_planar_data, unit_vectors
 from magfit.analysis.diagnostics import (
     assess,
     condition_number,
@@ -21,16 +19,6 @@ from magfit.analysis.diagnostics import (
 )
 from magfit.cli.main import main
 from magfit.core.errors import InputError
-
-
-def _near_planar(tau_deg=3.0, n=2300, seed=0):
-    rng = np.random.default_rng(seed)
-    rot = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi, n)[:, None]) * Rotation.from_euler(
-        "xy", rng.normal(scale=math.radians(tau_deg), size=(n, 2))
-    )
-    inc = math.radians(53.7)
-    h = rot.inv().apply(F_MG * np.array([math.cos(inc), 0, math.sin(inc)]))
-    return h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
 
 
 def test_planarity_closed_forms():
@@ -58,7 +46,7 @@ def test_condition_number_matches_numpy():
     x, yy, z = u.T
     a = np.column_stack([x * x, yy * yy, z * z, x * yy, x * z, yy * z, x, yy, z])
     assert condition_number(y) == pytest.approx(np.linalg.cond(a), rel=1e-9)
-    assert condition_number(_near_planar()) > 20 * condition_number(ellipsoid_data(2300))
+    assert condition_number(near_planar_data()[0]) > 20 * condition_number(ellipsoid_data(2300))
 
 
 def test_motioncal_metrics_of_a_perfect_sphere():
@@ -83,7 +71,7 @@ def test_full_sphere_is_good():
 
 
 def test_near_planar_is_insufficient_with_advice():
-    y = _near_planar()
+    y = near_planar_data()[0]
     with pytest.warns(magfit.MagfitWarning):
         cal = magfit.fit(y, "quadric", field_strength=F_MG)
     q = assess(cal, y)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
+from helpers import F_MG, O_GEN, T_SYM, ellipsoid_data, unit_vectors
 from magfit import Calibration
 from magfit.analysis.uncertainty import (
     DEFAULT_INCLINATION,
@@ -29,7 +29,6 @@ from magfit.analysis.uncertainty import (
 from magfit.core.calibration import spd_part
 from magfit.core.errors import InputError
 
-T_SYM = 0.5 * (T_GEN + T_GEN.T)
 PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 

@@ -9,21 +9,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, inertial_data
+from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, inertial_data, near_planar_data
 from magfit.methods.auto import plane_ellipse_fit, tilt_aided_fit
 
 INC = math.radians(53.7)
-
-
-def _near_planar(tau_deg=3.0, n=2300, seed=0, acc_noise=0.03):
-    rng = np.random.default_rng(seed)
-    rot = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi, n)[:, None]) * Rotation.from_euler(
-        "xy", rng.normal(scale=math.radians(tau_deg), size=(n, 2))
-    )
-    h = rot.inv().apply(F_MG * np.array([math.cos(INC), 0, math.sin(INC)]))
-    y = h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
-    acc = rot.inv().apply([0, 0, -9.81]) + rng.normal(scale=acc_noise, size=(n, 3))
-    return y, acc
 
 
 def _max_tilted_heading_error(cal, seed=9, level=False):
@@ -47,7 +36,7 @@ def _max_tilted_heading_error(cal, seed=9, level=False):
 
 
 def test_near_planar_with_acc_is_constrained_not_full():
-    y, acc = _near_planar()
+    y, acc = near_planar_data()
     cal = magfit.fit(y, "auto", acc=acc, inclination=INC, field_strength=F_MG)
     info = cal.diagnostics["auto"]
     assert info["choice"]["model"] == "tilt-aided"
@@ -61,7 +50,7 @@ def test_near_planar_with_acc_is_constrained_not_full():
 
 
 def test_near_planar_without_acc_is_2d():
-    y, _ = _near_planar(tau_deg=1.0)
+    y, _ = near_planar_data(tau_deg=1.0)
     cal = magfit.fit(y, "auto", field_strength=F_MG)
     assert cal.diagnostics["auto"]["choice"]["model"] == "plane-ellipse"
     assert "not determined" in cal.message
@@ -76,7 +65,7 @@ def test_near_planar_without_acc_is_2d():
 
 
 def test_exactly_planar_runs():
-    y, _ = _near_planar(tau_deg=0.0, n=400)
+    y, _ = near_planar_data(tau_deg=0.0, n=400)
     y = y - np.outer((y - y.mean(0)) @ np.array([0, 0, 1.0]), [0, 0, 1.0])  # flatten exactly
     cal = magfit.fit(y, "auto")
     assert cal.success and cal.diagnostics["auto"]["choice"]["model"] == "plane-ellipse"
@@ -116,7 +105,7 @@ def test_clean_data_no_robust_and_same_as_quadric():
 
 
 def test_tilt_aided_estimates_inclination_when_unknown():
-    y, acc = _near_planar(tau_deg=5.0, seed=4)
+    y, acc = near_planar_data(tau_deg=5.0, seed=4)
     cal = tilt_aided_fit(y, acc, F_MG, None, initial=plane_ellipse_fit(y, F_MG))
     assert cal.success and cal.diagnostics["inclination_estimated"]
     assert abs(cal.diagnostics["inclination_deg"] - 53.7) < 1.0

@@ -12,14 +12,8 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
+from helpers import F_MG, O_GEN, T_GEN, T_SYM, ellipsoid_data, hyperboloid_data, soft_iron_sv
 from magfit.methods.ligriffiths import constraint_matrix
-
-T_SYM = 0.5 * (T_GEN + T_GEN.T)
-
-
-def _sv(cal, T):
-    return np.linalg.svd(cal.soft_iron_matrix @ T * F_MG, compute_uv=False) / cal.field_strength
 
 
 def test_noise_free_recovery():
@@ -28,7 +22,7 @@ def test_noise_free_recovery():
     assert cal.frame == "spd"
     assert cal.diagnostics["k"] == 4.0 and not cal.diagnostics["k_searched"]
     assert np.abs(cal.hard_iron_offset - O_GEN).max() / np.linalg.norm(O_GEN) < 1e-9
-    np.testing.assert_allclose(_sv(cal, T_GEN), 1.0, atol=1e-9)
+    np.testing.assert_allclose(soft_iron_sv(cal, T_GEN), 1.0, atol=1e-9)
     assert cal.diagnostics["shape_index"] > 0
 
 
@@ -81,18 +75,9 @@ def test_matches_independent_normal_equations():
     np.testing.assert_allclose(cal.soft_iron_matrix.T @ cal.soft_iron_matrix, m, rtol=1e-6)
 
 
-def _hyperboloid(n=600, seed=0):
-    """Points of the one-sheet hyperboloid x² + y² − z²/4 = 1 (|z| < 0.5), radius 50."""
-    rng = np.random.default_rng(seed)
-    z = rng.uniform(-0.5, 0.5, n)
-    ang = rng.uniform(0, 2 * np.pi, n)
-    r = np.sqrt(1 + z**2 / 4)
-    return np.c_[r * np.cos(ang), r * np.sin(ang), z] * 50 + [5.0, 6.0, 7.0]
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_never_a_hyperboloid_where_quadric_gives_one(seed):
-    y = _hyperboloid(seed=seed)
+    y = hyperboloid_data(seed=seed)
     quad = magfit.fit(y, "quadric")
     assert not quad.success and "hyperboloid" in quad.message  # the premise
     cal = magfit.fit(y, "li-griffiths")
@@ -109,11 +94,11 @@ def test_elongated_ellipsoid_searches_larger_k():
     assert cal.diagnostics["k_searched"] and cal.diagnostics["k"] > 4.0
     assert "k raised" in cal.diagnostics["note"]
     assert np.abs(cal.hard_iron_offset - O_GEN).max() / np.linalg.norm(O_GEN) < 1e-9
-    np.testing.assert_allclose(_sv(cal, T), 1.0, atol=1e-9)
+    np.testing.assert_allclose(soft_iron_sv(cal, T), 1.0, atol=1e-9)
     # without the search the k = 4 fit is a valid but biased (rounder) ellipsoid
     fixed = magfit.fit(y, "li-griffiths", field_strength=F_MG, k_search=False)
     assert fixed.success and fixed.diagnostics["k"] == 4.0
-    assert np.abs(_sv(fixed, T) - 1).max() > 0.05
+    assert np.abs(soft_iron_sv(fixed, T) - 1).max() > 0.05
     # a cap on k below the needed value gives the largest admissible k
     capped = magfit.fit(y, "li-griffiths", field_strength=F_MG, k_max=4.5)
     assert capped.diagnostics["k"] == pytest.approx(4.5)

@@ -11,13 +11,7 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
-
-T_SYM = 0.5 * (T_GEN + T_GEN.T)
-
-
-def _sv(cal, T):
-    return np.linalg.svd(cal.soft_iron_matrix @ T * F_MG, compute_uv=False) / cal.field_strength
+from helpers import F_MG, O_GEN, T_GEN, T_SYM, ellipsoid_data, soft_iron_sv
 
 
 @pytest.mark.parametrize("T", [T_GEN, np.diag([2.0, 0.8, 1.0])])
@@ -27,7 +21,7 @@ def test_noise_free_recovery(T):
     assert cal.frame == "spd"
     assert cal.diagnostics["converged"]
     assert np.abs(cal.hard_iron_offset - O_GEN).max() / np.linalg.norm(O_GEN) < 1e-9
-    np.testing.assert_allclose(_sv(cal, T), 1.0, atol=1e-9)
+    np.testing.assert_allclose(soft_iron_sv(cal, T), 1.0, atol=1e-9)
     np.testing.assert_allclose(cal.soft_iron_matrix, cal.soft_iron_matrix.T, atol=1e-15)
 
 

@@ -14,19 +14,23 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import magfit
-from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
+from helpers import (
+    F_MG,
+    INCLINATION_DEG,
+    O_GEN,
+    T_GEN,
+    T_SYM,
+    disturbed_data,
+    ellipsoid_data,
+    soft_iron_sv,
+)
 from magfit import Calibration
 from magfit.analysis.uncertainty import attitude_set, parameter_covariance, predicted_heading_error
 from magfit.methods.ml import ml_jacobian, ml_residuals
 
-T_SYM = 0.5 * (T_GEN + T_GEN.T)
 SIGMA = 2.0
 RUNS = 30
 INC = math.radians(INCLINATION_DEG)
-
-
-def _sv(cal, T):
-    return np.linalg.svd(cal.soft_iron_matrix @ T, compute_uv=False) / cal.field_strength
 
 
 def test_noise_free_recovery():
@@ -35,7 +39,7 @@ def test_noise_free_recovery():
     assert cal.frame == "spd"
     np.testing.assert_allclose(cal.soft_iron_matrix, cal.soft_iron_matrix.T)
     assert np.abs(cal.hard_iron_offset - O_GEN).max() / np.linalg.norm(O_GEN) < 1e-9
-    np.testing.assert_allclose(_sv(cal, T_GEN * F_MG), 1.0, atol=1e-9)
+    np.testing.assert_allclose(soft_iron_sv(cal, T_GEN), 1.0, atol=1e-9)
 
 
 def test_jacobian_matches_finite_differences():
@@ -152,20 +156,9 @@ def test_diagnostics_content():
     )
 
 
-def _disturbed(seed=5, frac=0.05, noise=1.0):
-    rng = np.random.default_rng(seed)
-    n = 2300
-    h = unit_vectors(n, rng) * F_MG
-    bad = np.sort(rng.choice(n, size=int(frac * n), replace=False))
-    h[bad] += unit_vectors(len(bad), rng) * 0.25 * F_MG
-    dev = np.abs(np.linalg.norm(h, axis=1) - F_MG)
-    y = h @ T_SYM.T + O_GEN + rng.normal(scale=noise, size=(n, 3))
-    return y, bad, dev
-
-
 @pytest.mark.parametrize("loss", ["cauchy", "huber", "soft_l1"])
 def test_robust_loss_rejects_disturbed_samples(loss):
-    y, bad, dev = _disturbed()
+    y, bad, dev = disturbed_data()
     plain = magfit.fit(y, "ml", field_strength=F_MG)
     robust = magfit.fit(y, "ml", field_strength=F_MG, loss=loss)
     err_plain = np.linalg.norm(plain.hard_iron_offset - O_GEN)

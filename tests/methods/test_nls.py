@@ -14,7 +14,15 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product, unit_vectors
+from helpers import (
+    F_MG,
+    O_GEN,
+    T_GEN,
+    assert_recovers,
+    ellipsoid_data,
+    ring_data,
+    unit_vectors,
+)
 from magfit.cli.main import main
 from magfit.core import linear as core_linear
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
@@ -35,27 +43,6 @@ def _central_jacobian(fun, p, h=1e-6):
     return np.array(cols).T
 
 
-def _assert_recovers(cal, tol=TIGHT, T=T_GEN, offset=O_GEN, field=F_MG):
-    assert cal.success, cal.message
-    assert np.abs(cal.hard_iron_offset - offset).max() / np.linalg.norm(offset) < tol
-    sv = singular_values_of_product(cal.soft_iron_matrix, T, field / cal.field_strength)
-    np.testing.assert_allclose(sv, 1.0, atol=tol)
-
-
-def _ring(n=1500, tilt_deg=0.0, noise=0.0, seed=0):
-    """Rotation about one axis (a level turn) with Gaussian tilt; raw mG."""
-    rng = np.random.default_rng(seed)
-    yaw = rng.uniform(0.0, 2.0 * np.pi, n)
-    tilt = np.deg2rad(tilt_deg) * rng.normal(size=n)
-    inc = np.deg2rad(53.7)
-    h = np.c_[np.cos(inc) * np.cos(yaw), np.cos(inc) * np.sin(yaw), np.full(n, np.sin(inc))]
-    hy = h[:, 1] * np.cos(tilt) - h[:, 2] * np.sin(tilt)
-    hz = h[:, 1] * np.sin(tilt) + h[:, 2] * np.cos(tilt)
-    h = np.c_[h[:, 0], hy, hz]
-    y = F_MG * h @ T_GEN.T + O_GEN
-    return y + rng.normal(scale=noise, size=y.shape) if noise else y
-
-
 # ---------------------------------------------------------------------- recovery
 @pytest.mark.parametrize(
     "method, options",
@@ -71,7 +58,7 @@ def _ring(n=1500, tilt_deg=0.0, noise=0.0, seed=0):
 )
 def test_noise_free_recovery(method, options):
     cal = magfit.fit(ellipsoid_data(800), method, **options)
-    _assert_recovers(cal)
+    assert_recovers(cal)
     assert cal.residual_rms < 1e-10
 
 
@@ -81,7 +68,7 @@ def test_frames_and_field_strength():
     tri = magfit.fit(y, "nls-tri", field_strength=F_MG)
     assert full.frame == "full" and tri.frame == "sensor"
     assert full.field_strength == F_MG
-    _assert_recovers(full)
+    assert_recovers(full)
     # sensor frame: lower triangular with a positive diagonal, same ellipsoid as B
     w = tri.soft_iron_matrix
     assert np.all(np.triu(w, 1) == 0) and np.all(np.diag(w) > 0)
@@ -95,7 +82,7 @@ def test_reference_magnitude_per_sample():
     y = (unit_vectors(700, rng) * mags[:, None]) @ T_GEN.T + O_GEN
     for method in ("B", "nls-tri", "nls-full"):
         cal = magfit.fit(y, method, reference_magnitude=mags)
-        _assert_recovers(cal, field=cal.field_strength)
+        assert_recovers(cal, field=cal.field_strength)
         np.testing.assert_allclose(np.linalg.norm(cal.apply(y), axis=1), mags, rtol=1e-9)
         assert cal.field_strength == pytest.approx(mags.mean())
     # without the references the same data do not lie on one ellipsoid
@@ -341,14 +328,14 @@ def test_quadric_start_falls_back_to_sphere():
 @pytest.mark.parametrize("method", ["B", "nls-tri", "D", "Dp"])
 def test_exactly_planar_data_is_refused(method):
     with pytest.raises(DegenerateDataError, match="plane"):
-        magfit.fit(_ring(), method)
+        magfit.fit(ring_data(), method)
 
 
 @pytest.mark.parametrize("method", ["B", "nls-full", "nls-tri"])
 @pytest.mark.parametrize("tilt", [1e-7, 2.0])
 def test_near_planar_data_warns_or_fails(method, tilt):
     with pytest.warns(MagfitWarning, match="planar"):
-        cal = magfit.fit(_ring(tilt_deg=tilt, noise=0.5), method)
+        cal = magfit.fit(ring_data(tilt_deg=tilt, noise=0.5), method)
     assert isinstance(cal, magfit.Calibration)
 
 
@@ -356,7 +343,7 @@ def test_near_planar_data_warns_or_fails(method, tilt):
 @pytest.mark.parametrize("tilt", [0.0, 2.0])
 def test_planar_data_through_the_cli(method, tilt, tmp_path, capsys):
     path = tmp_path / "ring.csv"
-    write_csv(Recording(mag=_ring(tilt_deg=tilt, noise=0.5 if tilt else 0.0)), path)
+    write_csv(Recording(mag=ring_data(tilt_deg=tilt, noise=0.5 if tilt else 0.0)), path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         code = main(["fit", str(path), "--method", method, "--json"])

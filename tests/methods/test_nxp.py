@@ -12,14 +12,9 @@ import pytest
 import scipy.linalg
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
+from helpers import F_MG, O_GEN, T_GEN, T_SYM, ellipsoid_data, hyperboloid_data, soft_iron_sv
 
 T_DIAG = np.diag([1.3, 0.8, 1.1])
-T_SYM = 0.5 * (T_GEN + T_GEN.T)
-
-
-def _sv(cal, T):
-    return np.linalg.svd(cal.soft_iron_matrix @ T * F_MG, compute_uv=False) / cal.field_strength
 
 
 def test_nxp10_noise_free_recovery():
@@ -27,7 +22,7 @@ def test_nxp10_noise_free_recovery():
     assert cal.success, cal.message
     assert cal.frame == "spd"
     assert np.abs(cal.hard_iron_offset - O_GEN).max() / np.linalg.norm(O_GEN) < 1e-9
-    np.testing.assert_allclose(_sv(cal, T_GEN), 1.0, atol=1e-9)
+    np.testing.assert_allclose(soft_iron_sv(cal, T_GEN), 1.0, atol=1e-9)
     np.testing.assert_allclose(cal.soft_iron_matrix, cal.soft_iron_matrix.T, atol=1e-15)
     assert cal.diagnostics["fit_error_percent"] < 1e-9
 
@@ -49,7 +44,7 @@ def test_nxp7_biased_with_cross_terms():
     err10 = np.linalg.norm(ten.hard_iron_offset - O_GEN)
     assert err7 > 0.5  # mG: a model error, not rounding
     assert err10 < 1e-9 * F_MG
-    assert np.abs(_sv(seven, T_GEN) - 1).max() > 0.05
+    assert np.abs(soft_iron_sv(seven, T_GEN) - 1).max() > 0.05
     assert seven.residual_rms > 1e3 * ten.residual_rms
 
 
@@ -93,18 +88,9 @@ def test_fit_error_grows_with_noise():
     assert ratio == pytest.approx(4.0, rel=0.1)
 
 
-def _hyperboloid(n=600, seed=0):
-    """Points of the one-sheet hyperboloid x² + y² − z²/4 = 1 (|z| < 0.5), radius 50."""
-    rng = np.random.default_rng(seed)
-    z = rng.uniform(-0.5, 0.5, n)
-    ang = rng.uniform(0, 2 * np.pi, n)
-    r = np.sqrt(1 + z**2 / 4)
-    return np.c_[r * np.cos(ang), r * np.sin(ang), z] * 50 + [5.0, 6.0, 7.0]
-
-
 @pytest.mark.parametrize("method", ["nxp7", "nxp10"])
-def test_rejects_hyperboloid(method):
-    cal = magfit.fit(_hyperboloid(), method)
+def test_rejectshyperboloid_data(method):
+    cal = magfit.fit(hyperboloid_data(), method)
     assert not cal.success
     assert "not an ellipsoid" in cal.message
     assert np.all(np.isnan(cal.soft_iron_matrix))

@@ -11,11 +11,9 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, unit_vectors
+from helpers import F_MG, O_GEN, T_GEN, T_SYM, disturbed_data, ellipsoid_data
 from magfit.core.errors import InputError
 from magfit.methods.robust import irls, weight_function
-
-T_SYM = 0.5 * (T_GEN + T_GEN.T)
 
 
 def test_weight_function_values():
@@ -42,21 +40,10 @@ def test_noise_free_recovery():
     np.testing.assert_allclose(sv, 1.0, atol=1e-9)
 
 
-def _disturbed(seed=5, frac=0.05, noise=1.0):
-    rng = np.random.default_rng(seed)
-    n = 2300
-    h = unit_vectors(n, rng) * F_MG
-    bad = np.sort(rng.choice(n, size=int(frac * n), replace=False))
-    h[bad] += unit_vectors(len(bad), rng) * 0.25 * F_MG
-    dev = np.abs(np.linalg.norm(h, axis=1) - F_MG)
-    y = h @ T_SYM.T + O_GEN + rng.normal(scale=noise, size=(n, 3))
-    return y, bad, dev
-
-
 @pytest.mark.parametrize("loss", ["tukey", "huber"])
 @pytest.mark.parametrize("seed", [5, 6])
 def test_disturbed_samples_do_not_bend_the_fit(loss, seed):
-    y, bad, dev = _disturbed(seed)
+    y, bad, dev = disturbed_data(seed)
     plain = magfit.fit(y, "quadric", field_strength=F_MG)
     cal = magfit.fit(y, "robust-quadric", field_strength=F_MG, loss=loss)
     assert cal.success, cal.message
@@ -127,7 +114,7 @@ def test_zero_scale_keeps_exact_samples():
 
 
 def test_not_converged_is_reported():
-    y, _, _ = _disturbed()
+    y, _, _ = disturbed_data()
     cal = magfit.fit(y, "robust-quadric", max_iter=1)
     assert not cal.success
     assert "no fixed point" in cal.message

@@ -15,7 +15,15 @@ import pytest
 from scipy.linalg import sqrtm
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, singular_values_of_product, unit_vectors
+from helpers import (
+    F_MG,
+    O_GEN,
+    T_GEN,
+    assert_recovers,
+    ellipsoid_data,
+    ring_data,
+    unit_vectors,
+)
 from magfit.cli.main import main
 from magfit.core.errors import DegenerateDataError, MagfitWarning
 from magfit.core.recording import Recording
@@ -31,13 +39,6 @@ def _theta(q, b):
     q2 = q @ q
     e = q2 - np.eye(3)
     return np.r_[q2 @ b, e[0, 0], e[1, 1], e[2, 2], e[0, 1], e[0, 2], e[1, 2]]
-
-
-def _assert_recovers(cal, tol=TIGHT, field=F_MG):
-    assert cal.success, cal.message
-    assert np.abs(cal.hard_iron_offset - O_GEN).max() / np.linalg.norm(O_GEN) < tol
-    sv = singular_values_of_product(cal.soft_iron_matrix, T_GEN, field / cal.field_strength)
-    np.testing.assert_allclose(sv, 1.0, atol=tol)
 
 
 def _varying(n=900, noise=0.0, seed=3, spread=0.2):
@@ -110,7 +111,7 @@ def test_extract_rejects_non_positive_definite():
 )
 def test_noise_free_recovery(method, options):
     cal = magfit.fit(ellipsoid_data(800), method, **options)
-    _assert_recovers(cal)
+    assert_recovers(cal)
     assert cal.residual_rms < 1e-10
 
 
@@ -121,7 +122,7 @@ def test_frames():
     assert c.frame == "spd" and cp.frame == "full"
     np.testing.assert_allclose(c.soft_iron_matrix, c.soft_iron_matrix.T, atol=1e-12)
     assert np.all(np.linalg.eigvalsh(c.soft_iron_matrix) > 0)
-    _assert_recovers(c)
+    assert_recovers(c)
     assert cp.diagnostics["init_used"] == "twostep"
     assert cp.diagnostics["twostep"]["converged"] is True
     assert cp.diagnostics["jtj_rank"] == 9  # B's gauge
@@ -145,7 +146,7 @@ def test_constant_field_degeneracy_is_handled():
         cal = magfit.fit(y, "C", init=init)
         assert cal.diagnostics["condition_number_step1"] > 1e8
         assert cal.diagnostics["converged"] is True
-        _assert_recovers(cal)
+        assert_recovers(cal)
 
 
 def test_varying_field_centred_estimate_alone_is_close():
@@ -162,7 +163,7 @@ def test_reference_magnitude_per_sample_recovery():
     y, mags = _varying()
     for method in ("C", "Cp"):
         cal = magfit.fit(y, method, reference_magnitude=mags)
-        _assert_recovers(cal, field=cal.field_strength)
+        assert_recovers(cal, field=cal.field_strength)
         np.testing.assert_allclose(np.linalg.norm(cal.apply(y), axis=1), mags, rtol=1e-9)
     # ignoring the references, no ellipsoid fits these data
     assert magfit.fit(y, "C").residual_rms > 0.01
@@ -207,25 +208,13 @@ def test_step2_singular_start_is_reported():
     assert not converged and "singular" in error
 
 
-def _ring(n=1500, tilt_deg=0.0, noise=0.0, seed=0):
-    rng = np.random.default_rng(seed)
-    yaw = rng.uniform(0.0, 2.0 * np.pi, n)
-    tilt = np.deg2rad(tilt_deg) * rng.normal(size=n)
-    inc = np.deg2rad(53.7)
-    hx = np.cos(inc) * np.cos(yaw)
-    hy0, hz0 = np.cos(inc) * np.sin(yaw), np.full(n, np.sin(inc))
-    h = np.c_[hx, hy0 * np.cos(tilt) - hz0 * np.sin(tilt), hy0 * np.sin(tilt) + hz0 * np.cos(tilt)]
-    y = F_MG * h @ T_GEN.T + O_GEN
-    return y + rng.normal(scale=noise, size=y.shape) if noise else y
-
-
 @pytest.mark.parametrize("method", ["C", "Cp"])
 def test_planar_and_near_planar(method):
     with pytest.raises(DegenerateDataError, match="plane"):
-        magfit.fit(_ring(), method)
+        magfit.fit(ring_data(), method)
     for tilt in (1e-7, 2.0):
         with pytest.warns(MagfitWarning, match="planar"):
-            cal = magfit.fit(_ring(tilt_deg=tilt, noise=0.5), method)
+            cal = magfit.fit(ring_data(tilt_deg=tilt, noise=0.5), method)
         assert isinstance(cal, magfit.Calibration)
         if not cal.success:
             assert cal.message
@@ -234,7 +223,7 @@ def test_planar_and_near_planar(method):
 @pytest.mark.parametrize("tilt", [0.0, 1e-7, 2.0])
 def test_planar_through_the_cli(tilt, tmp_path, capsys):
     path = tmp_path / "ring.csv"
-    write_csv(Recording(mag=_ring(tilt_deg=tilt, noise=0.5 if tilt else 0.0)), path)
+    write_csv(Recording(mag=ring_data(tilt_deg=tilt, noise=0.5 if tilt else 0.0)), path)
     for method in ("C", "Cp"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
