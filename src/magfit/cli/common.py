@@ -24,9 +24,30 @@ __all__ = [
     "fmt_vec",
     "options",
     "parse_option",
+    "passed_through",
     "print_json",
     "read_recording",
 ]
+
+
+def passed_through(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    r"""The options ``names`` of ``args``, as keyword arguments of the same names.
+
+    For the flags a command hands unchanged to the library function it calls.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed arguments.
+    *names : str
+        Attribute names of ``args`` (the flags' ``dest``).
+
+    Returns
+    -------
+    dict
+        ``{name: args.name}`` in the order given.
+    """
+    return {name: getattr(args, name) for name in names}
 
 
 def print_json(doc: Any) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from magfit.cli.common import field_choice, print_json
+from magfit.cli.common import field_choice, passed_through, print_json
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
 from magfit.studies import compare as study
 
@@ -21,15 +21,18 @@ def run(args: argparse.Namespace) -> int:
     result = study.compare(
         args.calib,
         args.tests,
-        methods=args.methods,
-        world=args.world,
-        forward=args.forward,
-        fit_range=args.fit_range,
-        test_range=args.test_range,
-        static_only=args.static_only,
-        gravity_sign=args.gravity_sign,
-        baseline_offset_columns=args.baseline_offset_columns,
-        unit=args.unit,
+        **passed_through(
+            args,
+            "methods",
+            "world",
+            "forward",
+            "fit_range",
+            "test_range",
+            "static_only",
+            "gravity_sign",
+            "baseline_offset_columns",
+            "unit",
+        ),
         field_strength=choice.field_strength,
         show_progress=False if args.json else None,
     )

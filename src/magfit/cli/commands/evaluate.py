@@ -7,7 +7,7 @@ import argparse
 import numpy as np
 
 from magfit.analysis.evaluate import evaluate_files
-from magfit.cli.common import field_choice, print_json
+from magfit.cli.common import field_choice, passed_through, print_json
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.errors import MagfitError
 
@@ -47,11 +47,7 @@ def run(args: argparse.Namespace) -> int:
     doc = evaluate_files(
         cal,
         args.tests,
-        world=args.world,
-        forward=args.forward,
-        time_range=args.time_range,
-        static_only=args.static_only,
-        gravity_sign=args.gravity_sign,
+        **passed_through(args, "world", "forward", "time_range", "static_only", "gravity_sign"),
         declination=declination,
     )
     if args.json:

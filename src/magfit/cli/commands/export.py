@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from magfit.cli.common import passed_through
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.calibration import Calibration
 from magfit.outputs.export import write_export
@@ -21,10 +22,7 @@ def run(args: argparse.Namespace) -> int:
         Calibration.from_json(args.calibration),
         args.format,
         args.output,
-        approximate=args.approximate,
-        field_strength=args.field_strength,
-        name=args.name,
-        instance=args.instance,
+        **passed_through(args, "approximate", "field_strength", "name", "instance"),
     )
     if args.output:
         print(f"wrote {args.output}", file=sys.stderr)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from magfit.cli.common import read_recording
+from magfit.cli.common import passed_through, read_recording
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.calibration import Calibration
 from magfit.outputs.report import write_report
@@ -26,9 +26,7 @@ def run(args: argparse.Namespace) -> int:
         data,
         args.output,
         tests,
-        world=args.world,
-        forward=args.forward,
-        gravity_sign=args.gravity_sign,
+        **passed_through(args, "world", "forward", "gravity_sign"),
     )
     print(f"wrote {args.output}", file=sys.stderr)
     return EXIT_OK

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from magfit.cli.common import print_json
+from magfit.cli.common import passed_through, print_json
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.studies import reproduce as study
 
@@ -32,10 +32,7 @@ def run(args: argparse.Namespace) -> int:
         # Called through the module, so a replaced ``magfit.studies.reproduce.reproduce``
         # is used.
         result = study.reproduce(
-            quick=args.quick,
-            runs=args.runs,
-            seed=args.seed,
-            methods=args.methods,
+            **passed_through(args, "quick", "runs", "seed", "methods"),
             progress=progress if bar is not None else None,
         )
     finally:
