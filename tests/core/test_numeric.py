@@ -48,13 +48,6 @@ def test_centre_and_scatter_is_mean_and_n_minus_1_times_cov(n):
         np.testing.assert_allclose(scatter, (n - 1) * cov, rtol=1e-10, atol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="src bug: a one-row chunk's transpose is already contiguous, so "
-    "np.ascontiguousarray returns a view and `d -= mu` / `d -= offset` writes into the "
-    "caller's array (N = 1, or the last row when N = k·CHUNK + 1); remove this marker "
-    "when fixed",
-)
 @pytest.mark.parametrize("n", [1, 2])
 def test_kernels_do_not_modify_their_input(monkeypatch, n):
     monkeypatch.setattr(numeric, "CHUNK", 1)  # every chunk one row: the failing layout

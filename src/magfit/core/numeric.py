@@ -50,7 +50,7 @@ def centre_and_scatter(
     scatter = np.zeros((3, 3))
     d = None
     for start in range(0, n, CHUNK):
-        d = np.ascontiguousarray(mag[start : start + CHUNK].T)  # transposed copy: fast rows
+        d = np.array(mag[start : start + CHUNK].T, order="C")  # always a copy: fast rows
         d -= mu[:, None]
         scatter += d @ d.T
     if keep_centred:
@@ -67,7 +67,7 @@ def calibrated_norms(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) ->
     """``|W (y_k − o)|`` for every row of ``mag`` (shape (N, 3)); shape (N,)."""
     out = np.empty(len(mag))
     for start in range(0, len(mag), CHUNK):
-        d = np.ascontiguousarray(mag[start : start + CHUNK].T)
+        d = np.array(mag[start : start + CHUNK].T, order="C")  # a copy, never a view
         d -= offset[:, None]
         m = matrix @ d
         out[start : start + CHUNK] = np.sqrt(np.einsum("ij,ij->j", m, m))
