@@ -316,9 +316,26 @@ def _profile(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _holds_and_slews(
-    attitudes: Rotation, hold: int, slew: int, dt: float
-) -> tuple[Rotation, np.ndarray]:
-    """Hold each attitude for ``hold`` samples, then slew to the next over ``slew``."""
+    attitudes: Rotation, sample_rate: float, hold_s: float, slew_s: float
+) -> Trajectory:
+    r"""Hold each attitude for ``hold_s`` seconds, then slew to the next over ``slew_s``.
+
+    Parameters
+    ----------
+    attitudes : Rotation
+        K ≥ 2 attitudes (body → world); the last is only slewed to.
+    sample_rate : float
+        Samples per second, Hz.
+    hold_s, slew_s : float
+        Hold and slew durations, s (rounded to whole samples).
+
+    Returns
+    -------
+    Trajectory
+        ``(K − 1)`` holds and slews; no linear acceleration.
+    """
+    dt = 1.0 / sample_rate
+    hold, slew = round(hold_s * sample_rate), round(slew_s * sample_rate)
     s, ds = _profile(slew)
     parts, rates = [], []
     for i in range(len(attitudes) - 1):
@@ -328,7 +345,9 @@ def _holds_and_slews(
         rel = (a.inv() * b).as_rotvec()
         parts.append(a * Rotation.from_rotvec(np.outer(s, rel)))
         rates.append(np.outer(ds / (slew * dt), rel))
-    return Rotation.concatenate(parts), np.vstack(rates)
+    rate = np.vstack(rates)
+    n = len(rate)
+    return Trajectory(np.arange(n) * dt, Rotation.concatenate(parts), rate, np.zeros((n, 3)))
 
 
 def yaw_steps_trajectory(
@@ -350,12 +369,7 @@ def yaw_steps_trajectory(
     increments = step_deg + rng.normal(scale=step_jitter_deg, size=steps)
     yaw = rng.uniform(0.0, 360.0) + np.concatenate([[0.0], np.cumsum(increments)])
     attitudes = Rotation.from_euler("z", yaw[:, None], degrees=True)
-    dt = 1.0 / sample_rate
-    rot, rate = _holds_and_slews(
-        attitudes, round(hold_s * sample_rate), round(slew_s * sample_rate), dt
-    )
-    n = len(rate)
-    return Trajectory(np.arange(n) * dt, rot, rate, np.zeros((n, 3)))
+    return _holds_and_slews(attitudes, sample_rate, hold_s, slew_s)
 
 
 def random_holds_trajectory(
@@ -379,12 +393,7 @@ def random_holds_trajectory(
         up = cand.apply([0.0, 0.0, 1.0])[:, 2]
         chosen.extend(cand.as_quat()[up >= cos_max])
     attitudes = Rotation.from_quat(np.array(chosen[: holds + 1]))
-    dt = 1.0 / sample_rate
-    rot, rate = _holds_and_slews(
-        attitudes, round(hold_s * sample_rate), round(slew_s * sample_rate), dt
-    )
-    n = len(rate)
-    return Trajectory(np.arange(n) * dt, rot, rate, np.zeros((n, 3)))
+    return _holds_and_slews(attitudes, sample_rate, hold_s, slew_s)
 
 
 # ====================================================================== recording
