@@ -45,7 +45,7 @@ from magfit.analysis.uncertainty import predicted_heading_error
 from magfit.core.calibration import Calibration, _jsonable
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
-from magfit.core.linear import sphere_lstsq
+from magfit.core.linear import precondition, quadric_design, sphere_lstsq
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter
 from magfit.core.numeric import planarity_index as _planarity
 from magfit.core.recording import Recording, as_mag_array
@@ -144,14 +144,10 @@ def condition_number(mag: np.ndarray) -> float:
     Columns ``[x², y², z², xy, xz, yz, x, y, z]`` of ``u = (y − μ)/s``.
     """
     mag = as_mag_array(mag)
-    mu = mag.mean(axis=0)
-    d = mag - mu
-    s = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+    mu, s = precondition(mag)
     if s == 0:
         return math.inf
-    u = d / s
-    x, y, z = u.T
-    a = np.column_stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z])
+    a = quadric_design((mag - mu) / s, columns=range(9))
     sv = np.linalg.svd(a, compute_uv=False)
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
 
@@ -206,8 +202,7 @@ def predicted_error(
     information matrix is not judged singular merely because the data are in mG or LSB.
     """
 
-    mu = mag.mean(axis=0)
-    s = float(np.sqrt(np.mean(np.sum((mag - mu) ** 2, axis=1))))
+    _, s = precondition(mag)
     if not s > 0:
         return math.inf
     scaled = calibration._replace(

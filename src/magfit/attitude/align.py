@@ -43,6 +43,7 @@ from scipy.spatial.transform import Rotation
 from magfit.attitude.static import GRAVITY, static_mask
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
+from magfit.core.linear import precondition
 from magfit.core.recording import as_mag_array
 from magfit.core.rotations import accumulate
 
@@ -376,8 +377,7 @@ def gyro_calibration(
         raise InputError(f"the gyro form needs at least 5 sample pairs {lag_s} s apart")
     j = j[k]
     phi = (orient[j].inv() * orient[k]).as_matrix()  # R_{k+l}^T R_k
-    mu = mag.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((mag - mu) ** 2, axis=1))))
+    mu, scale = precondition(mag)
     u = (mag - mu) / scale
     uk, uj = u[k], u[j]
     n = len(k)
