@@ -202,8 +202,9 @@ def _parity(work: Path) -> dict:
     import magfit
 
     tests = Path(__file__).resolve().parents[1] / "tests"
-    sys.path.insert(0, str(tests))
+    sys.path[:0] = [str(tests), str(tests / "c")]
     import test_c_core as tc
+
     from helpers import ellipsoid_data
 
     env = os.environ.get("MAGFIT_DATA")
