@@ -24,39 +24,21 @@ __all__ = [
 ]
 
 
-def scalar_first_to_last(quat: object) -> np.ndarray:
-    r"""Reorder ``[w, x, y, z]`` to SciPy's ``[x, y, z, w]``.
-
-    Parameters
-    ----------
-    quat : array_like, shape (..., 4)
-
-    Returns
-    -------
-    ndarray, shape (..., 4)
-        A new array (the values are not normalised or changed).
-    """
+def _reorder(quat: object, order: list[int]) -> np.ndarray:
     q = np.asarray(quat, dtype=float)
     if q.ndim < 1 or q.shape[-1] != 4:
         raise InputError(f"Expected quaternions with shape (..., 4), got {q.shape}.")
-    return q[..., [1, 2, 3, 0]]
+    return q[..., order]
+
+
+def scalar_first_to_last(quat: object) -> np.ndarray:
+    r"""Reorder ``[w, x, y, z]`` (shape (..., 4)) to SciPy's ``[x, y, z, w]``; a new array."""
+    return _reorder(quat, [1, 2, 3, 0])
 
 
 def scalar_last_to_first(quat: object) -> np.ndarray:
-    r"""Reorder SciPy's ``[x, y, z, w]`` to ``[w, x, y, z]``.
-
-    Parameters
-    ----------
-    quat : array_like, shape (..., 4)
-
-    Returns
-    -------
-    ndarray, shape (..., 4)
-    """
-    q = np.asarray(quat, dtype=float)
-    if q.ndim < 1 or q.shape[-1] != 4:
-        raise InputError(f"Expected quaternions with shape (..., 4), got {q.shape}.")
-    return q[..., [3, 0, 1, 2]]
+    r"""Reorder SciPy's ``[x, y, z, w]`` (shape (..., 4)) to ``[w, x, y, z]``; a new array."""
+    return _reorder(quat, [3, 0, 1, 2])
 
 
 def from_scalar_first(quat: object, name: str = "quat") -> Rotation:

@@ -233,24 +233,18 @@ PAIRINGS: dict[str, Pairing] = {
         note="d1 (31 May) is the authors' calibration of both NoDist walks; the Dist walk "
         "(2 June) belongs to d2, which is not in the data folder",
     ),
-    "broad-32": Pairing(
-        name="broad-32",
-        dataset="broad",
-        calib="32_disturbed_attached_magnet_1cm",
-        tests=("32_disturbed_attached_magnet_1cm",),
-        fit_range=(45.0, 70.0),
-        test_range=(72.0, 95.0),
-        note="magnet 1 cm from the IMU: a real body-fixed hard iron of ≈ 58 µT",
-    ),
-    "broad-34": Pairing(
-        name="broad-34",
-        dataset="broad",
-        calib="34_disturbed_attached_magnet_3cm",
-        tests=("34_disturbed_attached_magnet_3cm",),
-        fit_range=(45.0, 70.0),
-        test_range=(72.0, 95.0),
-        note="magnet 3 cm from the IMU: a real body-fixed hard iron of ≈ 13 µT",
-    ),
+    **{
+        f"broad-{trial}": Pairing(
+            name=f"broad-{trial}",
+            dataset="broad",
+            calib=f"{trial}_disturbed_attached_magnet_{cm}cm",
+            tests=(f"{trial}_disturbed_attached_magnet_{cm}cm",),
+            fit_range=(45.0, 70.0),
+            test_range=(72.0, 95.0),
+            note=f"magnet {cm} cm from the IMU: a real body-fixed hard iron of ≈ {ut} µT",
+        )
+        for trial, cm, ut in ((32, 1, 58), (34, 3, 13))
+    },
     "sunsided": Pairing(
         name="sunsided",
         dataset="sunsided",
