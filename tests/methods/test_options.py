@@ -108,3 +108,14 @@ def test_registration_refuses_an_option_named_like_a_fit_keyword():
 def test_docs_option_tables_are_generated_from_the_declarations():
     text = DOCS.read_text(encoding="utf-8")
     assert registry.option_tables() in text, "regenerate: python tools/gen_methods_doc.py"
+
+
+def test_fit_align_false_is_honoured_by_auto():
+    from helpers import inertial_data
+
+    d = inertial_data(1500, noise=1.0, seed=3)
+    default = magfit.fit(d["mag"], "auto", acc=d["acc"])
+    off = magfit.fit(d["mag"], "auto", acc=d["acc"], align=False)
+    assert default.frame == "aligned"  # the data determine the rotation: auto aligns
+    assert off.frame != "aligned" and "align" not in off.options
+    assert off.options == {"robust": True}
