@@ -204,3 +204,39 @@ def test_not_converged_reports_failure():
     cal = magfit.fit(y, "ml", max_nfev=1)
     assert not cal.success
     assert "did not converge" in cal.message
+
+
+def test_normal_equation_solver_matches_least_squares():
+    """The blockwise Levenberg–Marquardt reaches scipy's LM minimiser (same residuals)."""
+    from magfit.methods import ml
+    from magfit.methods.lsq import solve
+
+    u = ellipsoid_data(3000, T=T_SYM, noise=SIGMA, seed=4) / F_MG
+    theta0 = np.r_[O_GEN / F_MG, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0]
+    sigma = SIGMA / F_MG
+    ref = solve(ml_residuals, theta0, ml_jacobian, method="lm", tol=1e-12, args=(u, 1.0, sigma))
+    for chunk in (ml.CHUNK, 700):  # one block, and several blocks with a short last one
+        old, ml.CHUNK = ml.CHUNK, chunk
+        try:
+            got = ml._levenberg_marquardt(theta0, u, sigma, 1e-12, 200)
+        finally:
+            ml.CHUNK = old
+        assert got.converged, got.message
+        np.testing.assert_allclose(got.x, ref.x, rtol=0, atol=1e-10)
+        assert got.cost == pytest.approx(ref.cost, rel=1e-12)
+
+
+def test_peak_memory_does_not_grow_with_n():
+    """No (N, 9, 3) or (N, 9) work arrays: the peak stays a small multiple of the input."""
+    import tracemalloc
+
+    y = ellipsoid_data(200_000, T=T_SYM, noise=SIGMA, seed=6)
+    magfit.fit(y[:500], "ml")  # imports and caches outside the measurement
+    tracemalloc.start()
+    try:
+        cal = magfit.fit(y, "ml")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert cal.success, cal.message
+    assert peak < 5 * y.nbytes, peak / y.nbytes

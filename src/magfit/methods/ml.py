@@ -51,7 +51,14 @@ from magfit.analysis import uncertainty
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import UPPER_PAIRS, symmetric_basis, symmetric_values
-from magfit.methods.lsq import DOWNWEIGHT_WEIGHT, LOSSES, LsqResult, normalise, solve
+from magfit.methods.lsq import (
+    DOWNWEIGHT_WEIGHT,
+    LOSSES,
+    SOLVER_ERROR,
+    LsqResult,
+    normalise,
+    solve,
+)
 from magfit.methods.options import Option, max_nfev, noise, tol
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register, run
@@ -72,6 +79,24 @@ def _pack(o: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.r_[o, symmetric_values(w, UPPER_PAIRS)]
 
 
+#: ``vec(x yᵀ) @ _SYM = [xᵀ B_l y]_l``: the bilinear forms of the six basis matrices of W.
+_SYM = _BASIS.reshape(6, 9).T.copy()
+
+#: Samples per block of the residual and normal-equation sums: the work arrays are a few
+#: (CHUNK, 9) blocks whatever N is.
+CHUNK = 32768
+
+
+def _sym(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``xᵀ B_l y`` for the six basis matrices of W, rows of x, y (M, 3) → (M, 6)."""
+    return (x[:, :, None] * y[:, None, :]).reshape(len(x), 9) @ _SYM
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    """Row norms of (M, 3)."""
+    return np.sqrt(np.einsum("ka,ka->k", x, x))
+
+
 def ml_residuals(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -> np.ndarray:
     r"""Normalised ML2 residuals ``r_k`` (dimensionless), shape (N,).
 
@@ -87,11 +112,42 @@ def ml_residuals(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -
         Noise σ in the units of ``u``.
     """
     o, w = _unpack(theta)
-    v = (u - o) @ w
-    n = np.linalg.norm(v, axis=1)
+    out = np.empty(len(u))
+    for start in range(0, len(u), CHUNK):
+        v = (u[start : start + CHUNK] - o) @ w
+        n = _norm(v)
+        h = v / n[:, None]
+        s = _norm(h @ w)
+        out[start : start + CHUNK] = (n - field) / (sigma * s)
+    return out
+
+
+def _residuals_and_jacobian(
+    theta: np.ndarray, u: np.ndarray, field: float, sigma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (M,) and Jacobian (M, 9) of one block of samples (see :func:`ml_jacobian`)."""
+    o, w = _unpack(theta)
+    d = u - o
+    v = d @ w
+    n = _norm(v)
     h = v / n[:, None]
-    s = np.linalg.norm(h @ w, axis=1)
-    return (n - field) / (sigma * s)
+    g = h @ w
+    s = _norm(g)
+    q = g @ w  # W g (W symmetric)
+    qh = np.einsum("ka,ka->k", q, h)
+    jac = np.empty((len(u), 9))
+    # offset: dv = −W e_i, so dn = −g_i and q·dĥ = (qh g_i − (W q)_i) / n.
+    dn_o = -g
+    dsg_o = (qh[:, None] * g - q @ w) / n[:, None]
+    # W_ab: dv = B d, dn = hᵀB d, q·dĥ = (qᵀB d − qh hᵀB d) / n, gᵀ dW ĥ = gᵀB ĥ.
+    dn_w = _sym(h, d)
+    dsg_w = _sym(g, h) + (_sym(q, d) - qh[:, None] * dn_w) / n[:, None]
+    r = (n - field) / (sigma * s)
+    a = (1.0 / (sigma * s))[:, None]
+    b = ((n - field) / (s * s))[:, None]  # ds = dsg / s, dr = (dn − (n − F) ds / s) / (σ s)
+    jac[:, :3] = a * (dn_o - b * dsg_o)
+    jac[:, 3:] = a * (dn_w - b * dsg_w)
+    return r, jac
 
 
 def ml_jacobian(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -> np.ndarray:
@@ -100,24 +156,121 @@ def ml_jacobian(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) ->
     With ``v = W (u − o)``, ``n = |v|``, ``ĥ = v/n``, ``g = W ĥ``, ``s = |g|``:
     ``dn = ĥ·dv``, ``dĥ = (I − ĥĥᵀ) dv / n``, ``dg = dW ĥ + W dĥ``, ``ds = g·dg / s`` and
     ``dr = (dn − (n − F) ds / s) / (σ s)``; ``dv = −W e_i`` for ``o_i`` and ``E_ab (u − o)``
-    for ``W_ab``.
+    for ``W_ab``. Computed from (N, 3) products only (``g·W dĥ = (W g)·dĥ``), in blocks of
+    :data:`CHUNK` samples.
     """
-    o, w = _unpack(theta)
-    d = u - o
-    v = d @ w
-    n = np.linalg.norm(v, axis=1)
-    h = v / n[:, None]
-    g = h @ w
-    s = np.linalg.norm(g, axis=1)
-    dv = np.empty((len(u), 9, 3))
-    dv[:, 0:3, :] = -w.T[None, :, :]  # row i: −W e_i (W symmetric)
-    dv[:, 3:, :] = np.einsum("pab,kb->kpa", _BASIS, d)
-    dn = np.einsum("kpa,ka->kp", dv, h)
-    dh = (dv - h[:, None, :] * dn[:, :, None]) / n[:, None, None]
-    dg = dh @ w  # W dĥ (W symmetric)
-    dg[:, 3:, :] += np.einsum("pab,kb->kpa", _BASIS, h)
-    ds = np.einsum("kpa,ka->kp", dg, g) / s[:, None]
-    return (dn - ((n - field) / s)[:, None] * ds) / (sigma * s)[:, None]
+    jac = np.empty((len(u), 9))
+    for start in range(0, len(u), CHUNK):
+        rows = slice(start, start + CHUNK)
+        jac[rows] = _residuals_and_jacobian(theta, u[rows], field, sigma)[1]
+    return jac
+
+
+def _cost(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) -> float:
+    """``½ Σ r_k²`` summed block by block."""
+    total = 0.0
+    for start in range(0, len(u), CHUNK):
+        r = ml_residuals(theta, u[start : start + CHUNK], field, sigma)
+        total += float(r @ r)
+    return 0.5 * total
+
+
+def _normal_equations(
+    theta: np.ndarray, u: np.ndarray, field: float, sigma: float
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """``½ Σ r²``, ``JᵀJ`` (9, 9) and ``Jᵀr`` (9,), accumulated block by block."""
+    cost, jtj, jtr = 0.0, np.zeros((9, 9)), np.zeros(9)
+    for start in range(0, len(u), CHUNK):
+        r, jac = _residuals_and_jacobian(theta, u[start : start + CHUNK], field, sigma)
+        cost += 0.5 * float(r @ r)
+        jtj += jac.T @ jac
+        jtr += jac.T @ r
+    return cost, jtj, jtr
+
+
+def _levenberg_marquardt(
+    theta: np.ndarray, u: np.ndarray, sigma: float, tol: float, max_nfev: int
+) -> LsqResult:
+    r"""Minimise ``½ Σ r_k²`` (linear loss) by Levenberg–Marquardt on the normal equations.
+
+    Each iteration needs only the 9×9 system ``(JᵀJ + μ D) δ = −Jᵀr`` (``D`` the largest
+    ``diag JᵀJ`` seen, Marquardt's scaling as ``x_scale="jac"``), accumulated over blocks of
+    samples, so the memory does not grow with N beyond the residual vector. Convergence as
+    MINPACK's: ``gtol`` on the cosine between ``r`` and the columns of ``J`` (status 1),
+    ``ftol`` on the actual and predicted relative reduction of the cost (status 2), ``xtol``
+    on the scaled step (status 3); status 0 when ``max_nfev`` residual evaluations are spent.
+    The minimiser is the same as that of :func:`magfit.methods.lsq.solve` with
+    ``method="lm"``: both stop within the tolerance of the same stationary point.
+    """
+    common = {"method": "lm-normal", "loss": "linear", "f_scale": 1.0}
+    theta = np.array(theta, dtype=float)
+    with np.errstate(all="ignore"):
+        cost, jtj, jtr = _normal_equations(theta, u, 1.0, sigma)
+    nfev, njev = 1, 1
+    if not (math.isfinite(cost) and np.all(np.isfinite(jtj))):
+        return LsqResult(theta, SOLVER_ERROR, "solver failed: non-finite residuals", **common)
+    scale = np.maximum(np.diag(jtj), np.finfo(float).tiny)
+    mu = 1e-6
+    status, message = 0, "The maximum number of function evaluations is exceeded."
+    while True:
+        diag = np.diag(jtj)
+        gnorm = np.abs(jtr) / np.sqrt(np.maximum(diag, np.finfo(float).tiny))
+        if cost == 0.0 or float(gnorm.max()) <= tol * math.sqrt(2.0 * cost):
+            status, message = 1, "`gtol` termination condition is satisfied."
+            break
+        if nfev >= max_nfev:
+            break
+        d = np.sqrt(scale)
+        a = jtj / np.outer(d, d)
+        try:
+            z = np.linalg.solve(a + mu * np.eye(9), -jtr / d)
+        except np.linalg.LinAlgError:
+            mu = max(10.0 * mu, 1e-3)
+            continue
+        step = z / d
+        trial = theta + step
+        with np.errstate(all="ignore"):
+            new_cost = _cost(trial, u, 1.0, sigma)
+        nfev += 1
+        predicted = -(jtr @ step) - 0.5 * float(step @ jtj @ step)
+        small_step = float(np.linalg.norm(z)) <= tol * (float(np.linalg.norm(d * theta)) + tol)
+        if math.isfinite(new_cost) and new_cost <= cost:
+            reduction = cost - new_cost
+            theta = trial
+            if reduction <= tol * cost and predicted <= tol * cost:
+                cost = new_cost
+                status, message = 2, "`ftol` termination condition is satisfied."
+                break
+            if small_step:
+                cost = new_cost
+                status, message = 3, "`xtol` termination condition is satisfied."
+                break
+            with np.errstate(all="ignore"):
+                cost, jtj, jtr = _normal_equations(theta, u, 1.0, sigma)
+            njev += 1
+            scale = np.maximum(scale, np.diag(jtj))
+            mu = max(0.1 * mu, 1e-15)
+        elif small_step:
+            status, message = 3, "`xtol` termination condition is satisfied."
+            break
+        else:
+            mu = max(10.0 * mu, 1e-3)
+            if mu > 1e20:
+                status, message = SOLVER_ERROR, "solver failed: no decrease of the cost"
+                break
+    fun = ml_residuals(theta, u, 1.0, sigma)
+    optimality = float(np.abs(jtr).max())
+    return LsqResult(
+        x=theta,
+        status=status,
+        message=message,
+        nfev=nfev,
+        njev=njev,
+        cost=float(cost),
+        optimality=optimality,
+        fun=fun,
+        **common,
+    )
 
 
 def _initial(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
@@ -226,17 +379,20 @@ def fit_ml(
     passes = 2 if (robust and noise == 0) else 1
     solves: list[LsqResult] = []
     for k in range(passes):
-        sol = solve(
-            ml_residuals,
-            theta,
-            ml_jacobian,
-            method="trf" if robust else "lm",
-            loss=loss,
-            f_scale=f_scale,
-            tol=tol,
-            max_nfev=max_nfev,
-            args=(u, 1.0, sigma_u),
-        )
+        if robust:
+            sol = solve(
+                ml_residuals,
+                theta,
+                ml_jacobian,
+                method="trf",
+                loss=loss,
+                f_scale=f_scale,
+                tol=tol,
+                max_nfev=max_nfev,
+                args=(u, 1.0, sigma_u),
+            )
+        else:
+            sol = _levenberg_marquardt(theta, u, sigma_u, tol, max_nfev)
         solves.append(sol)
         if not sol.ok:
             break
@@ -267,7 +423,8 @@ def fit_ml(
     }
     if success:
         inliers = sol.weights() >= DOWNWEIGHT_WEIGHT  # all samples for the linear loss
-        _add_uncertainty(cal, mag[inliers], sigma_u * scale, problem.inclination, diagnostics)
+        kept = mag if inliers.all() else mag[inliers]  # no copy of the input when all are in
+        _add_uncertainty(cal, kept, sigma_u * scale, problem.inclination, diagnostics)
     cal.diagnostics = diagnostics
     return cal
 
@@ -282,7 +439,13 @@ def _add_uncertainty(
     """Covariance, standard deviations and predicted heading errors (§6.2, eq. F3)."""
     if sigma <= 0 or len(mag) <= 9:
         return
-    cov = uncertainty.parameter_covariance(cal, mag, sigma)
+    # F2 is a sum over samples: accumulated block by block so that its (N, 9) gradients
+    # never exist for all N at once (same covariance as parameter_covariance(cal, mag, σ)).
+    info = sum(
+        uncertainty.fisher_information(cal, mag[start : start + CHUNK], sigma)
+        for start in range(0, len(mag), CHUNK)
+    )
+    cov = uncertainty._inverse(info)  # the Jacobi-scaled inverse parameter_covariance uses
     offset_std, matrix_std = uncertainty.parameter_std(cal, mag, covariance=cov)
     diagnostics["covariance"] = cov.tolist()
     diagnostics["parameter_names"] = list(uncertainty.PARAM_NAMES)
