@@ -115,3 +115,46 @@ def test_registered_rls_equals_quadric_with_default_options():
     np.testing.assert_allclose(rls.soft_iron_matrix, quad.soft_iron_matrix, atol=1e-9 / F_MG)
     assert rls.residual_rms == pytest.approx(quad.residual_rms, rel=1e-7)
     assert rls.n_samples == quad.n_samples == 1500
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.97])
+def test_rls_block_update_equals_the_recursion(lam):
+    from magfit.methods.online.rls import rls_block_update
+
+    phi = _rows(80, seed=3)
+    theta0, cov0 = _weighted_solution(phi[:20], lam)
+    theta, cov = theta0, cov0
+    for row in phi[20:]:
+        theta, cov = rls_update(theta, cov, row, lam)
+    got_theta, got_cov = rls_block_update(theta0, cov0, phi[20:], lam)
+    np.testing.assert_allclose(got_theta, theta, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got_cov, cov, rtol=1e-8, atol=1e-12)
+    same = rls_block_update(theta0, cov0, phi[:0], lam)
+    assert same[0] is theta0 and same[1] is cov0
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("lam", [1.0, 0.995])
+@pytest.mark.parametrize("gating", [False, True])
+def test_batch_rls_equals_the_streaming_calibrator(seed, lam, gating):
+    """fit_rls (block form) against RLSCalibrator fed one sample at a time."""
+    from magfit.methods.online.ekf import reference_sphere
+    from magfit.methods.problem import FitProblem
+
+    rng = np.random.default_rng(seed)
+    y = ellipsoid_data(1500, noise=3.0, seed=seed)
+    y = y[rng.permutation(len(y))]
+    got = magfit.fit(y, "rls", forgetting=lam, gating=gating, field_strength=F_MG)
+    problem = FitProblem(mag=y, field_strength=F_MG)
+    centre, scale = reference_sphere(y) if gating else problem.precondition()
+    ref = RLSCalibrator(F_MG, forgetting=lam, gating=gating, centre=centre, scale=scale)
+    for sample in y:
+        ref.update(sample)
+    want = ref.solution()
+    assert got.success == want.success
+    assert got.diagnostics["samples_used"] == want.diagnostics["samples_used"]
+    for a, b in [
+        (got.hard_iron_offset, want.hard_iron_offset),
+        (got.soft_iron_matrix, want.soft_iron_matrix),
+    ]:
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()

@@ -41,7 +41,9 @@ Gating (``gating=True``, §4.7 rule 4)
 Minimum data
     9 samples with 3-D coverage.
 Cost
-    O(9²) per sample in Python (11–17 µs per sample measured: 2300 samples in 25–40 ms).
+    The streaming calibrator: O(9²) per sample in Python (11–17 µs per sample measured).
+    The batch method applies the samples after the start in one weighted normal-equation
+    solve (:func:`rls_block_update`): O(81 N) in numpy, plus an integer loop for gating.
 Order invariance
     With the defaults (``λ = 1``, no gating) the result is order invariant to rounding;
     forgetting and gating make it depend on the order.
@@ -85,6 +87,7 @@ __all__ = [
     "RLSCalibrator",
     "check_forgetting",
     "fit_rls",
+    "rls_block_update",
     "rls_update",
 ]
 
@@ -318,6 +321,75 @@ class RLSCalibrator(_Streaming):
         return self._calibration(offset_u, matrix_u, not message, message, diag)
 
 
+def rls_block_update(
+    theta: np.ndarray, cov: np.ndarray, rows: np.ndarray, forgetting: float
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""``len(rows)`` RLS steps at once, in the information form (docs/theory.md §10.4).
+
+    The recursion's ``P ← (P − kφᵀP)/λ`` is ``P⁻¹ ← λ P⁻¹ + φφᵀ``, so after the rows
+    ``φ_1 … φ_m`` (in order)
+
+    .. math:: P_m^{-1} = λ^m P_0^{-1} + \sum_j λ^{m-j} φ_j φ_jᵀ,\qquad
+              θ_m = P_m \bigl(λ^m P_0^{-1} θ_0 − \sum_j λ^{m-j} φ_j\bigr),
+
+    the weighted normal equations that :func:`rls_update` solves one row at a time: the
+    same result in exact arithmetic, to rounding in floating point.
+
+    Parameters
+    ----------
+    theta : ndarray, shape (9,)
+        Coefficients before the block.
+    cov : ndarray, shape (9, 9)
+        ``P`` before the block (finite, positive definite).
+    rows : ndarray, shape (m, 9)
+        Design rows of the accepted samples, in time order.
+    forgetting : float
+        λ in (0, 1].
+
+    Returns
+    -------
+    theta, cov : ndarray, shapes (9,) and (9, 9)
+    """
+    m = len(rows)
+    if m == 0:
+        return theta, cov
+    info0 = np.linalg.inv(cov)
+    info0 = 0.5 * (info0 + info0.T)
+    if forgetting == 1.0:
+        decay, w = 1.0, np.ones(m)
+    else:
+        decay = forgetting**m
+        w = forgetting ** np.arange(m - 1, -1, -1, dtype=float)
+    info = decay * info0 + (rows * w[:, None]).T @ rows
+    rhs = decay * (info0 @ theta) - rows.T @ w
+    new_cov = np.linalg.inv(0.5 * (info + info.T))
+    new_cov = 0.5 * (new_cov + new_cov.T)
+    return np.linalg.solve(info, rhs), new_cov
+
+
+class _BlockRLS(RLSCalibrator):
+    """:class:`RLSCalibrator` whose blocks of samples go through :func:`rls_block_update`.
+
+    The gating decisions depend only on the direction cells and the sample count, not on
+    the estimate, so they are taken first (integer loop) and the accepted rows are then
+    applied in one weighted normal-equation solve.
+    """
+
+    def _steps(self, u: np.ndarray) -> None:
+        rows = quadric_rows(u)[:, :9]
+        if self.gating:
+            keep = np.zeros(len(u), dtype=bool)
+            for k, cell in enumerate(GATE_GRID.cell_index(u).tolist()):
+                self._now = self.n_seen + k
+                keep[k] = self._accept(cell)
+            rows = rows[keep]
+        self.n_seen += len(u)
+        self.coefficients, self.covariance = rls_block_update(
+            self.coefficients, self.covariance, rows, self.forgetting
+        )
+        self.n_used += len(rows)
+
+
 @register(
     "rls",
     summary="recursive least squares form of Method A (streaming quadric, forgetting, gating)",
@@ -327,6 +399,11 @@ class RLSCalibrator(_Streaming):
 )
 def fit_rls(problem: FitProblem, *, forgetting: float, gating: bool) -> Calibration:
     r"""Batch form of :class:`~magfit.RLSCalibrator`: feed all samples in order.
+
+    The samples after the exact start are applied as one block (per reported block) with
+    :func:`rls_block_update`, the vectorised equivalent of the per-sample recursion
+    (tested against :class:`~magfit.RLSCalibrator` to 1e-9 with and without forgetting
+    and gating).
 
     Parameters
     ----------
@@ -354,7 +431,7 @@ def fit_rls(problem: FitProblem, *, forgetting: float, gating: bool) -> Calibrat
         mu, scale = reference_sphere(problem.mag)
     else:
         mu, scale = problem.precondition()
-    calibrator = RLSCalibrator(
+    calibrator = _BlockRLS(
         problem.field_strength,
         forgetting=forgetting,
         gating=gating,
