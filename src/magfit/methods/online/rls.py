@@ -371,18 +371,45 @@ class _BlockRLS(RLSCalibrator):
     """:class:`RLSCalibrator` whose blocks of samples go through :func:`rls_block_update`.
 
     The gating decisions depend only on the direction cells and the sample count, not on
-    the estimate, so they are taken first (integer loop) and the accepted rows are then
-    applied in one weighted normal-equation solve.
+    the estimate, so they are taken first (per cell, :meth:`_gate_block`) and the accepted
+    rows are then applied in one weighted normal-equation solve.
     """
+
+    def _gate_block(self, cells: np.ndarray) -> np.ndarray:
+        """Accepted samples (bool, shape (m,)) of a block, as :meth:`_accept` in order.
+
+        A cell accepts its first sample at or after ``last + N_eff`` (any sample when it is
+        empty), then waits ``N_eff`` again: a greedy scan of that cell's times.
+        """
+        times = self.n_seen + np.arange(len(cells))
+        keep = np.zeros(len(cells), dtype=bool)
+        valid = cells >= 0
+        order = np.argsort(cells, kind="stable")
+        order = order[valid[order]]
+        sorted_cells = cells[order]
+        bounds = np.flatnonzero(np.diff(sorted_cells)) + 1
+        for group in np.split(order, bounds):
+            if len(group) == 0:
+                continue
+            cell = int(cells[group[0]])
+            t = times[group]  # increasing
+            last = int(self._bins[cell])
+            i = 0 if last < 0 else int(np.searchsorted(t, last + self._reopen))
+            while i < len(t):
+                keep[group[i]] = True
+                last = int(t[i])
+                if self._reopen == math.inf:
+                    break
+                i = int(np.searchsorted(t, last + self._reopen, side="left"))
+            self._bins[cell] = last
+        if len(cells):
+            self._now = int(times[-1])
+        return keep
 
     def _steps(self, u: np.ndarray) -> None:
         rows = quadric_rows(u)[:, :9]
         if self.gating:
-            keep = np.zeros(len(u), dtype=bool)
-            for k, cell in enumerate(GATE_GRID.cell_index(u).tolist()):
-                self._now = self.n_seen + k
-                keep[k] = self._accept(cell)
-            rows = rows[keep]
+            rows = rows[self._gate_block(GATE_GRID.cell_index(u))]
         self.n_seen += len(u)
         self.coefficients, self.covariance = rls_block_update(
             self.coefficients, self.covariance, rows, self.forgetting
