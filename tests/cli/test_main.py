@@ -86,7 +86,7 @@ def test_apply(capsys, csv_file, tmp_path):
         (["fit", "{csv}", "--option", "precondition"], "KEY=VALUE"),
         (["fit", "{csv}", "--option", "bogus=1"], "no option 'bogus'"),
         (["fit", "{csv}", "--mag-columns", "a,b,c"], "missing magnetometer column"),
-        (["fit", "{csv}", "--field-strength", "-1"], "field_strength"),
+        (["fit", "{csv}", "--field-strength", "-1"], "--field-strength: must be > 0"),
         (["fit", "{csv}", "--time-range", "9:1"], "time range"),
         (["apply", "missing.json", "{csv}", "-o", "{tmp}/x.csv"], "calibration file not found"),
         (["fit"], "required"),

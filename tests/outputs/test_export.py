@@ -280,9 +280,41 @@ def test_argument_errors():
         export_calibration(cal, "c-header", field_strength=50.0)
 
 
-def test_failed_fit_is_flagged():
+def test_failed_fit_is_refused_unless_forced():
     cal = Calibration(np.zeros(3), np.eye(3), unit="uT", success=False, message="no coverage")
-    assert "WARNING: the fit did not succeed: no coverage" in export_calibration(cal, "px4")
+    with pytest.raises(InputError, match=r"failed fit .no coverage.*--force"):
+        export_calibration(cal, "px4")
+    text = export_calibration(cal, "px4", force=True)
+    assert "WARNING: the fit did not succeed: no coverage" in text
+
+
+@pytest.mark.parametrize("fmt", ["c-header", "fusion", "ardupilot", "px4", "matlab", "ros"])
+def test_insufficient_verdict_is_refused_unless_forced(fmt):
+    cal = _fitted("uT")
+    cal.diagnostics["quality"] = {
+        "verdict": "insufficient",
+        "reasons": ["coverage 0.1 < 0.25"],
+        "predicted_heading_error_deg": {"level": 7.25, "random": 9.5},
+    }
+    with pytest.raises(InputError, match=r"insufficient.*coverage 0\.1"):
+        export_calibration(cal, fmt)
+    text = export_calibration(cal, fmt, force=True)
+    assert "quality verdict insufficient" in text
+    assert "level 7.25 deg, random 9.5 deg" in text
+
+
+@pytest.mark.parametrize("fmt", ["c-header", "fusion", "ardupilot", "px4", "matlab", "ros"])
+def test_header_says_not_assessed_without_quality(fmt):
+    text = export_calibration(_fitted("uT"), fmt)
+    assert "quality verdict not assessed; predicted heading error not assessed" in text
+
+
+@pytest.mark.parametrize("matrix", [np.zeros((3, 3)), np.diag([1.0, 1.0, 0.0])])
+def test_singular_failed_calibration_refused_even_forced(matrix):
+    cal = Calibration(np.zeros(3), matrix, unit="uT", success=False, message="x")
+    for fmt in ("ardupilot", "c-header"):
+        with pytest.raises(InputError, match="singular"):
+            export_calibration(cal, fmt, force=True)
 
 
 # ------------------------------------------------------------------ files and CLI

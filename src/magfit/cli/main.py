@@ -7,11 +7,19 @@ command is given (so ``magfit --help`` loads none of them). Exit codes: 0 succes
 fit ran but ``success`` is false; 2 bad usage or bad input (one line on stderr; a
 traceback only with ``--debug``). Warnings of magfit are shown once each, as
 ``magfit: warning: ...`` on stderr.
+
+Every command runs under :func:`magfit.core.files.protect_inputs` with its input files
+(``data``, ``calibration``, ``tests``, ``calib``), so no writer can overwrite an input.
+Messages are one line with control characters escaped. A closed standard output (``magfit
+methods | head -1``) ends the command quietly with code 141, as a Unix tool killed by
+SIGPIPE; Ctrl-C ends it with 130 and leaves no partial file.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -20,8 +28,36 @@ from typing import TextIO
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from magfit.cli.parser import build_parser
 from magfit.core.errors import MagfitError, MagfitWarning
+from magfit.core.files import message_text, protect_inputs
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "build_parser", "main"]
+
+#: Exit code after a broken pipe on standard output (128 + SIGPIPE).
+EXIT_PIPE = 141
+#: Longest message printed (characters, after escaping).
+_MAX_MESSAGE = 2000
+#: Argument names that hold input files of a command.
+_INPUT_ARGS = ("data", "calibration", "tests", "calib")
+
+
+def _inputs(args: argparse.Namespace) -> list[str]:
+    """The input files named on the command line (``none`` as CAL.json is not a file)."""
+    found: list[str] = []
+    for name in _INPUT_ARGS:
+        value = getattr(args, name, None)
+        values = value if isinstance(value, list) else [value]
+        found += [v for v in values if isinstance(v, str) and v.lower() != "none"]
+    return found
+
+
+def _quiet_stdout() -> None:
+    """After EPIPE: point stdout at /dev/null so the interpreter's final flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # pragma: no cover - stdout replaced
+        pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -48,11 +84,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.showwarning = _show_warning
         try:
             command = importlib.import_module(f"magfit.cli.commands.{args.command}")
-            return command.run(args)
+            with protect_inputs(_inputs(args)):
+                code = command.run(args)
+            sys.stdout.flush()
+            return code
+        except BrokenPipeError:
+            _quiet_stdout()
+            return EXIT_PIPE
         except MagfitError as exc:
             if args.debug:
                 raise
-            print(f"magfit: error: {exc}", file=sys.stderr)
+            print(f"magfit: error: {message_text(exc, _MAX_MESSAGE)}", file=sys.stderr)
             return EXIT_USAGE
         except KeyboardInterrupt:
             print("magfit: interrupted", file=sys.stderr)
@@ -60,10 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception as exc:  # pragma: no cover - the safety net of a CLI
             if args.debug:
                 raise
-            print(
-                f"magfit: internal error: {type(exc).__name__}: {exc} (rerun with --debug)",
-                file=sys.stderr,
-            )
+            text = message_text(f"{type(exc).__name__}: {exc}", _MAX_MESSAGE)
+            print(f"magfit: internal error: {text} (rerun with --debug)", file=sys.stderr)
             return EXIT_USAGE
 
 
@@ -76,7 +116,7 @@ def _show_warning(
     line: str | None = None,
 ) -> None:
     """Show a warning as one line, ``magfit: warning: MESSAGE``, on stderr."""
-    print(f"magfit: warning: {message}", file=sys.stderr)
+    print(f"magfit: warning: {message_text(message, _MAX_MESSAGE)}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

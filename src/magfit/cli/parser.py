@@ -9,9 +9,12 @@ formats), so building the parser loads none of the code the commands call.
 from __future__ import annotations
 
 import argparse
+import math
+from collections.abc import Callable
 from typing import Any
 
 from magfit.cli.exitcodes import EXIT_USAGE
+from magfit.core.files import message_text
 from magfit.core.version import __version__
 from magfit.outputs.formats import FORMATS
 from magfit.studies.scenarios import SCENARIOS
@@ -33,7 +36,52 @@ class UsageParser(argparse.ArgumentParser):
         message : str
             argparse's description of the usage error.
         """
-        self.exit(EXIT_USAGE, f"magfit: error: {message}\n")
+        self.exit(EXIT_USAGE, f"magfit: error: {message_text(message, 2000)}\n")
+
+
+def real(
+    low: float | None = None, high: float | None = None, *, low_open: bool = False
+) -> Callable[[str], float]:
+    r"""An argparse ``type``: a finite float in ``[low, high]`` (``(low, high]`` if open).
+
+    Every numeric option of the command line is declared with :func:`real` or
+    :func:`count`, so a value out of range (``--inclination 500``, ``nan``) is a usage
+    error (exit 2), never silently ignored.
+    """
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if low is not None and (value < low or (low_open and value == low)):
+            raise argparse.ArgumentTypeError(
+                f"must be {'>' if low_open else '>='} {low:g}, got {text!r}"
+            )
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def count(low: int = 0) -> Callable[[str], int]:
+    r"""An argparse ``type``: an integer ``>= low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {text!r}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
 
 
 # ---------------------------------------------------------------------- shared groups
@@ -51,7 +99,7 @@ def _add_log_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--mag-topic", help="sensor_msgs/MagneticField topic (default: the only one)")
     g.add_argument("--imu-topic", help="sensor_msgs/Imu topic (default: the only one, if any)")
     g.add_argument(
-        "--mag-instance", type=int, default=0, metavar="N", help="ULog sensor_mag instance"
+        "--mag-instance", type=count(0), default=0, metavar="N", help="ULog sensor_mag instance"
     )
 
 
@@ -60,7 +108,7 @@ def _add_field_args(p: argparse.ArgumentParser, *, true_north: bool = False) -> 
     g = p.add_argument_group("local field from the World Magnetic Model (needs magfit[wmm])")
     g.add_argument("--lat", type=float, metavar="DEG", help="geodetic latitude, degrees north")
     g.add_argument("--lon", type=float, metavar="DEG", help="longitude, degrees east")
-    g.add_argument("--alt", type=float, metavar="KM", help="height above WGS-84, km (default 0)")
+    g.add_argument("--alt", type=real(), metavar="KM", help="height above WGS-84, km (default 0)")
     g.add_argument("--date", metavar="YYYY-MM-DD", help="date of the recording (default today)")
     if true_north:
         g.add_argument(
@@ -96,10 +144,10 @@ def _add_fit(sub: _Sub) -> None:
     p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
     p.add_argument(
         "--field-strength",
-        type=float,
+        type=real(0, low_open=True),
         help="target |m| in the data's unit (default 1, or the WMM's with --lat/--lon)",
     )
-    p.add_argument("--inclination", type=float, help="magnetic inclination, degrees")
+    p.add_argument("--inclination", type=real(-90, 90), help="magnetic inclination, degrees")
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
     p.add_argument("-o", "--output", metavar="CAL.json", help="write the calibration JSON")
     p.add_argument("--json", action="store_true", help="print the calibration JSON")
@@ -120,6 +168,7 @@ def _add_apply(sub: _Sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="OUT.csv")
     p.add_argument("--mag-columns", metavar="X,Y,Z", help="magnetometer columns (mx,my,mz)")
     p.add_argument("--unit", help="unit label of the data (checked against the calibration)")
+    p.add_argument("--force", action="store_true", help="apply a failed fit anyway")
 
 
 def _add_evaluate(sub: _Sub) -> None:
@@ -135,6 +184,7 @@ def _add_evaluate(sub: _Sub) -> None:
     _add_world_args(p)
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
     p.add_argument("--static-only", action="store_true", help="quasi-static rows only")
+    p.add_argument("--force", action="store_true", help="evaluate a failed fit anyway")
     _add_field_args(p, true_north=True)
     p.add_argument("--json", action="store_true", help="print JSON")
 
@@ -150,7 +200,7 @@ def _add_simulate(sub: _Sub) -> None:
         "scenario", choices=tuple(SCENARIOS), metavar="SCENARIO", help="one of the names above"
     )
     p.add_argument("-o", "--output", required=True, metavar="PREFIX", help="output prefix")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=count(0), default=0, help="random seed (default 0)")
 
 
 def _add_reproduce(sub: _Sub) -> None:
@@ -160,7 +210,7 @@ def _add_reproduce(sub: _Sub) -> None:
     )
     p.add_argument("--quick", action="store_true", help="few runs, for a quick look (< 30 s)")
     p.add_argument("--runs", type=int, help="Monte-Carlo runs (default 10, --quick 3)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=count(0), default=0, help="random seed (default 0)")
     p.add_argument("--methods", metavar="M1,M2,...", help="extra methods beyond A..Dp")
     p.add_argument("--json", action="store_true", help="print JSON")
 
@@ -217,12 +267,17 @@ def _add_export(sub: _Sub) -> None:
     )
     p.add_argument(
         "--field-strength",
-        type=float,
+        type=real(0, low_open=True),
         help="ardupilot/px4: local field in the calibration's unit (scales the output)",
     )
     p.add_argument("--name", default="magfit_cal", help="c-header: C identifier prefix")
     p.add_argument(
-        "--instance", type=int, default=0, help="ardupilot/px4: compass index (default 0)"
+        "--force",
+        action="store_true",
+        help="export a failed fit or one judged 'insufficient' (the header says so)",
+    )
+    p.add_argument(
+        "--instance", type=count(0), default=0, help="ardupilot/px4: compass index (default 0)"
     )
 
 
@@ -230,7 +285,7 @@ def _add_field(sub: _Sub) -> None:
     p = sub.add_parser("field", help="the local geomagnetic field (World Magnetic Model)")
     p.add_argument("--lat", type=float, required=True, help="geodetic latitude, degrees north")
     p.add_argument("--lon", type=float, required=True, help="longitude, degrees east")
-    p.add_argument("--alt", type=float, default=0.0, metavar="KM", help="height, km (WGS-84)")
+    p.add_argument("--alt", type=real(), default=0.0, metavar="KM", help="height, km (WGS-84)")
     p.add_argument("--date", metavar="YYYY-MM-DD", help="date (default today, UTC)")
     p.add_argument("--json", action="store_true", help="print JSON")
 

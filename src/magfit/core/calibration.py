@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from magfit.core.errors import FormatVersionError, InputError, UnitMismatchError
-from magfit.core.files import atomic_write_text
+from magfit.core.files import atomic_write_text, message_text
 
 __all__ = [
     "FORMAT_VERSION",
@@ -670,6 +670,39 @@ class Calibration:
             As :meth:`apply`.
         """
         return np.linalg.norm(self.apply(mag, unit), axis=-1) - self.field_strength
+
+    def require_usable(self, purpose: str, *, force: bool = False) -> None:
+        r"""Refuse a calibration that cannot serve ``purpose`` (apply, evaluate, export ...).
+
+        Parameters
+        ----------
+        purpose : str
+            What the caller is about to do, for the message (``"apply"``, ``"export"``).
+        force : bool
+            Accept a failed fit (``success=False``) whose parameters are still a valid
+            model. Non-finite parameters or ``det W <= 0`` are refused even then.
+
+        Raises
+        ------
+        InputError
+            A failed fit (unless ``force``), or an offset/matrix that is not finite, or a
+            singular or reflecting matrix; the message gives the reason.
+        """
+        o, w = self.hard_iron_offset, self.soft_iron_matrix
+        if not (np.all(np.isfinite(o)) and np.all(np.isfinite(w))):
+            raise InputError(f"cannot {purpose}: the calibration's parameters are not finite")
+        det = float(np.linalg.det(w))
+        if not det > 0:
+            raise InputError(
+                f"cannot {purpose}: the soft-iron matrix is singular or a reflection "
+                f"(det W = {det:.3g})"
+            )
+        if not self.success and not force:
+            why = message_text(self.message or "no reason recorded", 160)
+            raise InputError(
+                f"cannot {purpose}: the calibration is a failed fit ({why}); "
+                "pass --force (force=True) to use it anyway"
+            )
 
     # ------------------------------------------------------------------ frames
     def as_frame(self, frame: str) -> Calibration:

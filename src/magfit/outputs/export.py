@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 
 import numpy as np
 
@@ -66,6 +65,7 @@ from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.files import atomic_write_text
 from magfit.core.version import __version__
+from magfit.outputs import escape
 from magfit.outputs.formats import FORMATS
 
 __all__ = [
@@ -82,7 +82,8 @@ UNIT_IN_GAUSS = {"G": 1.0, "mG": 1e-3, "uT": 1e-2, "nT": 1e-5}
 
 _ARDUPILOT_SCALE_RANGE = (1.0 / 1.5, 1.5)  # COMPASS_MIN/MAX_SCALE_FACTOR
 _SYMMETRY_TOL = 1e-9
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+#: Formats that go to firmware or a tool: gated on the fit's success and quality verdict.
+GATED = ("c-header", "fusion", "ardupilot", "px4", "matlab", "ros")
 
 
 def to_gauss_factor(unit: str | None, what: str = "calibration") -> float:
@@ -162,25 +163,64 @@ def _physical_scale(cal: Calibration, field_strength: float | None) -> tuple[flo
     return 1.0, ""
 
 
-def _header_lines(cal: Calibration, fmt: str) -> list[str]:
+def _quality(cal: Calibration) -> dict:
+    q = cal.diagnostics.get("quality")
+    return q if isinstance(q, dict) else {}
 
+
+def _predicted_text(quality: dict) -> str:
+    """``predicted_heading_error_deg`` (a number or ``{attitude: number}``) as text."""
+    pred = quality.get("predicted_heading_error_deg")
+    if isinstance(pred, bool) or pred is None:
+        return "not assessed"
+    if isinstance(pred, (int, float)):
+        return f"{float(pred):.3g} deg"
+    if isinstance(pred, dict):
+        parts = [
+            f"{k} {float(v):.3g} deg"
+            for k, v in pred.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool)
+        ]
+        return ", ".join(parts) if parts else "not assessed"
+    return "not assessed"
+
+
+def _header_lines(cal: Calibration, fmt: str) -> list[str]:
+    """The comment header, as plain text: each format escapes every line itself."""
+    quality = _quality(cal)
+    verdict = quality.get("verdict", "not assessed")
     lines = [
         f"magfit {__version__} export ({fmt})",
         f"method {cal.method or '?'}, frame {cal.frame}, {cal.n_samples} samples, "
         f"residual rms {cal.residual_rms:.4g}, success {'yes' if cal.success else 'NO'}",
+        f"quality verdict {verdict}; predicted heading error {_predicted_text(quality)}",
     ]
     if not cal.success:
         lines.append(f"WARNING: the fit did not succeed: {cal.message}")
+    if verdict == "insufficient":
+        lines.append("WARNING: the data were judged insufficient for this calibration")
     return lines
+
+
+def _gate(cal: Calibration, fmt: str, force: bool) -> None:
+    """Refuse what firmware must not receive: see :func:`export_calibration` ``force``."""
+    cal.require_usable(f"export to {fmt}", force=force)
+    quality = _quality(cal)
+    if quality.get("verdict") == "insufficient" and not force:
+        reasons = quality.get("reasons") or []
+        why = "; ".join(str(r) for r in reasons) if isinstance(reasons, list) else ""
+        raise InputError(
+            f"cannot export to {fmt}: the quality verdict is 'insufficient'"
+            + (f" ({escape.one_line(why, 160)})" if why else "")
+            + "; pass --force (force=True) to export anyway"
+        )
 
 
 # ---------------------------------------------------------------------- formats
 def _c_header(cal: Calibration, name: str) -> str:
-    if not _IDENT.match(name):
-        raise InputError(f"`name` must be a C identifier, got {name!r}")
-    low, up = name.lower(), name.upper()
-    unit = cal.unit or "raw units"
-    out_unit = "normalised, |m| = 1" if _is_normalised(cal) else f"{cal.unit or 'raw units'}"
+    low, up = escape.identifier(name).lower(), name.upper()
+    unit = escape.unit_label(cal.unit)
+    out_unit = "normalised, |m| = 1" if _is_normalised(cal) else unit
     o = cal.hard_iron_offset
     w = cal.soft_iron_matrix
 
@@ -188,7 +228,7 @@ def _c_header(cal: Calibration, name: str) -> str:
         return f"{up}_R({_num(v)})"
 
     rows = ", ".join("{" + ", ".join(lit(v) for v in row) + "}" for row in w)
-    head = "\n".join(" * " + line for line in _header_lines(cal, "c-header"))
+    head = "\n".join(" * " + escape.c_comment(line) for line in _header_lines(cal, "c-header"))
     return f"""/*
 {head}
  *
@@ -236,8 +276,8 @@ static inline void {low}_apply(const {low}_real raw[3], {low}_real out[3])
 
 
 def _fusion(cal: Calibration) -> str:
-    unit = cal.unit or "raw units"
-    head = "\n".join(" * " + line for line in _header_lines(cal, "fusion"))
+    unit = escape.unit_label(cal.unit)
+    head = "\n".join(" * " + escape.c_comment(line) for line in _header_lines(cal, "fusion"))
     s = ", ".join(_num(v) for v in cal.soft_iron_matrix.ravel())
     h = ", ".join(_num(v) for v in cal.hard_iron_offset)
     return f"""/*
@@ -269,7 +309,7 @@ def _ardupilot(
     n = "" if instance == 0 else str(instance + 1)  # COMPASS_OFS_X, COMPASS_OFS2_X, ...
     ofs_prefix, dia_prefix, odi_prefix = f"COMPASS_OFS{n}", f"COMPASS_DIA{n}", f"COMPASS_ODI{n}"
     scale_name = f"COMPASS_SCALE{n}"
-    lines = ["# " + line for line in _header_lines(cal, "ardupilot")]
+    lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "ardupilot")]
     lines += [
         "# ArduPilot AP_Compass_Backend::correct_field:",
         "#   Hc = SCALE * M * (raw + OFS), M = [[DIA_X, ODI_X, ODI_Y],",
@@ -279,7 +319,7 @@ def _ardupilot(
     ]
     for extra in (note, scale_note):
         if extra:
-            lines.append(f"# {extra}")
+            lines.append("# " + escape.hash_comment(extra))
     if np.any(np.abs(ofs) > 1250):
         lines.append("# NOTE: an offset exceeds COMPASS_OFFS_MAX's default 1250 mGauss")
     lines += [
@@ -304,7 +344,7 @@ def _px4(cal: Calibration, approximate: bool, field_strength: float | None, inst
     s = matrix * factor
     off = cal.hard_iron_offset * k
     p = f"CAL_MAG{instance}_"
-    lines = ["# " + line for line in _header_lines(cal, "px4")]
+    lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "px4")]
     lines += [
         "# PX4 Magnetometer::Correct: out = ROT * (S * (raw - OFF)),",
         "#   S = [[XSCALE, XODIAG, YODIAG], [XODIAG, YSCALE, ZODIAG], [YODIAG, ZODIAG, ZSCALE]]",
@@ -313,7 +353,7 @@ def _px4(cal: Calibration, approximate: bool, field_strength: float | None, inst
     ]
     for extra in (note, scale_note):
         if extra:
-            lines.append(f"# {extra}")
+            lines.append("# " + escape.hash_comment(extra))
     lines.append("# MAV ID\tCOMPONENT ID\tPARAM NAME\tVALUE\t(TYPE)")
     values = [
         ("XOFF", off[0]),
@@ -333,10 +373,10 @@ def _px4(cal: Calibration, approximate: bool, field_strength: float | None, inst
 def _matlab(cal: Calibration) -> str:
     a = cal.soft_iron_matrix.T
     rows = "; ".join(" ".join(_num(v) for v in row) for row in a)
-    lines = ["% " + line for line in _header_lines(cal, "matlab")]
+    lines = ["% " + escape.matlab_comment(line) for line in _header_lines(cal, "matlab")]
     lines += [
         "% MATLAB magcal convention, row vectors: C = (D - b) * A",
-        f"% D, b in {cal.unit or 'raw units'}; |C| = expmfs",
+        f"% D, b in {escape.unit_label(cal.unit)}; |C| = expmfs",
         f"A = [{rows}];",
         f"b = [{' '.join(_num(v) for v in cal.hard_iron_offset)}];",
         f"expmfs = {_num(cal.field_strength)};",
@@ -360,25 +400,25 @@ def _ros(cal: Calibration) -> str:
         in_unit = "T"
         conv = f"converted from {cal.unit} to tesla (x{kt:g})"
     else:
-        in_unit = cal.unit or "unknown"
+        in_unit = "unknown" if cal.unit is None else escape.unit_label(cal.unit)
         out_unit = "1" if _is_normalised(cal) else in_unit
         conv = "no physical unit label: values in the raw unit, not tesla"
-    lines = ["# " + line for line in _header_lines(cal, "ros")]
+    lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "ros")]
     lines += [
         "# m = W (y - o); y = sensor_msgs/MagneticField.magnetic_field (tesla)",
-        f"# {conv}",
-        "/**:",
-        "  ros__parameters:",
-        "    magnetometer_calibration:",
-        '      model: "m = W (y - o)"',
-        f"      frame: {cal.frame}",
-        f'      input_unit: "{in_unit}"',
-        f'      output_unit: "{out_unit}"',
-        f"      hard_iron_offset: [{', '.join(_num(v) for v in o)}]",
-        f"      soft_iron_matrix: [{', '.join(_num(v) for v in w.ravel())}]",
-        f"      field_strength: {_num(fs)}",
+        "# " + escape.hash_comment(conv),
     ]
-    return "\n".join(lines) + "\n"
+    params = {
+        "model": "m = W (y - o)",
+        "frame": cal.frame,
+        "input_unit": in_unit,
+        "output_unit": out_unit,
+        "hard_iron_offset": [float(v) for v in o],
+        "soft_iron_matrix": [float(v) for v in w.ravel()],
+        "field_strength": float(fs),
+    }
+    doc = {"/**": {"ros__parameters": {"magnetometer_calibration": params}}}
+    return "\n".join(lines) + "\n" + escape.yaml_document(doc)
 
 
 def export_calibration(
@@ -389,6 +429,7 @@ def export_calibration(
     field_strength: float | None = None,
     name: str = "magfit_cal",
     instance: int = 0,
+    force: bool = False,
 ) -> str:
     r"""Render a calibration in a firmware or tool format.
 
@@ -411,6 +452,12 @@ def export_calibration(
     instance : int
         ArduPilot (0..2: ``COMPASS_OFS_X``, ``COMPASS_OFS2_X``, ...) and PX4 (0..3:
         ``CAL_MAG0_XOFF`` ...) only: which compass the parameters are for.
+    force : bool
+        Formats other than ``json`` refuse a failed fit (``success=False``) and a
+        calibration whose ``diagnostics["quality"]["verdict"]`` is ``"insufficient"``;
+        ``force=True`` exports them anyway (the header says so). Non-finite parameters and
+        ``det W <= 0`` are refused always. Every header states the verdict and the
+        predicted heading error ("not assessed" when absent).
 
     Returns
     -------
@@ -420,7 +467,8 @@ def export_calibration(
     Raises
     ------
     InputError
-        Unknown format, a unit the target cannot use, or a matrix it cannot express.
+        Unknown format, a unit the target cannot use, a matrix it cannot express, or a
+        calibration refused by the gate (see ``force``).
 
     Examples
     --------
@@ -443,6 +491,7 @@ def export_calibration(
         )
     if fmt == "json":
         return calibration.to_json()
+    _gate(calibration, fmt, force)
     if fmt == "c-header":
         return _c_header(calibration, name)
     if fmt == "fusion":

@@ -7,6 +7,7 @@ import sys
 
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.calibration import Calibration
+from magfit.core.files import message_text
 from magfit.io.tables import apply_to_csv
 
 __all__ = ["run"]
@@ -18,6 +19,7 @@ def run(args: argparse.Namespace) -> int:
     Exit code 0.
     """
     cal = Calibration.from_json(args.calibration)
+    cal.require_usable("apply", force=args.force)
     n = apply_to_csv(cal, args.data, args.output, mag_columns=args.mag_columns, unit=args.unit)
-    print(f"wrote {n} rows to {args.output}", file=sys.stderr)
+    print(f"wrote {n} rows to {message_text(args.output)}", file=sys.stderr)
     return EXIT_OK

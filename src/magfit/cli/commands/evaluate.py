@@ -9,7 +9,9 @@ import numpy as np
 from magfit.analysis.evaluate import evaluate_files
 from magfit.cli.common import field_choice, passed_through, print_json
 from magfit.cli.exitcodes import EXIT_OK
-from magfit.core.errors import MagfitError
+from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError, MagfitError
+from magfit.core.files import message_text
 
 __all__ = ["run"]
 
@@ -37,7 +39,10 @@ def run(args: argparse.Namespace) -> int:
     MagfitError
         ``--true-north`` without ``--lat``/``--lon``.
     """
-    cal = None if args.calibration.lower() == "none" else args.calibration
+    cal = None
+    if args.calibration.lower() != "none":
+        cal = Calibration.from_json(args.calibration)
+        cal.require_usable("evaluate", force=args.force)
     declination = None
     if args.true_north:
         choice = field_choice(args, None)
@@ -50,6 +55,13 @@ def run(args: argparse.Namespace) -> int:
         **passed_through(args, "world", "forward", "time_range", "static_only", "gravity_sign"),
         declination=declination,
     )
+    for f in doc["files"]:
+        if f["heading_rmse_deg"] is None and f["azimuth_rmse_deg"] is None:
+            raise InputError(
+                f"{message_text(f['path'])}: no reference to evaluate against: the heading "
+                "and azimuth metrics need a reference quaternion (columns qw,qx,qy,qz; "
+                "ax,ay,az too for the heading)"
+            )
     if args.json:
         print_json(doc)
         return EXIT_OK

@@ -8,6 +8,7 @@ import sys
 from magfit.cli.common import passed_through
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.calibration import Calibration
+from magfit.core.files import message_text
 from magfit.outputs.export import write_export
 
 __all__ = ["run"]
@@ -22,10 +23,10 @@ def run(args: argparse.Namespace) -> int:
         Calibration.from_json(args.calibration),
         args.format,
         args.output,
-        **passed_through(args, "approximate", "field_strength", "name", "instance"),
+        **passed_through(args, "approximate", "field_strength", "name", "instance", "force"),
     )
-    if args.output:
-        print(f"wrote {args.output}", file=sys.stderr)
+    if args.output and args.output != "-":
+        print(f"wrote {message_text(args.output)}", file=sys.stderr)
     else:
         sys.stdout.write(text)
     return EXIT_OK

@@ -3,6 +3,9 @@ r"""``magfit fit``: fit a calibration to a recording, judge it and print or writ
 The quality verdict of :func:`magfit.analysis.diagnostics.assess` is stored under
 ``diagnostics["quality"]`` of the written calibration (the command line's contract; the
 library's :func:`magfit.fit` stays cheap and does not assess).
+
+A failed fit (exit 1) never writes ``-o``: an existing calibration there stays as it was
+(docs/inputs.md "Outputs"); ``--json`` still prints the failed result.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from magfit.analysis.diagnostics import assess
 from magfit.cli.common import field_choice, fmt_vec, options, read_recording
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
 from magfit.core.calibration import Calibration
+from magfit.core.files import message_text
 from magfit.methods.fitting import fit
 from magfit.methods.online.streaming import Progress, reporting
 
@@ -83,8 +87,14 @@ def run(args: argparse.Namespace) -> int:
         )
     quality = assess(cal, rec, inclination=choice.inclination)
     cal.diagnostics["quality"] = quality.to_dict()
-    if args.output:
+    written = bool(args.output) and cal.success
+    if written:
         cal.to_json(args.output)
+    elif args.output:
+        print(
+            f"magfit: the fit failed: {message_text(args.output)} not written",
+            file=sys.stderr,
+        )
     if args.json:
         sys.stdout.write(cal.to_json())
     else:
@@ -95,6 +105,6 @@ def run(args: argparse.Namespace) -> int:
         )
         for tip in quality.advice:
             print(f"advice          {tip}")
-        if args.output:
-            print(f"wrote {args.output}")
+        if written and args.output != "-":
+            print(f"wrote {message_text(args.output)}")
     return EXIT_OK if cal.success else EXIT_FAILED

@@ -8,6 +8,7 @@ import sys
 from magfit.cli.common import passed_through, read_recording
 from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.calibration import Calibration
+from magfit.core.files import message_text
 from magfit.outputs.report import write_report
 
 __all__ = ["run"]
@@ -19,6 +20,7 @@ def run(args: argparse.Namespace) -> int:
     Exit code 0.
     """
     cal = Calibration.from_json(args.calibration)
+    cal.require_usable("report", force=True)
     data = read_recording(args.data, args)
     tests = [read_recording(path, args) for path in args.tests]
     write_report(
@@ -28,5 +30,5 @@ def run(args: argparse.Namespace) -> int:
         tests,
         **passed_through(args, "world", "forward", "gravity_sign"),
     )
-    print(f"wrote {args.output}", file=sys.stderr)
+    print(f"wrote {message_text(args.output)}", file=sys.stderr)
     return EXIT_OK
