@@ -37,7 +37,7 @@ def test_reports_the_price_of_global_search(exact_fit):
     assert d["de_evaluations"] >= 90 * d["de_generations"]
     assert d["de_evaluations"] > 20 * d["polish_nfev"]
     assert d["nfev"] == d["de_evaluations"] + d["polish_nfev"]
-    assert d["time_s"] >= d["de_time_s"] > 0
+    assert not any(key.endswith("time_s") for key in d)  # reproducible JSON
     assert d["seed"] == 0
 
 
@@ -96,3 +96,12 @@ def test_real_recording_near_quadric(data_dir):
     assert np.abs(cal.hard_iron_offset - quad.hard_iron_offset).max() < 1.0  # µT
     # DE minimises the geometric residual, which the algebraic quadric does not
     assert cal.residual_rms <= quad.residual_rms * 1.0001
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_same_seed_gives_byte_identical_json(seed):
+    y = ellipsoid_data(400, noise=2.0, seed=3)
+    a = magfit.fit(y, "de", field_strength=F_MG, seed=seed).to_json()
+    b = magfit.fit(y, "de", field_strength=F_MG, seed=seed).to_json()
+    assert a == b
+    assert "time_s" not in a

@@ -27,12 +27,13 @@ Minimum data
     12 samples with 3-D coverage (planar data are refused by the registry).
 Diagnostics
     ``de_evaluations`` (cost evaluations of single parameter vectors),
-    ``de_generations``, ``de_time_s``, ``polish_nfev``, ``nfev`` (total),
+    ``de_generations``, ``polish_nfev``, ``nfev`` (total),
     ``iterations`` (generations plus the polish's Jacobian evaluations, see
-    :mod:`magfit.methods.lsq`), ``time_s`` (wall time of the whole fit), ``de_cost`` and
+    :mod:`magfit.methods.lsq`), ``de_cost`` and
     ``cost`` (in normalised units), ``seed``; with the polish also the solver keys of
     :meth:`magfit.methods.lsq.LsqResult.diagnostics` (``nfev`` and ``iterations`` counting
-    the whole fit).
+    the whole fit). No wall-clock times: two fits with the same seed serialise to
+    byte-identical JSON (time a fit from outside, as benchmarks/ do).
 
 Status: the specification is magfit's [proposed, §10.2]; the paper gives no details of
 its DE reference.
@@ -42,7 +43,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import time
 
 import numpy as np
 from scipy.optimize import differential_evolution
@@ -199,7 +199,6 @@ def fit_de(
     if residual not in _RESIDUALS:
         raise InputError(f"option `residual` must be 'distance' or 'squared', got {residual!r}")
     squared = residual == "squared"
-    start = time.perf_counter()
     norm = normalise(problem)
     u = norm.u
     stride = max(1, math.ceil(len(u) / MAX_SEARCH_SAMPLES))
@@ -222,13 +221,11 @@ def fit_de(
         vectorized=True,
         **seeding,
     )
-    de_time = time.perf_counter() - start
     d, b = _members_to_matrices(np.asarray(result.x, dtype=float)[:, None])
     p = np.concatenate((d[0].ravel(), b[0]))
     diagnostics: dict = {
         "de_evaluations": cost.evaluations,
         "de_generations": int(result.nit),
-        "de_time_s": de_time,
         "de_cost": float(result.fun),
         "de_search_samples": int(cost.monomials.shape[1]),
         "seed": seed,
@@ -255,7 +252,6 @@ def fit_de(
         nfev=cost.evaluations + polish_nfev,
         iterations=int(result.nit) + polish_iterations,
         cost=float(0.5 * final @ final),
-        time_s=time.perf_counter() - start,
     )
     return norm.calibration(
         p[9:], matrix_u, success=success, message=message, diagnostics=diagnostics
