@@ -28,7 +28,7 @@ from typing import TextIO
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from magfit.cli.parser import build_parser
 from magfit.core.errors import MagfitError, MagfitWarning
-from magfit.core.files import message_text, protect_inputs
+from magfit.core.files import check_not_input, message_text, protect_inputs
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "build_parser", "main"]
 
@@ -85,6 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             command = importlib.import_module(f"magfit.cli.commands.{args.command}")
             with protect_inputs(_inputs(args)):
+                output = getattr(args, "output", None)
+                if isinstance(output, str) and args.command != "simulate":  # simulate: a prefix
+                    check_not_input(output)  # before any work, not only at the write
                 code = command.run(args)
             sys.stdout.flush()
             return code

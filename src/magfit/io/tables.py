@@ -4,13 +4,15 @@ One header row. Default columns: ``t``, ``mx,my,mz``, ``ax,ay,az``, ``gx,gy,gz``
 ``qw,qx,qy,qz``, ``ref_valid``; other names are mapped with the ``*_columns`` arguments,
 other columns are kept in :attr:`Recording.extra` when numeric. Rows with a non-finite
 magnetometer value are dropped with a :class:`~magfit.core.errors.MagfitWarning` that says how
-many. Parsing goes through :func:`pandas.read_csv`.
+many. Files are read through :mod:`magfit.io.csvread` (bounded by its
+:class:`~magfit.io.csvread.Limits`; ``"-"`` is standard input), in chunks parsed by
+:func:`pandas.read_csv`; :func:`read_csv` converts each chunk to arrays before the next is
+parsed, so a large file is never held as text or as a whole DataFrame.
 """
 
 from __future__ import annotations
 
 import gzip
-import io as _io
 import os
 import warnings
 from collections.abc import Sequence
@@ -20,13 +22,15 @@ from typing import Any
 import numpy as np
 
 from magfit.core.errors import InputError, MagfitWarning
-from magfit.core.files import atomic_write_bytes
+from magfit.core.files import atomic_write_bytes, message_text
 from magfit.core.recording import Recording
+from magfit.io.csvread import Limits, open_csv
 from magfit.io.ros import is_rosbag, read_rosbag
 from magfit.io.ulog import read_ulog
 
 __all__ = [
     "DEFAULT_COLUMNS",
+    "Limits",
     "apply_to_csv",
     "parse_columns",
     "read_any",
@@ -58,50 +62,32 @@ def parse_columns(
     return names
 
 
-def read_table(path: str | os.PathLike, *, as_text: bool = False):
-    """Read a CSV (``.gz`` by content) into a :class:`pandas.DataFrame`.
+def read_table(path: str | os.PathLike, *, as_text: bool = False, limits: Limits | None = None):
+    r"""Read a CSV (``.gz`` by content, ``"-"`` standard input) into a DataFrame.
 
-    Raises :class:`~magfit.core.errors.InputError` for a missing, unreadable, empty or
-    header-less file.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    as_text : bool
+        Keep every cell as written (strings).
+    limits : Limits, optional
+        Caps of the reader (:class:`magfit.io.csvread.Limits`).
+
+    Raises
+    ------
+    InputError
+        A missing, unreadable, empty or header-less file, a duplicate column name in the
+        header, or a limit exceeded.
     """
     import pandas as pd
 
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"file not found: {p}")
-    if p.is_dir():
-        raise InputError(f"{p} is a folder, not a CSV file")
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read {p}: {exc.strerror or exc}") from None
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError, gzip.BadGzipFile) as exc:
-            raise InputError(f"{p}: corrupt gzip data ({exc})") from None
-    if not raw.strip():
-        raise InputError(f"{p} is empty")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputError(f"{p} is not a text CSV file (not UTF-8)") from None
-    try:
-        kwargs: dict[str, Any] = {"dtype": str, "keep_default_na": False} if as_text else {}
-        frame = pd.read_csv(_io.StringIO(text), skipinitialspace=True, **kwargs)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"{p}: not a valid CSV file ({first})") from None
-    frame.columns = [str(c).strip() for c in frame.columns]
-    duplicated = sorted({c for c in frame.columns if list(frame.columns).count(c) > 1})
-    if duplicated:
-        raise InputError(f"{p}: duplicate column name(s) {', '.join(duplicated)}")
-    if _looks_headerless(frame.columns):
-        raise InputError(
-            f"{p} has no header row (first line is {', '.join(frame.columns[:4])}...); "
-            "add one with the column names, e.g. t,mx,my,mz"
-        )
-    return frame
+    with open_csv(path, limits) as stream:
+        names = stream.header()
+        parts = list(stream.chunks(as_text=as_text))
+    if not parts:
+        return pd.DataFrame(columns=names)
+    return parts[0] if len(parts) == 1 else pd.concat(parts)
 
 
 def _looks_headerless(columns: Sequence[str]) -> bool:
@@ -130,9 +116,11 @@ def _numeric(frame, names: Sequence[str], source: str) -> np.ndarray:
         )
         if bad.any():
             row = int(np.argmax(bad.to_numpy()))
+            label = frame.index[row]
+            number = int(label) + 1 if isinstance(label, (int, np.integer)) else row + 1
             raise InputError(
-                f"{source}: non-numeric value {str(col.iloc[row])!r} in column {name!r} "
-                f"(data row {row + 1})"
+                f"{source}: non-numeric value '{message_text(col.iloc[row])}' in column "
+                f"'{message_text(name, 40)}' (data row {number})"
             )
         out[:, i] = converted.to_numpy(dtype=float)
     return out
@@ -216,8 +204,6 @@ def recording_from_frame(
         col = frame[c]
         if col.dtype.kind in "fiub":
             extra[c] = col.to_numpy(dtype=float)
-    finite = np.all(np.isfinite(mag), axis=1)
-    n_bad = int(np.count_nonzero(~finite))
     rec = Recording(
         mag=mag,
         t=t,
@@ -229,16 +215,47 @@ def recording_from_frame(
         extra=extra,
         source=source,
     )
-    if n_bad and drop_nonfinite:
-        warnings.warn(
-            f"{source}: dropped {n_bad} of {len(mag)} rows with non-finite magnetometer values",
-            MagfitWarning,
-            stacklevel=3,
-        )
-        rec = rec.select(finite)
-        if len(rec) == 0:
-            raise InputError(f"{source}: no rows with finite magnetometer values")
+    return _drop_nonfinite(rec, source) if drop_nonfinite else rec
+
+
+def _drop_nonfinite(rec: Recording, source: str) -> Recording:
+    """Rows with finite magnetometer values, with a warning counting the others."""
+    finite = np.all(np.isfinite(rec.mag), axis=1)
+    n_bad = int(np.count_nonzero(~finite))
+    if not n_bad:
+        return rec
+    warnings.warn(
+        f"{source}: dropped {n_bad} of {len(rec)} rows with non-finite magnetometer values",
+        MagfitWarning,
+        stacklevel=4,
+    )
+    rec = rec.select(finite)
+    if len(rec) == 0:
+        raise InputError(f"{source}: no rows with finite magnetometer values")
     return rec
+
+
+def _concat(parts: list[Recording], source: str, unit: str | None) -> Recording:
+    """One recording from the chunks' recordings (same columns in each)."""
+    if len(parts) == 1:
+        return parts[0]
+
+    def join(name: str):
+        arrays = [getattr(r, name) for r in parts]
+        return None if arrays[0] is None else np.concatenate(arrays)
+
+    keys = [k for k in parts[0].extra if all(k in r.extra for r in parts)]
+    return Recording(
+        mag=join("mag"),
+        t=join("t"),
+        acc=join("acc"),
+        gyr=join("gyr"),
+        quat=join("quat"),
+        ref_valid=join("ref_valid"),
+        unit=unit,
+        extra={k: np.concatenate([r.extra[k] for r in parts]) for k in keys},
+        source=source,
+    )
 
 
 def read_csv(
@@ -251,8 +268,9 @@ def read_csv(
     time_column: str | None = None,
     unit: str | None = None,
     time_range: str | tuple | None = None,
+    limits: Limits | None = None,
 ) -> Recording:
-    r"""Read a recording from a CSV file (plain or gzip-compressed).
+    r"""Read a recording from a CSV file (plain or gzip-compressed), in bounded memory.
 
     Parameters
     ----------
@@ -265,6 +283,9 @@ def read_csv(
         ``"LSB"``).
     time_range : "A:B" or (A, B), optional
         Keep rows with ``A <= t < B`` (seconds).
+    limits : Limits, optional
+        Caps on size, rows and line length (:class:`magfit.io.csvread.Limits`; defaults
+        in docs/inputs.md).
 
     Returns
     -------
@@ -273,7 +294,8 @@ def read_csv(
     Raises
     ------
     InputError
-        Missing/empty/header-less file, missing columns, non-numeric cells, no usable rows.
+        Missing/empty/header-less file, duplicate or missing columns, non-numeric cells,
+        no usable rows, a limit exceeded.
 
     Examples
     --------
@@ -285,17 +307,26 @@ def read_csv(
     >>> rec.mag.shape, rec.unit
     ((1, 3), 'uT')
     """
-    frame = read_table(path)
-    rec = recording_from_frame(
-        frame,
-        mag_columns=mag_columns,
-        acc_columns=acc_columns,
-        gyr_columns=gyr_columns,
-        quat_columns=quat_columns,
-        time_column=time_column,
-        unit=unit,
-        source=str(path),
-    )
+    import pandas as pd
+
+    source = "<stdin>" if os.fspath(path) == "-" else message_text(os.fspath(path), 200)
+    keywords = {
+        "mag_columns": mag_columns,
+        "acc_columns": acc_columns,
+        "gyr_columns": gyr_columns,
+        "quat_columns": quat_columns,
+        "time_column": time_column,
+        "unit": unit,
+        "source": source,
+    }
+    parts = []
+    with open_csv(path, limits) as stream:
+        names = stream.header()
+        for chunk in stream.chunks():
+            parts.append(recording_from_frame(chunk, drop_nonfinite=False, **keywords))
+    if not parts:  # header only: the frame's own checks give the message
+        recording_from_frame(pd.DataFrame(columns=names), **keywords)
+    rec = _drop_nonfinite(_concat(parts, source, unit), source)
     return rec.time_slice(time_range)
 
 

@@ -1,0 +1,342 @@
+r"""Bounded reading of CSV text (plain, gzip or standard input), per docs/inputs.md "Limits".
+
+:func:`open_csv` opens a file (``"-"``: standard input; gzip is recognised by its magic
+bytes, not the name) behind a reader that counts what it hands on and stops with one
+:class:`~magfit.core.errors.InputError` as soon as a limit of :class:`Limits` is
+exceeded: decompressed bytes, line length (which bounds a cell), the gzip expansion
+ratio past a first allowance, or a NUL byte (binary data is not CSV). So a gzip bomb is
+refused after its first decompressed chunk, not after it has filled the memory.
+
+:meth:`CsvStream.header` reads the raw header line (the names exactly as written: a
+duplicate is caught here, before pandas would rename it ``mx.1``); :meth:`CsvStream.chunks`
+parses the rest in chunks of :attr:`Limits.chunk_rows` rows through pandas' C parser and
+enforces :attr:`Limits.max_rows`.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from magfit.core.errors import InputError
+from magfit.core.files import STDIO, message_text
+
+__all__ = ["DEFAULT_LIMITS", "CsvStream", "Limits", "open_csv"]
+
+_MIB = 1 << 20
+_BLOCK = 1 << 20  # bytes read from the source at a time
+_GZIP_MAGIC = b"\x1f\x8b"
+
+
+@dataclass(frozen=True)
+class Limits:
+    r"""Caps of the CSV reader; an input beyond one is refused with :class:`InputError`.
+
+    Attributes
+    ----------
+    max_bytes : int
+        Decompressed size of the text, bytes (default 4 GiB: ~80 million rows of
+        ``t,mx,my,mz``).
+    max_rows : int
+        Data rows (default 50 million).
+    max_line_bytes : int
+        Length of one line, bytes; a cell is at most this long (default 64 KiB).
+    max_gzip_ratio : float
+        Decompressed/compressed size of a gzip file, checked once more than
+        ``ratio_allowance`` bytes are decompressed (default 100: numeric logs compress
+        3-10 times; a bomb of repeated rows several hundred times).
+    ratio_allowance : int
+        Decompressed bytes read before the ratio is checked (default 16 MiB).
+    chunk_rows : int
+        Rows parsed at a time (default 1,000,000).
+    """
+
+    max_bytes: int = 4 << 30
+    max_rows: int = 50_000_000
+    max_line_bytes: int = 64 << 10
+    max_gzip_ratio: float = 100.0
+    ratio_allowance: int = 16 * _MIB
+    chunk_rows: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        for name in ("max_bytes", "max_rows", "max_line_bytes", "ratio_allowance", "chunk_rows"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise InputError(f"`Limits.{name}` must be a positive integer, got {value!r}")
+        if not self.max_gzip_ratio >= 1:
+            raise InputError(f"`Limits.max_gzip_ratio` must be >= 1, got {self.max_gzip_ratio!r}")
+
+
+#: The limits used when none are given.
+DEFAULT_LIMITS = Limits()
+
+
+class _Capped(io.RawIOBase):
+    """A binary reader over ``source`` that enforces :class:`Limits` on what it returns."""
+
+    def __init__(self, source: BinaryIO, raw: BinaryIO | None, name: str, limits: Limits):
+        self._source = source
+        self._raw = raw  # the compressed file (for the ratio), or None
+        self._name = name
+        self._limits = limits
+        self._total = 0
+        self._run = 0  # bytes since the last newline
+        self._pending = b""
+
+    def readable(self) -> bool:
+        return True
+
+    def _fail(self, what: str) -> None:
+        sep = " " if what.startswith("is ") else ": "
+        raise InputError(f"{self._name}{sep}{what}")
+
+    def _check(self, chunk: bytes) -> None:
+        lim = self._limits
+        self._total += len(chunk)
+        if b"\x00" in chunk:
+            self._fail("is not a text CSV file (it contains NUL bytes: binary data)")
+        if self._total > lim.max_bytes:
+            self._fail(
+                f"more than {lim.max_bytes} bytes of text (Limits.max_bytes); "
+                "split the file or raise the limit"
+            )
+        if self._raw is not None and self._total > lim.ratio_allowance:
+            packed = max(self._raw.tell(), 1)
+            if self._total / packed > lim.max_gzip_ratio:
+                self._fail(
+                    f"gzip data expand more than {lim.max_gzip_ratio:g} times "
+                    f"({self._total} bytes from {packed}; Limits.max_gzip_ratio): refused as a "
+                    "possible decompression bomb"
+                )
+        newlines = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
+        if newlines.size == 0:
+            longest, start = self._run + len(chunk), 0
+            self._run = longest
+        else:
+            gaps = np.diff(newlines, prepend=-1) - 1
+            gaps[0] += self._run
+            i = int(np.argmax(gaps))
+            longest, start = int(gaps[i]), (0 if i == 0 else int(newlines[i - 1]) + 1)
+            self._run = len(chunk) - int(newlines[-1]) - 1
+        if longest > lim.max_line_bytes:
+            shown = chunk[start : start + 80].decode("utf-8", "replace")
+            self._fail(
+                f"a line longer than {lim.max_line_bytes} bytes (Limits.max_line_bytes), "
+                f"starting {message_text(shown)!r}"
+            )
+
+    def _next_block(self) -> bytes:
+        try:
+            chunk = self._source.read(_BLOCK)
+        except (OSError, EOFError, gzip.BadGzipFile) as exc:
+            raise InputError(f"{self._name}: corrupt gzip data ({message_text(exc)})") from None
+        if chunk:
+            self._check(chunk)
+        return chunk
+
+    def readinto(self, buffer: Any) -> int:
+        data = self._pending or self._next_block()
+        n = min(len(buffer), len(data))
+        buffer[:n] = data[:n]
+        self._pending = data[n:]
+        return n
+
+    def readline_raw(self) -> bytes:
+        """The first line (through ``\\n``), bounded by the line limit."""
+        parts = [self._pending]
+        self._pending = b""
+        while b"\n" not in parts[-1]:
+            block = self._next_block()
+            if not block:
+                break
+            parts.append(block)
+        data = b"".join(parts)
+        line, sep, rest = data.partition(b"\n")
+        self._pending = rest
+        return line + sep
+
+    def close(self) -> None:
+        try:
+            stdin = sys.stdin.buffer if sys.stdin is not None else None
+            for handle in (self._source, self._raw):
+                if handle is not None and handle is not stdin:
+                    handle.close()
+        finally:
+            super().close()
+
+
+class CsvStream:
+    r"""An open CSV input: :meth:`header`, then :meth:`chunks` (see the module docstring).
+
+    Use :func:`open_csv` to make one; it is a context manager.
+    """
+
+    def __init__(self, reader: _Capped, name: str, limits: Limits) -> None:
+        self._reader = reader
+        self.name = name
+        self.limits = limits
+        self._names: list[str] | None = None
+
+    def __enter__(self) -> CsvStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._reader.close()
+
+    def header(self) -> list[str]:
+        r"""The column names of the header line, stripped.
+
+        Raises
+        ------
+        InputError
+            Empty file, a header that is not UTF-8, empty or duplicate names (as written,
+            before any renaming), or a header of numbers only (no header row).
+        """
+        if self._names is not None:
+            return self._names
+        raw = self._reader.readline_raw()
+        if raw.startswith(b"\xef\xbb\xbf"):
+            raw = raw[3:]
+        while raw.strip() == b"" and raw:
+            raw = self._reader.readline_raw()
+        if not raw.strip():
+            raise InputError(f"{self.name} is empty")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise InputError(f"{self.name} is not a text CSV file (not UTF-8)") from None
+        rows = list(csv.reader([text], skipinitialspace=True))
+        names = [c.strip() for c in rows[0]] if rows else []
+        if text.count('"') % 2:
+            raise InputError(f"{self.name}: the header line has an unclosed quote")
+        if not names or not all(names):
+            raise InputError(
+                f"{self.name}: empty column name in the header {message_text(text.strip())!r}"
+            )
+        seen: set[str] = set()
+        dup = sorted({n for n in names if n in seen or seen.add(n)})
+        if dup:
+            listed = ", ".join(message_text(n, 40) for n in dup)
+            raise InputError(f"{self.name}: duplicate column name(s) {listed} in the header")
+        if all(_is_number(n) for n in names):
+            raise InputError(
+                f"{self.name} has no header row (first line is "
+                f"{message_text(', '.join(names[:4]))}...); add one with the column names, "
+                "e.g. t,mx,my,mz"
+            )
+        self._names = names
+        return names
+
+    def chunks(self, *, as_text: bool = False, usecols: list[str] | None = None) -> Iterator:
+        r"""The data rows as :class:`pandas.DataFrame` chunks (index = data row - 1).
+
+        Parameters
+        ----------
+        as_text : bool
+            Keep every cell as the text written (no numeric parsing, no NA guessing).
+        usecols : list of str, optional
+            Parse only these columns.
+
+        Raises
+        ------
+        InputError
+            A limit of :attr:`limits`, a row with more cells than the header, text that is
+            not UTF-8.
+        """
+        import pandas as pd
+
+        names = self.header()
+        kwargs: dict[str, Any] = {"dtype": str, "keep_default_na": False} if as_text else {}
+        if usecols is not None:
+            kwargs["usecols"] = usecols
+        text = io.TextIOWrapper(io.BufferedReader(self._reader), encoding="utf-8", newline="")
+        rows = 0
+        try:
+            reader = pd.read_csv(
+                text,
+                header=None,
+                names=names,
+                skipinitialspace=True,
+                chunksize=self.limits.chunk_rows,
+                **kwargs,
+            )
+            for chunk in reader:
+                rows += len(chunk)
+                if rows > self.limits.max_rows:
+                    raise InputError(
+                        f"{self.name}: more than {self.limits.max_rows} data rows "
+                        "(Limits.max_rows); split the file or raise the limit"
+                    )
+                yield chunk
+        except UnicodeDecodeError:
+            raise InputError(f"{self.name} is not a text CSV file (not UTF-8)") from None
+        except (pd.errors.ParserError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(
+                f"{self.name}: not a valid CSV file ({message_text(first, 120)})"
+            ) from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def open_csv(path: str | os.PathLike, limits: Limits | None = None) -> CsvStream:
+    r"""Open a CSV input for bounded reading.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A file (gzip-compressed or not, recognised by content) or ``"-"`` for standard
+        input.
+    limits : Limits, optional
+        Default :data:`DEFAULT_LIMITS`.
+
+    Returns
+    -------
+    CsvStream
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, a folder.
+    """
+    limits = DEFAULT_LIMITS if limits is None else limits
+    if not isinstance(limits, Limits):
+        raise InputError(f"`limits` must be a Limits, got {type(limits).__name__}")
+    if os.fspath(path) == STDIO:
+        name = "<stdin>"
+        base: BinaryIO = sys.stdin.buffer
+        magic = base.peek(2)[:2] if hasattr(base, "peek") else b""
+    else:
+        p = Path(path)
+        name = message_text(os.fspath(p), 200)
+        if p.is_dir():
+            raise InputError(f"{name} is a folder, not a CSV file")
+        try:
+            base = open(p, "rb")  # closed by the stream
+        except FileNotFoundError:
+            raise InputError(f"file not found: {name}") from None
+        except OSError as exc:
+            raise InputError(f"cannot read {name}: {exc.strerror or exc}") from None
+        magic = base.peek(2)[:2]
+    if magic == _GZIP_MAGIC:
+        reader = _Capped(gzip.GzipFile(fileobj=base, mode="rb"), base, name, limits)
+    else:
+        reader = _Capped(base, None, name, limits)
+    return CsvStream(reader, name, limits)
