@@ -18,6 +18,7 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import calibrated_norms
+from magfit.core.threads import single_threaded
 from magfit.methods.problem import FitProblem, build_problem, check_problem
 from magfit.methods.registry import MethodSpec, call, check_options, resolve
 
@@ -115,15 +116,16 @@ def fit(
     )
     problem.align = align
     kappa = check_problem(problem, spec)
-    cal = call(spec, problem, merged)
-    cal = _finish(cal, spec, merged, problem, kappa, method)
-    if (
-        align not in (None, False)
-        and not spec.handles_align
-        and cal.success
-        and "alignment" not in cal.diagnostics
-    ):
-        cal = problem.align_calibration(cal, "auto" if align is True else align)
+    with single_threaded(problem.n):  # small LAPACK problems on one BLAS thread
+        cal = call(spec, problem, merged)
+        cal = _finish(cal, spec, merged, problem, kappa, method)
+        if (
+            align not in (None, False)
+            and not spec.handles_align
+            and cal.success
+            and "alignment" not in cal.diagnostics
+        ):
+            cal = problem.align_calibration(cal, "auto" if align is True else align)
     return cal
 
 

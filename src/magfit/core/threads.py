@@ -1,0 +1,71 @@
+r"""BLAS/LAPACK thread limiting for small problems.
+
+A fit of a few thousand samples calls LAPACK on matrices of 10–1000 rows. A threaded BLAS
+(OpenBLAS, MKL) may split such a call over every core; on a machine whose cores are busy
+with other work the threads then wait for each other and the call takes several times
+longer than on one thread, with no gain when the machine is idle (the products are too
+small to share). :func:`single_threaded` runs a block with the BLAS pools limited to one
+thread through :mod:`threadpoolctl` (a dependency; without it the block runs unchanged).
+
+The pools are found once per set of imported modules (:func:`controller`); entering the
+limit then costs about 9 µs (the calls that set the pools' thread counts).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+__all__ = ["SMALL_PROBLEM", "controller", "single_threaded"]
+
+#: Samples up to which a fit counts as small (its LAPACK calls run on one thread). Above,
+#: the (N, 10) design products are large enough for threads to pay off.
+SMALL_PROBLEM = 100_000
+
+
+_CACHE: dict[str, Any] = {}
+
+
+def controller() -> Any | None:
+    """The process's :class:`threadpoolctl.ThreadpoolController`, or ``None`` without it.
+
+    Scanning the loaded libraries costs about 0.6 ms, so the controller is kept; it is
+    rebuilt when the number of imported modules changed since (a new import, e.g. of
+    ``scipy.linalg``, may have loaded another BLAS that the old one would not limit).
+    """
+    key = len(sys.modules)
+    if _CACHE.get("key") != key:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+            _CACHE.update(key=key, controller=None)
+            return None
+        _CACHE.update(key=len(sys.modules), controller=ThreadpoolController())
+    return _CACHE["controller"]
+
+
+@contextmanager
+def single_threaded(n_samples: int | None = None) -> Iterator[None]:
+    r"""Run the block with BLAS/LAPACK limited to one thread.
+
+    Parameters
+    ----------
+    n_samples : int, optional
+        Size of the problem; above :data:`SMALL_PROBLEM` samples the block runs unchanged.
+        ``None``: always limit.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from magfit.core.threads import single_threaded
+    >>> with single_threaded(2300):
+    ...     x = np.linalg.lstsq(np.eye(3), np.ones(3), rcond=None)[0]
+    """
+    ctl = controller()
+    if ctl is None or (n_samples is not None and n_samples > SMALL_PROBLEM):
+        yield
+        return
+    with ctl.limit(limits=1, user_api="blas"):
+        yield
