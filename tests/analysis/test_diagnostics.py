@@ -66,8 +66,12 @@ def test_full_sphere_is_good():
     q = assess(magfit.fit(y, "quadric", field_strength=F_MG), y)
     assert q.verdict == "good", q.reasons
     assert q.metrics["planarity_index"] > 0.3 and q.metrics["coverage_fraction"] > 0.9
-    assert q.metrics["predicted_heading_error_deg"]["random"] < 0.1
-    json.dumps(q.to_dict())
+    assert q.success and not q.failures
+    assert 0 < q.predicted_heading_error_deg < q.target_deg
+    doc = q.to_dict()
+    assert doc["verdict"] == "good" and doc["success"] is True
+    assert doc["predicted_heading_error_deg"] == q.predicted_heading_error_deg
+    json.dumps(doc)
 
 
 def test_near_planar_is_insufficient_with_advice():
@@ -78,7 +82,7 @@ def test_near_planar_is_insufficient_with_advice():
     assert q.verdict == "insufficient"
     assert q.metrics["planarity_index"] < 0.1
     assert any("x and y axes" in a for a in q.advice)
-    assert q.metrics["predicted_heading_error_deg"]["random"] > 1.0
+    assert q.predicted_heading_error_deg > 1.0
 
 
 def test_xio_partial_coverage(data_dir):
@@ -122,3 +126,144 @@ def test_rotation_advice_names_an_axis_only_when_one_is_missing():
     flat = u * [1.0, 1.0, 0.05]
     tip, normal = _rotation_advice(flat / np.linalg.norm(flat, axis=1, keepdims=True))
     assert "sensor z axis" in tip and "x and y axes" in tip and abs(normal[2]) > 0.9
+
+
+# ---------------------------------------------------------------------- verdict, prediction
+def _hand(seed: int = 1):
+    from magfit.studies.simulate import simulate_scenario
+
+    return simulate_scenario("paper-cb", seed=seed)
+
+
+def test_predicted_error_tracks_the_measured_error_of_good_and_too_simple_models():
+    import math
+
+    from magfit.analysis.diagnostics import heading_difference_deg
+
+    sc = _hand()
+    calib = sc.recordings["calib"]
+    inc = math.radians(53.7)
+    truth = sc.truth.calibration()
+    for method in ("quadric", "sphere"):
+        cal = magfit.fit(calib, method)
+        q = assess(cal, calib, inclination=inc)
+        measured = heading_difference_deg(cal, truth, inc)
+        # the measured error adds the test noise floor, the prediction includes it
+        floor = q.metrics["predicted_heading_error_terms_deg"]["noise_floor"]
+        measured = math.hypot(measured, floor)
+        assert 0.5 < q.predicted_heading_error_deg / measured < 2.0, (method, measured, q)
+    assert assess(magfit.fit(calib, "sphere"), calib, inclination=inc).verdict == "poor"
+
+
+def test_readme_demo_is_good_and_motioncal_figures_are_advice_only():
+    calib = _hand().recordings["calib"]
+    q = assess(magfit.fit(calib, "quadric"), calib)
+    assert q.verdict == "good", q.reasons
+    assert not any("wobble" in r for r in q.reasons)
+
+
+def test_target_sets_the_verdict():
+    calib = _hand().recordings["calib"]
+    cal = magfit.fit(calib, "quadric")
+    pred = assess(cal, calib).predicted_heading_error_deg
+    assert assess(cal, calib, target_deg=pred * 1.01).verdict == "good"
+    q = assess(cal, calib, target_deg=pred * 0.99)
+    assert q.verdict == "poor" and any("target" in r for r in q.reasons)
+    for bad in (0, -1.0, "2", True):
+        with pytest.raises(InputError, match="target_deg"):
+            assess(cal, calib, target_deg=bad)
+
+
+def test_never_rotated_and_noise_only_are_hard_failures():
+    rng = np.random.default_rng(3)
+    still = np.array([210.0, -120.0, 380.0]) + rng.normal(scale=2.0, size=(1500, 3))
+    noise = rng.normal(scale=2.0, size=(1500, 3))
+    for y in (still, noise):
+        cal = magfit.fit(y, "quadric")
+        q = assess(cal, y)
+        assert not q.success and q.verdict == "insufficient"
+        assert any("not rotated" in f for f in q.failures), q.failures
+    rotated = ellipsoid_data(1500, noise=2.0)
+    assert not any("rotated" in f for f in assess(magfit.fit(rotated, "quadric"), rotated).failures)
+
+
+def test_hardly_rotated_is_a_hard_failure():
+    from magfit.analysis.diagnostics import not_rotated
+
+    rng = np.random.default_rng(4)
+    a = np.radians(3.0) * np.sin(np.linspace(0, 6 * np.pi, 800))  # a slow ±3° wobble
+    d = np.c_[np.sin(a), np.zeros(800), np.cos(a)]
+    y = F_MG * d + rng.normal(scale=0.5, size=(800, 3))
+    assert "hardly rotated" in not_rotated(y, radius=F_MG)
+    assert not_rotated(ellipsoid_data(800, noise=2.0), radius=F_MG) == ""
+
+
+def test_clipping_dead_and_stuck_axes():
+    from magfit.analysis.diagnostics import clipped_axes, dead_axes
+
+    sc = _hand()
+    y = sc.recordings["calib"].mag.copy()
+    assert clipped_axes(y) == [] and dead_axes(y) == []
+    clipped = y.copy()
+    top = np.quantile(y[:, 1], 0.9)
+    clipped[:, 1] = np.minimum(clipped[:, 1], top)
+    reasons = clipped_axes(clipped)
+    assert len(reasons) == 1 and "y axis is saturated" in reasons[0] and "maximum" in reasons[0]
+    dead = y.copy()
+    dead[:, 2] = 0.0
+    assert any("z axis is dead" in r for r in dead_axes(dead))
+    stuck = y.copy()
+    stuck[500:900, 0] = stuck[500, 0]
+    assert any("x axis is stuck" in r and "500" in r for r in dead_axes(stuck))
+    q = assess(magfit.fit(clipped, "quadric"), clipped)
+    assert not q.success and q.verdict == "insufficient"
+
+
+def test_disturbance_bursts_are_listed_isolated_outliers_are_not():
+    from magfit.analysis.diagnostics import disturbance_events
+
+    rec = _hand().recordings["calib"]
+    cal = magfit.fit(rec, "quadric")
+    assert disturbance_events(cal, rec.mag, rec.t) == []
+    rng = np.random.default_rng(5)
+    spiky = rec.mag.copy()
+    idx = rng.choice(len(spiky), 60, replace=False)
+    spiky[idx] += 0.2 * F_MG * rng.choice([-1.0, 1.0], size=(60, 1))
+    assert disturbance_events(magfit.fit(spiky, "quadric"), spiky, rec.t) == []
+    burst = rec.mag.copy()
+    burst[1000:1100] += [60.0, -40.0, 30.0]  # a magnet nearby for one second
+    events = disturbance_events(magfit.fit(burst, "quadric"), burst, rec.t)
+    assert len(events) >= 1
+    assert all(9.9 <= a and b <= 11.1 for a, b in events), events
+    rb = magfit.Recording(mag=burst, t=rec.t, acc=rec.acc)
+    q = assess(magfit.fit(rb, "quadric"), rb)
+    assert not q.success and any("disturbance event" in f and " s" in f for f in q.failures)
+
+
+def test_field_far_from_the_model_is_a_hard_failure():
+    from magfit.analysis.diagnostics import field_mismatch
+
+    y = ellipsoid_data(1000, noise=2.0)
+    cal = magfit.fit(y, "quadric", field_strength=F_MG)
+    radius = F_MG / np.linalg.det(cal.as_frame("spd").soft_iron_matrix) ** (1 / 3)
+    assert field_mismatch(cal, radius * 1.3) == field_mismatch(cal, radius / 1.3) == ""
+    assert "wrong unit" in field_mismatch(cal, radius / 10.0)
+    q = assess(cal, y, expected_field=radius * 10.0)
+    assert not q.success and any("World Magnetic Model" in f for f in q.failures)
+
+
+def test_cli_fit_prints_the_prediction_and_exits_1_on_a_still_sensor(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    still = np.array([210.0, -120.0, 380.0]) + rng.normal(scale=2.0, size=(1500, 3))
+    path = tmp_path / "still.csv"
+    magfit.write_csv(magfit.Recording(mag=still, t=np.arange(1500) / 100.0), path)
+    assert main(["fit", str(path), "-o", str(tmp_path / "c.json")]) == 1
+    out = capsys.readouterr().out
+    assert "success         NO - the sensor was not rotated" in out
+    assert not (tmp_path / "c.json").exists()
+    good = tmp_path / "good.csv"
+    magfit.write_csv(magfit.Recording(mag=ellipsoid_data(800, noise=2.0)), good)
+    assert main(["fit", str(good), "--target-deg", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "predicted error" in out and "target 5 deg" in out
+    assert main(["fit", str(good), "--target-deg", "0"]) == 2

@@ -41,25 +41,47 @@ from typing import Any
 
 import numpy as np
 
-from magfit.analysis.uncertainty import predicted_heading_error
-from magfit.core.calibration import Calibration, _jsonable
+from magfit.analysis.uncertainty import (
+    DEFAULT_INCLINATION,
+    attitude_set,
+    heading_gradient,
+    predicted_heading_error,
+)
+from magfit.core.calibration import Calibration, _jsonable, spd_part
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
-from magfit.core.linear import precondition, quadric_design, sphere_lstsq
+from magfit.core.linear import (
+    precondition,
+    quadric_design,
+    quadric_parts,
+    quadric_to_ellipsoid,
+    sphere_lstsq,
+)
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter
 from magfit.core.numeric import planarity_index as _planarity
 from magfit.core.recording import Recording, as_mag_array
 
 __all__ = [
+    "DEFAULT_TARGET_DEG",
     "VERDICTS",
     "Quality",
     "assess",
+    "clipped_axes",
     "condition_number",
     "coverage_fraction",
+    "dead_axes",
+    "difference_noise",
+    "disturbance_events",
+    "field_mismatch",
+    "heading_difference_deg",
     "hemisphere_shares",
     "motioncal_metrics",
+    "not_rotated",
     "planarity_index",
+    "predict_heading_error",
     "predicted_error",
+    "reference_ellipsoid",
+    "robust_sigma",
 ]
 
 VERDICTS = ("good", "poor", "insufficient")
@@ -218,38 +240,71 @@ def predicted_error(
     )
 
 
+#: Default ``target_deg`` of :func:`assess` (docs/verdict.md): half the 3° heading error
+#: that hand-held and vehicle compass uses tolerate, because the prediction is good to a
+#: factor of 2 (benchmarks/bench_verdict.py): a "good" calibration then stays within 3°.
+DEFAULT_TARGET_DEG = 1.5
+
+#: Spread (1σ) of log(raw radius / model intensity) on an undisturbed site (field_mismatch).
+FIELD_LOG_SIGMA = 0.15
+
+#: False-alarm probability of each statistical hard-failure test over one recording.
+FALSE_ALARM = 1e-6
+
+
 @dataclass
 class Quality:
-    r"""Verdict and numbers of :func:`assess`.
+    r"""Verdict, predicted heading error, hard failures and numbers of :func:`assess`.
 
     Attributes
     ----------
     verdict : {"good", "poor", "insufficient"}
+        From the predicted heading error against the target (docs/verdict.md).
     advice : list of str
-        Concrete actions (empty when nothing is to be done).
+        Concrete actions (empty when nothing is to be done); the MotionCal-style figures
+        and coverage land here with their numbers.
     reasons : list of str
-        Which numbers set the verdict.
+        Which numbers set the verdict, and every hard failure.
     metrics : dict
         The numbers (see the module docstring).
+    failures : list of str
+        Hard failures (sensor not rotated, field far from the model, clipping, dead or
+        stuck axis, disturbance bursts): the calibration must not be used.
+    predicted_heading_error_deg : float
+        Predicted random-attitude heading RMSE (degrees; ``inf`` when not determined).
+    target_deg : float
+        The target the verdict was judged against (degrees).
     """
 
     verdict: str
     advice: list = field(default_factory=list)
     reasons: list = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
+    failures: list = field(default_factory=list)
+    predicted_heading_error_deg: float = math.inf
+    target_deg: float = DEFAULT_TARGET_DEG
+
+    @property
+    def success(self) -> bool:
+        """``False`` when any hard failure was found."""
+        return not self.failures
 
     def to_dict(self) -> dict:
         """Plain-JSON form (for ``diagnostics["quality"]``)."""
 
         return {
             "verdict": self.verdict,
+            "success": self.success,
+            "predicted_heading_error_deg": _jsonable(self.predicted_heading_error_deg),
+            "target_deg": self.target_deg,
+            "hard_failures": list(self.failures),
             "advice": list(self.advice),
             "reasons": list(self.reasons),
             **_jsonable(self.metrics),
         }
 
 
-#: Thresholds of :func:`assess`: (insufficient below, poor below) or (poor above).
+#: Advice thresholds of :func:`assess` (they no longer set the verdict, docs/verdict.md).
 THRESHOLDS = {
     "planarity_index": (0.1, 0.3),
     "coverage_fraction": (0.25, 0.5),
@@ -258,7 +313,6 @@ THRESHOLDS = {
     "variance_percent": 4.5,
     "wobble_percent": 4.0,
     "fit_error_percent": 5.0,
-    "predicted_heading_error_deg": 1.0,
     "hemisphere_share": 0.01,
 }
 
@@ -286,6 +340,361 @@ def _rotation_advice(directions: np.ndarray) -> tuple[str, np.ndarray]:
     return text, normal
 
 
+# ---------------------------------------------------------------------- noise and residuals
+def difference_noise(mag: np.ndarray) -> float:
+    r"""Per-axis noise σ from second differences of successive samples (raw units).
+
+    ``σ̂² = median over axes of mean((y_{k+1} − 2 y_k + y_{k−1})²)/6``: exact for white
+    noise on a still or steadily turning sensor, an upper bound while it accelerates.
+    Model-free, but needs the samples in time order; ``inf`` for fewer than 4 samples.
+    """
+    mag = np.asarray(mag, dtype=float)
+    if len(mag) < 4:
+        return math.inf
+    d = np.diff(mag, n=2, axis=0)
+    return float(math.sqrt(np.median(np.mean(d * d, axis=0)) / 6.0))
+
+
+def _distance_residual(offset: np.ndarray, matrix: np.ndarray, mag: np.ndarray) -> np.ndarray:
+    """Signed raw-unit distance of each sample from the ellipsoid ``|W (y − o)| = 1``."""
+    p = spd_part(matrix)
+    m = (mag - offset) @ p
+    norm = np.linalg.norm(m, axis=1)
+    h = m / np.where(norm > 0, norm, 1.0)[:, None]
+    return (norm - 1.0) / np.linalg.norm(h @ p, axis=1)
+
+
+def _algebraic_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    mu, s = precondition(mag)
+    if not s > 0:
+        return None
+    u = (mag - mu) / s
+    a = quadric_design(u, columns=range(9))
+    theta, *_ = np.linalg.lstsq(a, np.ones(len(u)), rcond=None)
+    a_q, lin = quadric_parts(theta)
+    offset_u, w_u, _, message = quadric_to_ellipsoid(a_q, lin, -1.0)
+    if message or not np.all(np.isfinite(w_u)):
+        return None
+    return mu + s * offset_u, w_u / s
+
+
+def robust_sigma(residual: np.ndarray) -> float:
+    """1.4826 × the median absolute deviation: σ of the Gaussian part of ``residual``."""
+    r = np.asarray(residual, dtype=float)
+    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
+def reference_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    r"""A robust 9-parameter ellipsoid fit (docs/theory.md §3.1) as ``(o, W)``, ``|m| = 1``.
+
+    The algebraic fit, refitted twice on the samples within 3.5 robust σ
+    (:func:`robust_sigma`) of its distance residual, so that disturbed samples do not pull
+    it. The richest model of the magnitude data: a calibration that differs from it is
+    missing part of the distortion (:func:`predict_heading_error`). ``None`` when the
+    samples make no real ellipsoid.
+    """
+    fit = _algebraic_ellipsoid(mag)
+    for _ in range(2):
+        if fit is None:
+            return None
+        r = _distance_residual(fit[0], fit[1], mag)
+        sigma = robust_sigma(r)
+        keep = np.abs(r - np.median(r)) <= 3.5 * sigma
+        if not sigma > 0 or keep.all() or keep.sum() < 20:
+            break
+        fit = _algebraic_ellipsoid(mag[keep])
+    return fit
+
+
+def _inclination(calibration: Calibration, data: Any, mag: np.ndarray) -> tuple[float, str]:
+    """Inclination (radians) for the prediction, and where it came from."""
+    acc = getattr(data, "acc", None)
+    if acc is not None and len(acc) == len(mag):
+        m = _directions(calibration, mag)
+        a = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-300)
+        # The accelerometer points up at rest; the field's down component is m·(−â).
+        dip = float(np.median(-np.einsum("ij,ij->i", m, a)))
+        return math.asin(min(1.0, abs(dip))), "estimated"
+    return DEFAULT_INCLINATION, "default"
+
+
+def heading_difference_deg(a: Calibration, b: Calibration, inclination: float) -> float:
+    r"""Random-attitude heading RMS difference (degrees) between two calibrations.
+
+    Noise-free raw samples of ``b`` at the 500 attitudes of
+    :func:`~magfit.analysis.uncertainty.attitude_set` ``("random")``, calibrated by both SPD
+    parts (magnitude data determine no rotation).
+    """
+    pa, pb = spd_part(a.soft_iron_matrix), spd_part(b.soft_iron_matrix)
+    rots = attitude_set("random")
+    m_n = np.array([math.cos(inclination), 0.0, math.sin(inclination)])
+    h = rots.inv().apply(m_n)
+    d = rots.inv().apply([0.0, 0.0, 1.0])
+    y = b.hard_iron_offset + np.linalg.solve(pb, b.field_strength * h.T).T
+    m = (y - a.hard_iron_offset) @ pa
+    h_h = h - d * np.einsum("ij,ij->i", d, h)[:, None]
+    err = np.arctan2(np.einsum("ij,ij->i", np.cross(d, h), m), np.einsum("ij,ij->i", h_h, m))
+    return float(np.degrees(np.sqrt(np.mean(err * err))))
+
+
+def predict_heading_error(
+    calibration: Calibration,
+    mag: np.ndarray,
+    *,
+    inclination: float,
+    noise: float | None = None,
+) -> dict:
+    r"""Predicted random-attitude heading RMSE and its three terms (degrees).
+
+    ``ψ² = ψ_param² + ψ_noise² + ψ_model²`` (docs/verdict.md):
+
+    * ``ψ_param``: eq. F3 of :mod:`magfit.analysis.uncertainty` with the residual noise
+      (heavy-tailed disturbances inflate it as they inflate the parameter scatter);
+    * ``ψ_noise``: one sample's noise over the horizontal field,
+      ``σ̂ |∂ψ/∂y|`` with ``σ̂`` the smaller of the residual and the successive-difference
+      noise (:func:`difference_noise`);
+    * ``ψ_model``: model inadequacy, the random-attitude heading difference ``D`` between
+      the calibration and the :func:`reference_ellipsoid` (the richest magnitude model)
+      less the reference's own parameter error, ``sqrt(max(0, D² − ψ_ref²))``; it sees
+      what a too-simple model gets wrong also outside the covered directions. The
+      relative systematic residual ``e² = max(0, r_model² − r_ref² (1 + 9/N))`` is
+      reported beside it.
+
+    Parameters
+    ----------
+    calibration : Calibration
+    mag : ndarray, shape (N, 3)
+        Raw samples the calibration was fitted on.
+    inclination : float
+        Radians.
+    noise : float, optional
+        Known per-axis raw noise σ.
+
+    Returns
+    -------
+    dict
+        ``total``, ``parameters``, ``noise_floor``, ``model`` (degrees) and
+        ``noise_raw`` (σ̂, raw units), ``systematic_residual_relative`` (``e``).
+    """
+    o, w = calibration.hard_iron_offset, calibration.soft_iron_matrix
+    f = calibration.field_strength
+    radius = f / float(np.linalg.det(spd_part(w))) ** (1.0 / 3.0)
+    r_model = _distance_residual(o, w / f, mag)
+    rms_model = float(np.sqrt(np.mean(r_model * r_model)))
+    ref = reference_ellipsoid(mag)
+    rms_ref = rms_model
+    e2 = 0.0
+    if ref is not None:
+        r_ref = _distance_residual(ref[0], ref[1], mag)
+        rms_ref = min(rms_model, robust_sigma(r_ref))
+        ref_radius = 1.0 / float(np.linalg.det(ref[1])) ** (1.0 / 3.0)
+        e2 = max(
+            0.0, (rms_model / radius) ** 2 - (rms_ref / ref_radius) ** 2 * (1.0 + 9.0 / len(mag))
+        )
+    sigma = noise
+    if sigma is None:
+        sigma = max(min(rms_ref, difference_noise(mag)), 1e-9 * radius)
+    resid_noise = max(rms_ref, sigma)
+    try:
+        param = predicted_error(calibration, mag, resid_noise, inclination, "random")
+    except (InputError, np.linalg.LinAlgError):
+        param = math.inf
+    try:
+        _, s = precondition(mag)
+        scaled = calibration._replace(
+            hard_iron_offset=calibration.hard_iron_offset / s,
+            soft_iron_matrix=calibration.soft_iron_matrix * s,
+        )
+        g = heading_gradient(scaled, attitude_set("random"), inclination)
+        floor = float(np.degrees((sigma / s) * np.sqrt(np.mean(np.sum(g[:, :3] ** 2, axis=1)))))
+    except (InputError, np.linalg.LinAlgError):
+        floor = math.degrees(sigma / (radius * max(math.cos(inclination), 1e-3)))
+    e = math.sqrt(e2)
+    model = 0.0
+    if ref is not None:
+        ref_cal = Calibration(ref[0], ref[1], field_strength=1.0)
+        try:
+            ref_param = predicted_error(ref_cal, mag, rms_ref, inclination, "random")
+        except (InputError, np.linalg.LinAlgError):
+            ref_param = math.inf
+        if math.isfinite(ref_param):
+            diff = heading_difference_deg(calibration, ref_cal, inclination)
+            model = math.sqrt(max(0.0, diff * diff - ref_param * ref_param))
+    total = math.sqrt(param**2 + floor**2 + model**2) if math.isfinite(param) else math.inf
+    return {
+        "total": total,
+        "parameters": param,
+        "noise_floor": floor,
+        "model": model,
+        "noise_raw": float(sigma),
+        "systematic_residual_relative": e,
+    }
+
+
+# ---------------------------------------------------------------------- hard failures
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index ranges ``[a, b)`` of the runs of true values of ``mask``."""
+    m = np.r_[False, np.asarray(mask, dtype=bool), False]
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[0::2].tolist(), d[1::2].tolist(), strict=True))
+
+
+def not_rotated(mag: np.ndarray, radius: float | None = None) -> str:
+    r"""Reason why ``mag`` shows no rotation of the sensor, or ``""``.
+
+    Two tests: (1) the largest variance of the samples is not significantly above the
+    successive-difference noise variance (F test, false-alarm :data:`FALSE_ALARM`) and
+    the samples do not lie on a surface (the :func:`reference_ellipsoid` leaves a residual
+    above a fifth of their spread; a Gaussian cloud's leaves about half): they are one
+    attitude plus noise, or noise alone; (2) with a fitted raw radius,
+    the samples span less than 10° of direction.
+    """
+    from scipy.stats import f as f_dist
+
+    n = len(mag)
+    sigma = difference_noise(mag)
+    lam = float(np.linalg.eigvalsh(np.cov(mag.T))[-1]) if n > 1 else 0.0
+    if n >= 3:
+        limit = float(f_dist.ppf(1.0 - FALSE_ALARM, n - 1, n - 2))
+        ref = reference_ellipsoid(mag) if n >= 10 else None
+        surface = False
+        if ref is not None:
+            r = _distance_residual(ref[0], ref[1], mag)
+            surface = float(np.mean(r * r)) < lam / 25.0
+        if not lam > limit * sigma * sigma and not surface:
+            return (
+                f"the sensor was not rotated: the samples' largest spread "
+                f"{math.sqrt(max(lam, 0.0)):.3g} is noise ({sigma:.3g} per axis between "
+                f"successive samples)"
+            )
+    if radius is not None and math.isfinite(radius) and radius > 0:
+        span = math.degrees(4.0 * math.sqrt(lam) / radius)
+        if span < 10.0:
+            return f"the sensor was hardly rotated: the field direction spans ≈ {span:.1f}°"
+    return ""
+
+
+def clipped_axes(mag: np.ndarray) -> list[str]:
+    r"""Reasons for saturated axes: samples piled up at one identical extreme value.
+
+    An axis is clipped at its maximum (minimum) when at least ``max(5, 0.2 % N)`` samples
+    share that exact value and they outnumber those at the next distinct value four to
+    one: a smooth field passes through its extreme, it does not pile up there.
+    """
+    out = []
+    n = len(mag)
+    need = max(5, int(0.002 * n))
+    for axis, name in enumerate("xyz"):
+        values, counts = np.unique(mag[:, axis], return_counts=True)
+        if len(values) < 3:
+            continue
+        for end, label in ((-1, "maximum"), (0, "minimum")):
+            nxt = -2 if end == -1 else 1
+            if counts[end] >= need and counts[end] > 4 * counts[nxt]:
+                out.append(
+                    f"the {name} axis is saturated: {int(counts[end])} samples at its "
+                    f"{label} {values[end]:.6g}"
+                )
+    return out
+
+
+def dead_axes(mag: np.ndarray) -> list[str]:
+    r"""Reasons for dead (constant) or stuck (frozen while the others move) axes.
+
+    Dead: at most two distinct values while another axis has more than 20. Stuck: one
+    value repeated over ``max(20, 10 % N)`` successive samples while another axis moves
+    by more than 6 σ (successive-difference noise) in that stretch.
+    """
+    out = []
+    n = len(mag)
+    distinct = [len(np.unique(mag[:, a])) for a in range(3)]
+    sigma = difference_noise(mag)
+    for axis, name in enumerate("xyz"):
+        others = [a for a in range(3) if a != axis]
+        if distinct[axis] <= 2 and max(distinct[a] for a in others) > 20:
+            out.append(f"the {name} axis is dead: {distinct[axis]} distinct value(s)")
+            continue
+        same = np.r_[False, np.diff(mag[:, axis]) == 0]
+        for a, b in _runs(same):
+            a -= 1  # the run's first sample
+            if b - a < max(20, int(0.1 * n)):
+                continue
+            moved = max(float(np.ptp(mag[a:b, o])) for o in others)
+            if moved > 6.0 * sigma:
+                out.append(
+                    f"the {name} axis is stuck at {mag[a, axis]:.6g} for samples {a}–{b - 1} "
+                    f"while the others move"
+                )
+                break
+    return out
+
+
+def disturbance_events(
+    calibration: Calibration, mag: np.ndarray, t: np.ndarray | None = None
+) -> list[tuple[float, float]]:
+    r"""Time ranges of residual bursts: runs of successive samples beyond 4 robust σ.
+
+    The residual is that of the :func:`reference_ellipsoid` (so that the model error of a
+    too-simple ``calibration`` is no event; ``calibration``'s own when no ellipsoid fits).
+    With ``z = (r − median r)/σ_rob`` (``σ_rob`` = 1.4826 × the median absolute deviation) and
+    ``p`` the share of samples with ``|z| > 4`` (at least the Gaussian 6.3e-5), a run of
+    ``L`` successive ones happens by chance at ``N p^L`` places; runs longer than the
+    ``L`` that makes that :data:`FALSE_ALARM`·10³ are events (isolated outliers are not).
+
+    Returns
+    -------
+    list of (float, float)
+        ``(start, end)`` in seconds of ``t`` (sample indices when ``t`` is ``None``).
+    """
+    ref = reference_ellipsoid(mag)
+    if ref is not None:
+        r = _distance_residual(ref[0], ref[1], mag)
+    else:
+        r = np.linalg.norm(calibration.apply(mag), axis=1) - calibration.field_strength
+    mad = float(np.median(np.abs(r - np.median(r))))
+    if not mad > 0:
+        return []
+    z = np.abs(r - np.median(r)) / (1.4826 * mad)
+    big = z > 4.0
+    p = max(float(np.mean(big)), 6.3e-5)
+    if p >= 0.5:
+        return []
+    n = len(mag)
+    length = max(3, math.ceil(math.log(FALSE_ALARM * 1e3 / n) / math.log(p)))
+    times = np.arange(n, dtype=float) if t is None else np.asarray(t, dtype=float)
+    return [(float(times[a]), float(times[b - 1])) for a, b in _runs(big) if b - a >= length]
+
+
+def field_mismatch(calibration: Calibration, expected_field: float) -> str:
+    r"""Reason why the raw field magnitude contradicts ``expected_field``, or ``""``.
+
+    The raw radius ``F/det(P)^{1/3}`` (raw units) against the model's intensity converted
+    to the data's unit: the log of the ratio has a spread of about :data:`FIELD_LOG_SIGMA`
+    (MEMS sensitivity tolerance and the gain of soft iron, ≈ 15 % at 1σ; the WMM's own
+    error is < 1 %); beyond 3σ (a factor of 1.57 either way) the site is disturbed or the
+    unit is wrong (a wrong unit is a factor of 10 or more).
+    """
+    if not (expected_field and math.isfinite(expected_field) and expected_field > 0):
+        return ""
+    det = float(np.linalg.det(spd_part(calibration.soft_iron_matrix)))
+    if not det > 0:
+        return ""
+    radius = calibration.field_strength / det ** (1.0 / 3.0)
+    ratio = radius / expected_field
+    if abs(math.log(ratio)) > 3.0 * FIELD_LOG_SIGMA:
+        return (
+            f"the field magnitude {radius:.4g} is {ratio:.3g}× the World Magnetic Model's "
+            f"{expected_field:.4g}: a disturbed site or the wrong unit"
+        )
+    return ""
+
+
+def _raw_radius(calibration: Calibration) -> float | None:
+    det = float(np.linalg.det(spd_part(calibration.soft_iron_matrix)))
+    return calibration.field_strength / det ** (1.0 / 3.0) if det > 0 else None
+
+
+# ---------------------------------------------------------------------- assess
 def assess(
     calibration: Calibration,
     data: Any,
@@ -293,21 +702,37 @@ def assess(
     inclination: float | None = None,
     noise: float | None = None,
     predict: bool = True,
+    target_deg: float = DEFAULT_TARGET_DEG,
+    expected_field: float | None = None,
 ) -> Quality:
     r"""Judge whether ``data`` determine ``calibration`` and how well it will do.
+
+    The verdict (docs/verdict.md) is ``"good"`` when the predicted random-attitude heading
+    RMSE (:func:`predict_heading_error`) is at most ``target_deg``, ``"poor"`` above it,
+    ``"insufficient"`` when the data do not determine the calibration (failed fit, fewer
+    than 30 samples, planar data, an infinite prediction). Hard failures (:attr:`Quality.failures`)
+    also make it ``"insufficient"``; the MotionCal-style figures are advice only.
 
     Parameters
     ----------
     calibration : Calibration
         A fit of ``data``.
     data : array_like, shape (N, 3), or Recording
-        The raw samples it was fitted on.
+        The raw samples it was fitted on (a Recording gives time stamps for the
+        disturbance events and the accelerometer for the inclination).
     inclination : float, optional
-        Magnetic inclination, radians (for the predicted heading error; default 53.7°).
+        Magnetic inclination, radians (given or the WMM's); estimated from the
+        accelerometer when the data have one, else 53.7°.
     noise : float, optional
-        Raw per-axis noise σ; estimated from the residuals when omitted.
+        Raw per-axis noise σ; estimated when omitted.
     predict : bool
-        Compute the predicted heading error (the most expensive number; default ``True``).
+        Compute the predicted heading error (default ``True``).
+    target_deg : float
+        Heading RMSE (degrees) a "good" calibration must be predicted to reach; default
+        :data:`DEFAULT_TARGET_DEG`.
+    expected_field : float, optional
+        The World Magnetic Model's intensity in the data's unit (``--lat/--lon``); a raw
+        field magnitude far from it is a hard failure.
 
     Returns
     -------
@@ -316,7 +741,7 @@ def assess(
     Raises
     ------
     InputError
-        Bad shapes or non-finite samples.
+        Bad shapes, non-finite samples or a non-positive target.
 
     Examples
     --------
@@ -330,11 +755,17 @@ def assess(
     """
     if not isinstance(calibration, Calibration):
         raise InputError(f"`calibration` must be a Calibration, got {type(calibration).__name__}")
+    if isinstance(target_deg, bool) or not (
+        isinstance(target_deg, (int, float, np.number)) and float(target_deg) > 0
+    ):
+        raise InputError(f"`target_deg` must be a positive number, got {target_deg!r}")
+    target = float(target_deg)
     mag = as_mag_array(data.mag if isinstance(data, Recording) else data, "data")
     th = THRESHOLDS
     metrics: dict = {"n_samples": len(mag), "planarity_index": planarity_index(mag)}
     reasons: list = []
     advice: list = []
+    failures: list = []
     worst = 0  # 0 good, 1 poor, 2 insufficient
 
     def flag(level: int, reason: str, tip: str | None = None) -> None:
@@ -344,6 +775,17 @@ def assess(
         if tip and tip not in advice:
             advice.append(tip)
 
+    def tip(text: str) -> None:
+        if text not in advice:
+            advice.append(text)
+
+    def fail(reason: str) -> None:
+        failures.append(reason)
+        flag(2, reason)
+
+    def done(pred: float = math.inf) -> Quality:
+        return Quality(VERDICTS[worst], advice, reasons, metrics, failures, pred, target)
+
     metrics["condition_number"] = condition_number(mag)
     if len(mag) < th["min_samples"]:
         flag(2, f"only {len(mag)} samples", f"record at least {th['min_samples']} samples")
@@ -351,6 +793,14 @@ def assess(
         np.isfinite(calibration.hard_iron_offset)
     )
     valid = bool(calibration.success and finite)
+    radius = _raw_radius(calibration) if valid else None
+    for reason in (not_rotated(mag, radius), *clipped_axes(mag), *dead_axes(mag)):
+        if reason:
+            fail(reason)
+    if valid and expected_field is not None:
+        reason = field_mismatch(calibration, float(expected_field))
+        if reason:
+            fail(reason)
     if valid:
         u = _directions(calibration, mag)
     else:
@@ -358,7 +808,7 @@ def assess(
         # Directions about a sphere-fit centre (§2.4 item 2) still show what is missing.
         u = _sphere_directions(mag)
         if u is None:
-            return Quality(VERDICTS[worst], advice, reasons, metrics)
+            return done()
     metrics["coverage_fraction"] = coverage_fraction(u)
     metrics["hemispheres"] = hemisphere_shares(u)
     if valid:
@@ -368,48 +818,58 @@ def assess(
 
     k = metrics["planarity_index"]
     lo, hi = th["planarity_index"]
-    if k < hi:
-        flag(2 if k < lo else 1, f"planarity index {k:.3f} < {lo if k < lo else hi}", rot_tip)
+    if k < lo:
+        flag(2, f"planarity index {k:.3f} < {lo}: the data do not determine 9 parameters", rot_tip)
+    elif k < hi:
+        tip(f"planarity index {k:.3f} < {hi}: {rot_tip}")
     cov = metrics["coverage_fraction"]
-    lo, hi = th["coverage_fraction"]
-    if cov < hi:
-        flag(
-            2 if cov < lo else 1,
-            f"direction coverage {100 * cov:.0f} % < {100 * (lo if cov < lo else hi):.0f} %",
-            rot_tip,
-        )
+    if cov < th["coverage_fraction"][1]:
+        tip(f"direction coverage {100 * cov:.0f} %: {rot_tip}")
     for name, share in metrics["hemispheres"].items():
         if share < th["hemisphere_share"]:
-            flag(
-                1,
-                f"{100 * share:.1f} % of the directions in the {name} hemisphere",
-                f"too few samples with the field in the sensor's {name} hemisphere (the "
+            tip(
+                f"{100 * share:.1f} % of the directions in the sensor's {name} hemisphere (the "
                 f"{name} axis never pointed along the field): turn the device so that it "
-                f"does, e.g. upside down",
+                f"does, e.g. upside down"
             )
     if not valid:
-        return Quality(VERDICTS[worst], advice, reasons, metrics)
-    for name, tip in (
+        return done()
+    for name, text in (
         ("gaps_percent", rot_tip),
         ("variance_percent", "keep away from iron and magnets while recording"),
         ("wobble_percent", "cover all directions evenly"),
         ("fit_error_percent", "keep away from iron and magnets while recording"),
     ):
         if metrics[name] > th[name]:
-            flag(1, f"{name.replace('_percent', '')} {metrics[name]:.1f} % > {th[name]} %", tip)
-    if predict:
-        pred = {}
-        for att in ("level", "random"):
-            try:
-                pred[att] = predicted_error(calibration, mag, noise, inclination, att)
-            except (InputError, np.linalg.LinAlgError):
-                pred[att] = math.inf
-        metrics["predicted_heading_error_deg"] = pred
-        err = max(pred.values())
-        if not err <= th["predicted_heading_error_deg"]:
-            flag(
-                1,
-                f"predicted heading error {err:.2f} deg > {th['predicted_heading_error_deg']} deg",
-                rot_tip,
-            )
-    return Quality(VERDICTS[worst], advice, reasons, metrics)
+            tip(f"{name.replace('_percent', '')} {metrics[name]:.1f} % > {th[name]} %: {text}")
+    t = data.t if isinstance(data, Recording) else None
+    events = disturbance_events(calibration, mag, t)
+    metrics["disturbance_events"] = [list(e) for e in events]
+    if events:
+        unit = "s" if t is not None else "samples"
+        spans = ", ".join(f"{a:.6g}–{b:.6g} {unit}" for a, b in events[:5])
+        more = f" and {len(events) - 5} more" if len(events) > 5 else ""
+        fail(f"{len(events)} disturbance event(s) in the residual: {spans}{more}")
+        tip("keep away from iron and magnets while recording, or cut the events out")
+    if not predict:
+        return done()
+    if inclination is None:
+        inc, source = _inclination(calibration, data, mag)
+    else:
+        inc, source = float(inclination), "given"
+    metrics["inclination_deg"] = math.degrees(inc)
+    metrics["inclination_source"] = source
+    try:
+        parts = predict_heading_error(calibration, mag, inclination=inc, noise=noise)
+    except (InputError, np.linalg.LinAlgError) as exc:
+        parts = {"total": math.inf, "error": str(exc)}
+    metrics["predicted_heading_error_terms_deg"] = parts
+    pred = float(parts["total"])
+    metrics["predicted_heading_error_deg"] = pred
+    if not math.isfinite(pred):
+        flag(2, "the data do not determine the calibration (infinite predicted error)", rot_tip)
+    elif pred > target:
+        flag(1, f"predicted heading error {pred:.2f}° > target {target:g}°", rot_tip)
+    else:
+        reasons.append(f"predicted heading error {pred:.2f}° ≤ target {target:g}°")
+    return done(pred)

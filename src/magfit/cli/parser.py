@@ -148,6 +148,12 @@ def _add_fit(sub: _Sub) -> None:
         help="target |m| in the data's unit (default 1, or the WMM's with --lat/--lon)",
     )
     p.add_argument("--inclination", type=real(-90, 90), help="magnetic inclination, degrees")
+    p.add_argument(
+        "--target-deg",
+        type=real(0, None, low_open=True),
+        default=1.5,
+        help="heading RMSE a 'good' verdict must be predicted to reach, degrees (default 1.5)",
+    )
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
     p.add_argument("-o", "--output", metavar="CAL.json", help="write the calibration JSON")
     p.add_argument("--json", action="store_true", help="print the calibration JSON")

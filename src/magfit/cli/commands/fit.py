@@ -15,6 +15,7 @@ import contextlib
 import sys
 
 from magfit.analysis.diagnostics import assess
+from magfit.attitude.field import NT_PER_UNIT
 from magfit.cli.common import field_choice, fmt_vec, options, read_recording
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
 from magfit.core.calibration import Calibration
@@ -85,7 +86,19 @@ def run(args: argparse.Namespace) -> int:
             inclination=choice.inclination,
             **options(args.option),
         )
-    quality = assess(cal, rec, inclination=choice.inclination)
+    # The model's intensity in the data's unit, when there is one to compare with.
+    expected = None
+    if choice.earth is not None and args.field_strength is None and rec.unit in NT_PER_UNIT:
+        expected = choice.field_strength
+    quality = assess(
+        cal,
+        rec,
+        inclination=choice.inclination,
+        target_deg=args.target_deg,
+        expected_field=expected,
+    )
+    if quality.failures and cal.success:  # hard failures: no success, exit 1
+        cal = cal._replace(success=False, message="; ".join(quality.failures))
     cal.diagnostics["quality"] = quality.to_dict()
     written = bool(args.output) and cal.success
     if written:
@@ -102,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"quality         {quality.verdict}"
             + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
+        )
+        print(
+            f"predicted error {quality.predicted_heading_error_deg:.2f} deg heading RMSE "
+            f"(random attitudes; target {quality.target_deg:g} deg)"
         )
         for tip in quality.advice:
             print(f"advice          {tip}")
