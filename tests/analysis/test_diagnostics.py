@@ -266,4 +266,6 @@ def test_cli_fit_prints_the_prediction_and_exits_1_on_a_still_sensor(tmp_path, c
     assert main(["fit", str(good), "--target-deg", "5"]) == 0
     out = capsys.readouterr().out
     assert "predicted error" in out and "target 5 deg" in out
-    assert main(["fit", str(good), "--target-deg", "0"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", str(good), "--target-deg", "0"])
+    assert exc.value.code == 2
