@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
 from magfit.methods.online.ekf import (
     EKFCalibrator,
@@ -183,3 +184,61 @@ def test_calibrator_life_cycle_on_noise_free_data():
     np.testing.assert_allclose(sv, 1.0, atol=1e-6)
     d = cal.diagnostics
     assert d["samples_seen"] == 400 and d["passes"] == 1 and d["samples_skipped"] == 0
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"process_noise": 1e-7}, {"passes": 2}, {"noise_fraction": 0.003, "warmup": 30}],
+)
+def test_batch_ekf_equals_the_per_sample_filter(seed, options):
+    """fit_ekf (scalar ekf_pass) against EKFCalibrator's per-sample ekf_update."""
+    from magfit.methods.online.ekf import EKFCalibrator, reference_sphere
+    from magfit.methods.online.streaming import run_batch
+
+    y = ellipsoid_data(1200, noise=3.0, seed=seed)
+    got = magfit.fit(y, "ekf", field_strength=F_MG, **options)
+    centre, radius = reference_sphere(y)
+    ref = EKFCalibrator(
+        F_MG,
+        noise=options.get("noise_fraction", 0.01),
+        process_noise=options.get("process_noise", 0.0),
+        warmup=options.get("warmup", 50),
+        centre=centre,
+        scale=radius,
+    )
+    run_batch(ref, y, passes=options.get("passes", 1))
+    want = ref.solution()
+    assert got.success == want.success
+    for key in ("iterations", "samples_used", "samples_skipped", "steps_shrunk", "passes"):
+        assert got.diagnostics[key] == want.diagnostics[key], key
+    for a, b in [
+        (got.hard_iron_offset, want.hard_iron_offset),
+        (got.soft_iron_matrix, want.soft_iron_matrix),
+        (np.array(got.diagnostics["offset_std"]), np.array(want.diagnostics["offset_std"])),
+    ]:
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()
+
+
+def test_ekf_pass_shrinks_and_skips_like_ekf_update():
+    """A far-off state forces step halving; I + E singular forces a skip."""
+    from magfit.methods.online.ekf import ekf_pass, ekf_update, linear_rows
+
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=(40, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    rows = linear_rows(u)
+    theta = np.r_[0.3, -0.2, 0.1, -0.9, 0.5, 0.2, 0.05, 0.0, -0.05]
+    cov = np.eye(9)
+    want_theta, want_cov, shrunk = theta, cov, 0
+    for row, uk in zip(rows, u, strict=True):
+        want_theta, want_cov, _, step = ekf_update(want_theta, want_cov, row, uk, 0.01, 0.0)
+        shrunk += step < 1.0
+    got_theta, got_cov, updates, skipped, got_shrunk = ekf_pass(theta, cov, rows, u, 0.01, 0.0)
+    assert shrunk > 0 and got_shrunk == shrunk and (updates, skipped) == (40, 0)
+    np.testing.assert_allclose(got_theta, want_theta, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got_cov, want_cov, rtol=1e-7, atol=1e-12)
+    singular = np.r_[0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # I + E has a zero row
+    out = ekf_pass(singular, cov, rows[:3], u[:3], 0.01, 0.0)
+    assert out[2:] == (0, 3, 0)
+    np.testing.assert_array_equal(out[0], singular)

@@ -58,8 +58,9 @@ Minimum data
     9 samples with 3-D coverage; a single pass over a tumbling set converges.
     The constant-|H| scale degeneracy of §3.3.5 does not arise (uncentred measurement).
 Cost
-    O(9²) per sample in Python (60–90 µs per sample measured: 2300 samples in 0.13–0.2 s);
-    not order invariant (a one-pass filter).
+    O(9²) per sample. The streaming calibrator: numpy per sample (60–90 µs per sample
+    measured). The batch method runs the same recursion with scalar arithmetic
+    (:func:`ekf_pass`); not order invariant (a one-pass filter).
 
 Status: model and measurement [reconstructed, after Crassidis et al. and §3.3]; Joseph
 form [§10.3]; normalisation, start, step halving and pass handling [proposed].
@@ -107,6 +108,7 @@ __all__ = [
     "WARMUP_PLANARITY",
     "EKFCalibrator",
     "beta_and_gradient",
+    "ekf_pass",
     "ekf_update",
     "extract",
     "fit_ekf",
@@ -514,6 +516,137 @@ class EKFCalibrator(_Streaming):
         return self._calibration(offset_u, matrix_u, ok, message, diag)
 
 
+def ekf_pass(
+    theta: np.ndarray,
+    cov: np.ndarray,
+    rows: np.ndarray,
+    u: np.ndarray,
+    sigma: float,
+    process_noise: float,
+) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+    r""":func:`ekf_update` over the samples ``u`` (m, 3) in order, with scalar arithmetic.
+
+    The same filter: the state, ``β``, ``b̃`` and the step halving in Python floats
+    (``(I + E)⁻¹c`` by cofactors, Sylvester's test inline), only ``P h`` and the rank-one
+    covariance update in numpy. For a scalar innovation the Joseph form with the gain
+    ``K = s·P h/S`` (``S = hᵀP h + σ_k²``, step fraction ``s``) equals
+    ``P − (2s − s²) P h hᵀP / S`` exactly, which is what is computed; the two agree to
+    rounding (the tests compare with :class:`EKFCalibrator`'s per-sample
+    :func:`ekf_update` to 1e-9). A sample whose prior ``I + E`` is singular, or whose
+    update is not finite, is skipped as in :class:`EKFCalibrator`.
+
+    Parameters
+    ----------
+    theta : ndarray, shape (9,)
+    cov : ndarray, shape (9, 9)
+    rows : ndarray, shape (m, 9)
+        ``L_k`` of the samples (:func:`linear_rows`).
+    u : ndarray, shape (m, 3)
+        Normalised samples.
+    sigma, process_noise : float
+        As for :func:`ekf_update`.
+
+    Returns
+    -------
+    theta, cov : ndarray
+        State and covariance after the samples.
+    updates, skipped, shrunk : int
+        Accepted updates, skipped samples, updates with a shrunk step.
+    """
+    c1, c2, c3, e11, e22, e33, e12, e13, e23 = (float(v) for v in theta)
+    cov = np.array(cov, dtype=float)
+    diag = _DIAG9
+    s2, s4 = 4.0 * sigma * sigma, 6.0 * sigma**4
+    margin = MIN_EIGENVALUE
+    updates = skipped = shrunk = 0
+    isfinite = math.isfinite
+    for row, uk in zip(rows.tolist(), u.tolist(), strict=True):
+        a11, a22, a33 = 1.0 + e11, 1.0 + e22, 1.0 + e33
+        k11 = a22 * a33 - e23 * e23
+        k12 = e13 * e23 - e12 * a33
+        k13 = e12 * e23 - a22 * e13
+        det = a11 * k11 + e12 * k12 + e13 * k13
+        if det == 0.0 or not isfinite(det):
+            skipped += 1
+            continue
+        k22 = a11 * a33 - e13 * e13
+        k23 = e12 * e13 - a11 * e23
+        k33 = a11 * a22 - e12 * e12
+        b1 = (k11 * c1 + k12 * c2 + k13 * c3) / det
+        b2 = (k12 * c1 + k22 * c2 + k23 * c3) / det
+        b3 = (k13 * c1 + k23 * c2 + k33 * c3) / det
+        beta = c1 * b1 + c2 * b2 + c3 * b3
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = row
+        h = (
+            r0 - 2.0 * b1,
+            r1 - 2.0 * b2,
+            r2 - 2.0 * b3,
+            r3 + b1 * b1,
+            r4 + b2 * b2,
+            r5 + b3 * b3,
+            r6 + 2.0 * b1 * b2,
+            r7 + 2.0 * b1 * b3,
+            r8 + 2.0 * b2 * b3,
+        )
+        x, y, z = uk
+        predicted = (
+            r0 * c1 + r1 * c2 + r2 * c3 + r3 * e11 + r4 * e22 + r5 * e33
+            + r6 * e12 + r7 * e13 + r8 * e23
+        )  # fmt: skip
+        innovation = x * x + y * y + z * z - 1.0 - (predicted - beta)
+        dx, dy, dz = x - b1, y - b2, z - b3
+        var = s2 * (dx * dx + dy * dy + dz * dz) + s4
+        ph = cov @ h
+        p = ph.tolist()
+        total = var + sum(hi * pi for hi, pi in zip(h, p, strict=True))
+        step = 1.0
+        for _ in range(MAX_HALVINGS):
+            f = step * innovation / total
+            prior = (c1, c2, c3, e11, e22, e33, e12, e13, e23)
+            n = [v + f * pi for v, pi in zip(prior, p, strict=True)]
+            m11, m22, m33 = 1.0 + n[3] - margin, 1.0 + n[4] - margin, 1.0 + n[5] - margin
+            n12, n13, n23 = n[6], n[7], n[8]
+            if (
+                m11 > 0
+                and m11 * m22 - n12 * n12 > 0
+                and m11 * (m22 * m33 - n23 * n23)
+                - n12 * (n12 * m33 - n23 * n13)
+                + n13 * (n12 * n23 - m22 * n13)
+                > 0
+            ):
+                break
+            step *= 0.5
+        else:
+            n, step = [c1, c2, c3, e11, e22, e33, e12, e13, e23], 0.0
+        coef = (2.0 * step - step * step) / total
+        if not (isfinite(coef) and isfinite(sum(n)) and isfinite(sum(p))):
+            skipped += 1
+            continue
+        if coef:
+            cov -= coef * (ph[:, None] * ph[None, :])
+        if process_noise:
+            cov[diag] += process_noise
+        c1, c2, c3, e11, e22, e33, e12, e13, e23 = n
+        updates += 1
+        shrunk += step < 1.0
+    return np.array([c1, c2, c3, e11, e22, e33, e12, e13, e23]), cov, updates, skipped, shrunk
+
+
+class _BlockEKF(EKFCalibrator):
+    """:class:`EKFCalibrator` whose blocks of samples go through :func:`ekf_pass`."""
+
+    def _steps(self, u: np.ndarray) -> None:
+        theta, cov, updates, skipped, shrunk = ekf_pass(
+            self.state, self.covariance, linear_rows(u), u, self.noise, self.process_noise
+        )
+        self.state, self.covariance = theta, cov
+        self.n_seen += len(u)
+        self.n_used += updates
+        self.updates += updates
+        self.skipped += skipped
+        self.shrunk += shrunk
+
+
 @register(
     "ekf",
     summary="real-time attitude-independent EKF (Crassidis et al.), one pass, streaming",
@@ -564,7 +697,7 @@ def fit_ekf(
     noise = noise_fraction
     passes = check_count("passes", passes)
     centre, radius = reference_sphere(problem.mag)
-    calibrator = EKFCalibrator(
+    calibrator = _BlockEKF(
         problem.field_strength,
         noise=noise,
         process_noise=process_noise,
