@@ -288,12 +288,29 @@ def test_non_convergence_is_a_failure_not_an_exception():
     assert "did not converge" in cal.message
 
 
-def test_paper_b_accepts_the_iteration_limit_like_fsolve():
-    # fsolve returns its last iterate with exit flag 0; the paper used that result
+def test_paper_b_keeps_the_iterate_but_reports_it_not_converged():
+    # fsolve returns its last iterate with exit flag 0; the paper used that result, so B
+    # keeps it (for `reproduce`), but a non-converged iterate is no success (exit 1)
+    y = ellipsoid_data(500, noise=2.0)
     with pytest.warns(MagfitWarning, match="evaluation limit"):
-        cal = magfit.fit(ellipsoid_data(500, noise=2.0), "B", max_nfev=1)
-    assert cal.success and cal.diagnostics["converged"] is False
-    assert "last iterate" in cal.message
+        cal = magfit.fit(y, "B", max_nfev=1)
+    assert not cal.success and cal.diagnostics["converged"] is False
+    assert cal.diagnostics["fsolve_last_iterate"] is True
+    assert cal.message.startswith("not converged") and "reproduce" in cal.message
+    assert np.all(np.isfinite(cal.soft_iron_matrix))
+    done = magfit.fit(y, "B")
+    assert done.success and "fsolve_last_iterate" not in done.diagnostics
+    assert done.diagnostics["final_cost"] <= done.diagnostics["start_cost"]
+
+
+def test_fsolve_status_rejects_an_iterate_worse_than_its_start():
+    y = ellipsoid_data(500, noise=2.0)
+    good = magfit.fit(y, "nls-full")
+    start = good._replace(hard_iron_offset=good.hard_iron_offset + 30.0)
+    assert nls.fsolve_status(good, start, y, "squared", "accept").success
+    worse = nls.fsolve_status(start, good, y, "squared", "accept")
+    assert not worse.success and "worse than its start" in worse.message
+    assert nls.fsolve_status(start, good, y, "squared", "fail") is start
 
 
 def test_solver_error_becomes_message():

@@ -257,6 +257,67 @@ ON_LIMIT = Option(
 )
 
 
+def _cost(cal: Calibration, mag: np.ndarray, residual: str) -> float:
+    """Mean squared residual of ``cal`` on ``mag``: B1 ``|m|² − F²`` or ``|m| − F``."""
+    m = cal.apply(mag)
+    m2 = np.einsum("ij,ij->i", m, m)
+    f = cal.field_strength
+    r = m2 - f * f if residual == "squared" else np.sqrt(m2) - f
+    return float(np.mean(r * r))
+
+
+def fsolve_status(
+    cal: Calibration, start: Calibration, mag: np.ndarray, residual: str, on_limit: str
+) -> Calibration:
+    r"""The paper aliases' honesty rule (docs/verdict.md): an accepted iterate must converge.
+
+    With ``on_limit="accept"`` the fsolve-like last iterate is kept (``reproduce`` uses
+    its numbers), but ``success`` is false when the solver did not converge or the
+    iterate's cost (the mean squared ``residual`` the solver minimises) is above its
+    start's: a fit worse than where it began is no calibration. ``diagnostics`` gains
+    ``fsolve_last_iterate`` (true when the numbers are such an iterate), ``start_cost``
+    and ``final_cost``.
+
+    Parameters
+    ----------
+    cal : Calibration
+        What :func:`~magfit.methods.lsq.fit_full_normalised` returned.
+    start : Calibration
+        The solver's start, in the same physical units.
+    mag : ndarray, shape (N, 3)
+        The raw samples.
+    residual : {"squared", "distance"}
+    on_limit : {"fail", "accept"}
+
+    Returns
+    -------
+    Calibration
+    """
+    if on_limit != "accept" or not np.all(np.isfinite(cal.soft_iron_matrix)):
+        return cal
+    diagnostics = dict(cal.diagnostics)
+    start_cost, final_cost = _cost(start, mag, residual), _cost(cal, mag, residual)
+    diagnostics.update(start_cost=start_cost, final_cost=final_cost)
+    converged = bool(diagnostics.get("converged", cal.success))
+    # Worse beyond rounding: a relative 1e-6, or 1e-20 of F⁴ (F²) at exact data.
+    scale = cal.field_strength ** (4 if residual == "squared" else 2)
+    worse = not final_cost <= start_cost * (1.0 + 1e-6) + 1e-20 * scale
+    if converged and not worse:
+        return cal._replace(diagnostics=diagnostics)
+    diagnostics["fsolve_last_iterate"] = True
+    why = "did not converge" if not converged else ""
+    if worse:
+        why += (" and " if why else "") + (
+            f"ended worse than its start (cost {final_cost:.4g} > {start_cost:.4g})"
+        )
+    return cal._replace(
+        success=False,
+        message=f"not converged: the fsolve-like iterate {why}; its numbers are kept for "
+        "`reproduce` only",
+        diagnostics=diagnostics,
+    )
+
+
 # ---------------------------------------------------------------------- nls-full (B)
 FULL_OPTIONS = (*COMMON_OPTIONS, GAUGE, ON_LIMIT)
 
@@ -310,9 +371,12 @@ def fit_nls_full(
         :func:`~magfit.methods.lsq.fit_full_normalised`.
     on_limit : {"fail", "accept"}
         What to do when the solver stops at ``max_nfev``: report ``success=False``
-        (default) or, like MATLAB ``fsolve`` (exit flag 0), return the last iterate with a
+        (default) or, like MATLAB ``fsolve`` (exit flag 0), keep the last iterate with a
         :class:`~magfit.core.errors.MagfitWarning` (the alias ``B`` does this, as the paper used
-        fsolve's result).
+        fsolve's result). A kept iterate that did not converge, or whose residual is
+        above its start's, is still reported as not converged (``success=False``,
+        ``diagnostics["fsolve_last_iterate"]``; :func:`fsolve_status`): ``reproduce``
+        uses its numbers, ``magfit fit`` exits 1.
 
     Returns
     -------
@@ -327,7 +391,7 @@ def fit_nls_full(
     norm = normalise(problem)
     matrix0, offset0, used = initial_guess(norm, init)
     diagnostics: dict = {"init_used": used}
-    return fit_full_normalised(
+    cal = fit_full_normalised(
         norm,
         matrix0,
         offset0,
@@ -340,6 +404,8 @@ def fit_nls_full(
         gauge=gauge,
         on_limit=on_limit,
     )
+    start = norm.fitted(offset0, matrix0, frame="full")
+    return fsolve_status(cal, start, problem.mag, residual, on_limit)
 
 
 add_alias(

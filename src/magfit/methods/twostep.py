@@ -70,7 +70,7 @@ from magfit.methods.lsq import (
     never_raises,
     normalise,
 )
-from magfit.methods.nls import GAUGE, ON_LIMIT
+from magfit.methods.nls import GAUGE, ON_LIMIT, fsolve_status
 from magfit.methods.options import Option, max_iter, max_nfev, noise, tol
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
@@ -487,7 +487,9 @@ def fit_twostep_full(
         B's residual (B1, default) or the distance form.
     tol, max_nfev, gauge, on_limit
         As for :func:`magfit.methods.nls.fit_nls_full` (the pinned gauge keeps TWOSTEP's
-        SPD rotation; the paper aliases accept the iteration limit as fsolve does).
+        SPD rotation; the paper aliases keep the iterate at the evaluation limit as fsolve
+        does, but report it as not converged, ``success=False``, when it did not converge
+        or ended worse than its start: :func:`magfit.methods.nls.fsolve_status`).
 
     Returns
     -------
@@ -511,7 +513,7 @@ def fit_twostep_full(
     else:
         matrix0, offset0, used = initial_guess(norm, "quadric")
     diagnostics["init_used"] = used
-    return fit_full_normalised(
+    cal = fit_full_normalised(
         norm,
         matrix0,
         offset0,
@@ -524,6 +526,8 @@ def fit_twostep_full(
         gauge=gauge,
         on_limit=on_limit,
     )
+    start = norm.fitted(offset0, matrix0, frame="full")
+    return fsolve_status(cal, start, problem.mag, residual, on_limit)
 
 
 _CP_PRESET = {"on_limit": "accept"}

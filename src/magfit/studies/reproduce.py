@@ -200,7 +200,9 @@ def _fit_and_test(
             cal = fit(calib, method, inclination=inclination)
     except Exception as exc:  # any failure of a method counts as a failed fit
         return {k: math.nan for k in tests}, f"{type(exc).__name__}: {exc}"
-    if not cal.success:
+    # The paper aliases keep fsolve's last iterate (docs/verdict.md): its numbers are
+    # what the paper would have tabulated, although the fit reports not converged.
+    if not cal.success and not cal.diagnostics.get("fsolve_last_iterate"):
         return {k: math.nan for k in tests}, cal.message or "success is false"
     out = {}
     for key, rec in tests.items():
@@ -497,12 +499,19 @@ def reproduce(
     if progress is not None:
         progress(0, len(tasks))
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=int(jobs)) as pool:
+        pool = ProcessPoolExecutor(max_workers=int(jobs))
+        try:
             futures = {pool.submit(_one_run, task): i for i, task in enumerate(tasks)}
             for done, fut in enumerate(as_completed(futures), start=1):
                 results[futures[fut]] = fut.result()
                 if progress is not None:
                     progress(done, len(tasks))
+        except KeyboardInterrupt:  # Ctrl-C: drop the pending runs, stop the running ones
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            raise
+        pool.shutdown()
     else:
         for i, task in enumerate(tasks):
             results[i] = _one_run(task)
