@@ -46,7 +46,8 @@ def test_structure(tiny):
     assert [c["id"] for c in tiny["conclusions"]] == list(CONCLUSIONS)
     for c in tiny["conclusions"]:
         assert c["reproduced"] in (True, False, None)
-        assert bool(c["reason"]) == (c["reproduced"] is False)
+        assert c["status"] in STATUSES
+        assert bool(c["reason"]) == (c["status"] in ("not reproduced", "partly reproduced", "tie"))
     json.dumps(tiny, allow_nan=False)
 
 
@@ -151,20 +152,44 @@ def _paper_like() -> dict:
     }
 
 
-def _verdicts(values: dict) -> dict:
+STATUSES = ("reproduced", "not reproduced", "tie", "partly reproduced", "not evaluated")
+
+
+def _conclusions(values: dict) -> dict:
     runs = _fake_runs(values)
     result = _assemble(runs, list(values), (0.0,), len(runs), 0, [])
-    return {c["id"]: c["reproduced"] for c in result["conclusions"]}
+    return {c["id"]: c for c in result["conclusions"]}
+
+
+def _verdicts(values: dict) -> dict:
+    return {k: c["reproduced"] for k, c in _conclusions(values).items()}
+
+
+def _statuses(values: dict) -> dict:
+    return {k: c["status"] for k, c in _conclusions(values).items()}
 
 
 def test_conclusions_follow_the_numbers():
     values = _paper_like()
     assert _verdicts(values) == dict.fromkeys(CONCLUSIONS, True)
-    # make C as good as A: "C degraded" and "soft iron matters" no longer hold
+    # make C as good as A: "C degraded" fails, A ties with C, and "soft iron matters"
+    # holds for D only: partly reproduced
     flat = copy.deepcopy(values)
     flat["C"] = dict(values["A"])
-    got = _verdicts(flat)
-    assert got["c_degraded"] is False and got["soft_iron"] is False and got["a_best"] is True
+    got = _statuses(flat)
+    assert got["c_degraded"] == "not reproduced"
+    assert got["a_best"] == "tie" and got["soft_iron"] == "partly reproduced"
+    assert "A ties with C" in _conclusions(flat)["a_best"]["evidence"]
+    assert "A and B beat D; not C" in _conclusions(flat)["soft_iron"]["evidence"]
+    # a 0.03° lead is a tie (below TIE_DEG), a 0.1° one is not
+    close = copy.deepcopy(values)
+    close["B"] = {k: v + 0.03 for k, v in values["A"].items()}
+    assert _statuses(close)["a_best"] == "tie"
+    # C and D both as good as A and B: not reproduced
+    none = copy.deepcopy(values)
+    none["C"] = dict(values["A"])
+    none["D"] = dict(values["A"])
+    assert _statuses(none)["soft_iron"] == "not reproduced"
     # make B clearly better than A everywhere: A is no longer best
     better_b = copy.deepcopy(values)
     better_b["B"] = {k: v - 0.5 for k, v in values["A"].items()}
@@ -173,6 +198,9 @@ def test_conclusions_follow_the_numbers():
     d_good = copy.deepcopy(values)
     d_good["D"]["1-1"] = 0.5
     assert _verdicts(d_good)["d_worst"] is False
+    # the 'b only' D against the paper's D is stated with its ratio
+    evidence = _conclusions(values)["d_worst"]["evidence"]
+    assert f"1-1 {1.8 / 1.77:.1f}×" in evidence and f"2-1 {0.9 / 0.885:.1f}×" in evidence
 
 
 def test_missing_methods_are_not_evaluated():
@@ -185,7 +213,7 @@ def test_format_report(tiny):
     text = format_report(tiny)
     assert "Table 2" in text and "1.11" in text and "12.79" in text
     assert "sphere" in text and "criterion:" in text
-    assert text.count("REPRODUCED") + text.count("NOT EVALUATED") >= len(CONCLUSIONS)
+    assert sum(text.count(f": {st.upper()}\n") for st in STATUSES) >= len(CONCLUSIONS)
 
 
 def test_method_list_defaults_and_validation():

@@ -140,7 +140,8 @@ CONCLUSIONS = {
     "a_best": (
         "Method A is the most accurate overall",
         "no other paper method has a significantly lower heading RMSE averaged over the "
-        "four cases (paired 95 % interval over runs)",
+        "four cases (paired 95 % interval over runs); a difference whose interval "
+        "contains 0, or below 0.05°, is a tie",
         "docs/theory.md §2: the four models span the same set of ellipsoids; they differ "
         "only in the gauge frame of W, the cost weighting and the solver, so ranking "
         "depends on implementation details the paper does not give",
@@ -148,7 +149,8 @@ CONCLUSIONS = {
     "soft_iron": (
         "Soft iron matters: with the 'C and b' distortion the methods that model soft iron "
         "(A, B) beat those the paper says do not (C, D)",
-        "max(A, B) < min(C, D) in cases 1-2 and 2-2",
+        "each of C, D and (when run) nls-tri, the corrected D, is worse than max(A, B) by "
+        "more than 0.05° in cases 1-2 and 2-2; partly reproduced when only some are",
         "docs/theory.md §2 (consequence 1): C's symmetric Q and D's triangular K also "
         "represent every ellipsoid; what no magnitude-only fit recovers is the rotational "
         "part of the distortion, which affects all methods alike",
@@ -283,8 +285,15 @@ def _mean(cell: dict) -> float:
 
 
 # ====================================================================== conclusions
-def _paired_not_worse(runs: list, a: str, b: str) -> tuple[bool | None, float]:
-    """Is ``a`` not significantly worse than ``b`` (averaged over the four cases)?"""
+#: Differences of mean heading RMSE below this (degrees) are ties whatever their
+#: significance: a tenth of the smallest difference the paper discusses (A 1.11° vs
+#: B 1.24° in Test 1-1 differ by 0.13°) and a tenth of the simulated noise floor (the
+#: oracle's ≈ 0.5°); no heading test resolves it.
+TIE_DEG = 0.05
+
+
+def _paired_diff(runs: list, a: str, b: str) -> dict | None:
+    """Paired ``a − b`` (averaged over the four cases) over runs: mean and 95 % interval."""
     diffs = []
     for r in runs:
         va = [r["table"][d][a][t] for _, d, t in CASES]
@@ -292,9 +301,19 @@ def _paired_not_worse(runs: list, a: str, b: str) -> tuple[bool | None, float]:
         if all(map(math.isfinite, va + vb)):
             diffs.append(np.mean(va) - np.mean(vb))
     if not diffs:
-        return None, math.nan
-    s = _stats(diffs)
-    return bool(s["lo"] <= 0.0), float(s["mean"])
+        return None
+    return _stats(diffs)
+
+
+def _compare(stats: dict) -> str:
+    """``"better"``, ``"worse"`` or ``"tie"`` for a paired difference ``a − b``.
+
+    A tie when the 95 % interval of the paired difference contains 0 (within the
+    Monte-Carlo error) or the difference is below :data:`TIE_DEG`.
+    """
+    if abs(stats["mean"]) < TIE_DEG or stats["lo"] <= 0.0 <= stats["hi"]:
+        return "tie"
+    return "better" if stats["mean"] < 0 else "worse"
 
 
 def _pair(values) -> str:
@@ -307,15 +326,20 @@ def _conclusions(result: dict, runs: list, present: list) -> list:
     def m(case: str, method: str) -> float:
         return _mean(table[case]["methods"].get(method))
 
-    def entry(key: str, reproduced: bool | None, evidence: str) -> dict:
+    def entry(key: str, reproduced: bool | None, evidence: str, status: str = "") -> dict:
         claim, criterion, reason = CONCLUSIONS[key]
+        if not status:
+            status = {True: "reproduced", False: "not reproduced", None: "not evaluated"}[
+                reproduced
+            ]
         return {
             "id": key,
             "claim": claim,
             "criterion": criterion,
             "reproduced": reproduced,
+            "status": status,
             "evidence": evidence,
-            "reason": reason if reproduced is False else "",
+            "reason": reason if status in ("not reproduced", "partly reproduced", "tie") else "",
         }
 
     out = []
@@ -330,14 +354,16 @@ def _conclusions(result: dict, runs: list, present: list) -> list:
     if note or len(paper) < 2:
         out.append(entry("a_best", None, note or "not evaluated: no other paper method"))
     else:
-        verdicts, parts = [], []
+        outcome: dict = {"better": [], "tie": [], "worse": []}
+        parts = []
         for other in paper:
             if other == "A":
                 continue
-            ok, diff = _paired_not_worse(runs, "A", other)
-            if ok is not None:
-                verdicts.append(ok)
-                parts.append(f"A−{PAPER_METHODS[other]} {diff:+.2f}°")
+            st = _paired_diff(runs, "A", other)
+            if st is not None:
+                outcome[_compare(st)].append(PAPER_METHODS[other])
+                ci = f"[{st['lo']:+.3f}, {st['hi']:+.3f}]"
+                parts.append(f"A−{PAPER_METHODS[other]} {st['mean']:+.3f}° {ci}")
         averages = {
             k: np.nanmean([m(c, k) for c, _, _ in CASES])
             if any(math.isfinite(m(c, k)) for c, _, _ in CASES)
@@ -348,25 +374,58 @@ def _conclusions(result: dict, runs: list, present: list) -> list:
             f"{PAPER_METHODS[k]} {v:.2f}°"
             for k, v in sorted(averages.items(), key=lambda kv: (not math.isfinite(kv[1]), kv[1]))
         )
-        out.append(
-            entry(
-                "a_best",
-                all(verdicts) if verdicts else None,
-                f"average over the four cases: {ranking}; paired: {'; '.join(parts)}",
+        summary = "; ".join(
+            f"A {word} {', '.join(names)}"
+            for word, names in (
+                ("is beaten by", outcome["worse"]),
+                ("ties with", outcome["tie"]),
+                ("beats", outcome["better"]),
             )
+            if names
         )
-    # soft iron matters
+        if not parts:
+            out.append(entry("a_best", None, "not evaluated: no paired runs"))
+        else:
+            ok = False if outcome["worse"] else (None if outcome["tie"] else True)
+            status = "not reproduced" if outcome["worse"] else ("tie" if outcome["tie"] else "")
+            out.append(
+                entry(
+                    "a_best",
+                    ok,
+                    f"{summary} (paired 95 % interval, ties below {TIE_DEG}°); average over "
+                    f"the four cases: {ranking}; paired: {'; '.join(parts)}",
+                    status,
+                )
+            )
+    # soft iron matters: every method said not to model soft iron, pair by pair
     note = missing("A", "B", "C", "D")
     if note:
         out.append(entry("soft_iron", None, note))
     else:
-        ok, parts = True, []
-        for case in ("1-2", "2-2"):
-            good = max(m(case, "A"), m(case, "B"))
-            bad = min(m(case, "C"), m(case, "D"))
-            ok = ok and good < bad
-            parts.append(f"{case}: max(A,B) {good:.2f}° vs min(C,D) {bad:.2f}°")
-        out.append(entry("soft_iron", bool(ok), "; ".join(parts)))
+        others = ["C", "D"] + (["nls-tri"] if "nls-tri" in present else [])
+        agree, contra, parts = [], [], []
+        for other in others:
+            label = PAPER_METHODS.get(other, other)
+            verdicts = []
+            for case in ("1-2", "2-2"):
+                good = max(m(case, "A"), m(case, "B"))
+                bad = m(case, other)
+                verdicts.append(bad - good > TIE_DEG)
+                word = (
+                    "beaten"
+                    if verdicts[-1]
+                    else ("ties" if abs(bad - good) <= TIE_DEG else "better")
+                )
+                parts.append(f"{case}: {label} {bad:.2f}° vs max(A,B) {good:.2f}° ({word})")
+            (agree if all(verdicts) else contra).append(label)
+        if not contra:
+            ok, status = True, ""
+        elif not agree:
+            ok, status = False, ""
+        else:
+            ok, status = None, "partly reproduced"
+        head = f"A and B beat {', '.join(agree) or 'none'}; not {', '.join(contra) or 'none'}"
+        out.append(entry("soft_iron", ok, f"{head}: " + "; ".join(parts), status))
     # C degraded
     note = missing("A", "C")
     if note:
@@ -395,6 +454,17 @@ def _conclusions(result: dict, runs: list, present: list) -> list:
             ok = ok and worst == "D"
             parts.append(
                 f"{case}: worst {PAPER_METHODS[worst]} {values[worst]:.2f}° (D {values['D']:.2f}°)"
+            )
+        ratios = [
+            f"{case} {m(case, 'D') / PAPER_TABLE[case]['D'][0]:.1f}×"
+            for case in ("1-1", "2-1")
+            if PAPER_TABLE[case]["D"][0] and math.isfinite(m(case, "D"))
+        ]
+        if ratios:
+            parts.append(
+                "but this D is not the paper's: in the 'b only' cases its RMSE is "
+                + ", ".join(ratios)
+                + " the published D (1.77°, 0.88–0.89°)"
             )
         out.append(entry("d_worst", bool(ok), "; ".join(parts)))
     # A fails on planar data where B does not
@@ -664,14 +734,11 @@ def format_report(result: dict) -> str:
         )
     lines += ["", "The paper's conclusions, checked on these numbers:"]
     for c in result["conclusions"]:
-        verdict = {True: "REPRODUCED", False: "NOT REPRODUCED", None: "NOT EVALUATED"}[
-            c["reproduced"]
-        ]
-        lines.append(f"- {c['claim']}: {verdict}")
+        lines.append(f"- {c['claim']}: {c['status'].upper()}")
         lines.append(f"    criterion: {c['criterion']}")
         lines.append(f"    this run:  {c['evidence']}")
         if c["reason"]:
-            lines.append(f"    why not:   {c['reason']}")
+            lines.append(f"    why:       {c['reason']}")
     if result["failures"]:
         lines += ["", "Failed fits (count over runs, first message):"]
         for key, f in sorted(result["failures"].items()):
