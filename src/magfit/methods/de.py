@@ -15,9 +15,11 @@ Search box (data-derived, §10.2)
     taken symmetric (6 numbers): the rotation gauge of ``D`` (§2) is invisible to the
     cost, so searching it would only slow the search. 9 parameters in all [proposed].
 Solver
-    :func:`scipy.optimize.differential_evolution` (``best1bin``, Latin-hypercube start,
-    ``popsize`` × 9 members, at most ``maxiter`` generations, vectorised over the
-    population, seeded by ``seed`` — deterministic for a seed), on at most
+    differential evolution as :func:`scipy.optimize.differential_evolution` runs it
+    (``best1bin``, Latin-hypercube start, deferred updating, scipy's default mutation,
+    recombination and ``tol``; ``popsize`` × 9 members, at most ``maxiter``
+    generations), written for whole-population array steps (:func:`evolve`), seeded by
+    ``seed`` — deterministic for a seed — on at most
     :data:`MAX_SEARCH_SAMPLES` evenly strided samples; then the best member is polished
     by :func:`scipy.optimize.least_squares` (Levenberg–Marquardt, analytic Jacobian of
     :func:`magfit.methods.lsq.full_jacobian`) on the 12-parameter full-matrix problem
@@ -41,11 +43,10 @@ its DE reference.
 
 from __future__ import annotations
 
-import inspect
 import math
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import differential_evolution
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
@@ -59,8 +60,12 @@ from magfit.methods.registry import register
 __all__ = ["MAX_SEARCH_SAMPLES", "fit_de"]
 
 #: The global search evaluates its cost on at most this many (evenly strided) samples;
-#: the polish always uses all of them.
-MAX_SEARCH_SAMPLES = 4000
+#: the polish always uses all of them. The search only has to end in the basin of the
+#: global minimum: the minimiser of the cost of n samples is within O(σ/√n) of that of
+#: all samples (0.05 σ at 500), while the basin is of the size of the field, so the
+#: polished result is the same (to 5e-13 against ``nls-full`` in benchmarks/bench_perf.py;
+#: the regression baselines at 1e-9).
+MAX_SEARCH_SAMPLES = 500
 #: Half-width of the box of the matrix entries ``X_ij`` (§10.2).
 BOX_HALF_WIDTH = 0.5
 #: Samples per block of the vectorised cost: small products stay on one BLAS thread,
@@ -73,7 +78,95 @@ _BLOCK = 512
 #: 2e-12 relative), so the fit stays reproducible and order invariant.
 _POLISH_TOL = float(np.finfo(float).eps)
 _RESIDUALS = ("distance", "squared")
-_HAS_RNG = "rng" in inspect.signature(differential_evolution).parameters
+#: Differential weight ``F`` drawn uniformly from this range once per generation
+#: (dithering), crossover probability and the relative spread of the population's costs
+#: at which the search stops: scipy's defaults.
+MUTATION = (0.5, 1.0)
+RECOMBINATION = 0.7
+CONVERGENCE_TOL = 0.01
+
+
+@dataclass
+class Evolution:
+    """Outcome of :func:`evolve`: best member ``x`` (9,), its cost, generations run."""
+
+    x: np.ndarray
+    fun: float
+    nit: int
+
+
+def evolve(
+    cost: _Cost,
+    low: np.ndarray,
+    high: np.ndarray,
+    popsize: int,
+    maxiter: int,
+    rng: np.random.Generator,
+) -> Evolution:
+    r"""Differential evolution ``best1bin`` with deferred updating, whole-population steps.
+
+    The algorithm of :func:`scipy.optimize.differential_evolution` with
+    ``strategy="best1bin"``, ``init="latinhypercube"``, ``updating="deferred"`` and its
+    default mutation (dithered ``F`` ∈ [0.5, 1)), recombination (0.7) and ``tol`` (0.01),
+    written with one array operation per step for all members (scipy draws each
+    member's partners in a Python loop, which at 90 members cost more than the cost
+    function). Members live in the unit box; a trial coordinate outside it is redrawn
+    uniformly. The search stops when ``std(costs) ≤ tol·|mean(costs)|`` or after
+    ``maxiter`` generations.
+
+    Parameters
+    ----------
+    cost : callable
+        Vectorised cost: parameter columns (9, S) → costs (S,).
+    low, high : ndarray, shape (9,)
+        Search box.
+    popsize : int
+        Population = ``popsize`` × 9 members.
+    maxiter : int
+        Maximum number of generations.
+    rng : numpy.random.Generator
+        Source of all random draws (same seed, same search).
+
+    Returns
+    -------
+    Evolution
+    """
+    dim = len(low)
+    size = popsize * dim
+    span = high - low
+    # Latin hypercube: one member in each of `size` equal strata per coordinate
+    strata = (rng.uniform(size=(size, dim)) + np.arange(size)[:, None]) / size
+    pop = np.empty((size, dim))
+    for j in range(dim):
+        pop[:, j] = strata[rng.permutation(size), j]
+    energies = cost((low + pop * span).T)
+    members = np.arange(size)
+    nit = 0
+    for nit in range(1, maxiter + 1):  # noqa: B007 - nit is the number of generations run
+        best = int(np.argmin(energies))
+        weight = rng.uniform(*MUTATION)
+        # two partners r0 ≠ r1, both ≠ the member: uniform over the remaining members
+        r0 = rng.integers(0, size - 1, size=size)
+        r0 += r0 >= members
+        lo, hi = np.minimum(members, r0), np.maximum(members, r0)
+        r1 = rng.integers(0, size - 2, size=size)
+        r1 += r1 >= lo
+        r1 += r1 >= hi
+        mutant = pop[best] + weight * (pop[r0] - pop[r1])
+        cross = rng.uniform(size=(size, dim)) < RECOMBINATION
+        cross[members, rng.integers(0, dim, size=size)] = True
+        trial = np.where(cross, mutant, pop)
+        outside = (trial < 0.0) | (trial > 1.0)
+        if outside.any():
+            trial[outside] = rng.uniform(size=int(np.count_nonzero(outside)))
+        trial_energies = cost((low + trial * span).T)
+        better = trial_energies <= energies
+        pop[better] = trial[better]
+        energies[better] = trial_energies[better]
+        if np.std(energies) <= CONVERGENCE_TOL * abs(np.mean(energies)):
+            break
+    best = int(np.argmin(energies))
+    return Evolution(x=low + pop[best] * span, fun=float(energies[best]), nit=nit)
 
 
 def _members_to_matrices(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,22 +298,9 @@ def fit_de(
     ref = norm.ref
     search_ref = ref if np.ndim(ref) == 0 else ref[::stride]
     cost = _Cost(u[::stride], search_ref, squared)
-    low, high = u.min(axis=0), u.max(axis=0)
-    bounds = [(float(lo), float(hi)) for lo, hi in zip(low, high, strict=True)]
-    bounds += [(-BOX_HALF_WIDTH, BOX_HALF_WIDTH)] * 6
-    rng = np.random.default_rng(seed)
-    seeding = {"rng": rng} if _HAS_RNG else {"seed": rng}
-    result = differential_evolution(
-        cost,
-        bounds,
-        popsize=popsize,
-        maxiter=maxiter,
-        polish=False,
-        init="latinhypercube",
-        updating="deferred",
-        vectorized=True,
-        **seeding,
-    )
+    low = np.r_[u.min(axis=0), np.full(6, -BOX_HALF_WIDTH)]
+    high = np.r_[u.max(axis=0), np.full(6, BOX_HALF_WIDTH)]
+    result = evolve(cost, low, high, popsize, maxiter, np.random.default_rng(seed))
     d, b = _members_to_matrices(np.asarray(result.x, dtype=float)[:, None])
     p = np.concatenate((d[0].ravel(), b[0]))
     diagnostics: dict = {
