@@ -246,3 +246,19 @@ def test_real_nexus5_agrees_with_quadric(method, data_dir):
     assert cal.success, cal.message
     assert np.abs(cal.hard_iron_offset - ref.hard_iron_offset).max() < 1.0
     assert cal.residual_rms < 0.05 * 47.0
+
+
+def test_small_distortion_shortcut_is_half_of_e():
+    # extraction="small" keeps the offset and replaces Q by I + E/2 = (I + Q²)/2 (in the
+    # pre-conditioned coordinates); it is exact only without distortion
+    from magfit.studies.simulate import simulate_scenario
+
+    calib = simulate_scenario("paper-cb", seed=2).recordings["calib"]
+    exact = magfit.fit(calib, "twostep")
+    small = magfit.fit(calib, "twostep", extraction="small")
+    assert small.success and small.diagnostics["extraction"] == "small"
+    np.testing.assert_allclose(small.hard_iron_offset, exact.hard_iron_offset, rtol=1e-12)
+    q, qs = exact.soft_iron_matrix, small.soft_iron_matrix
+    s = np.sqrt(np.trace(np.cov(calib.mag.T)) * (len(calib.mag) - 1) / len(calib.mag))
+    np.testing.assert_allclose(qs * s, 0.5 * (np.eye(3) + (q * s) @ (q * s)), atol=1e-9)
+    assert not np.allclose(qs, q, rtol=1e-3)

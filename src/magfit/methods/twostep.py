@@ -13,8 +13,8 @@ r"""TWOSTEP (Alonso & Shuster) — the paper's Method C, and Method C′.
     ``β`` — a short hand-written loop because that iteration *is* the published algorithm
     (its Fisher matrix and stopping rule), not a generic least-squares solver.
     Extraction (C5): ``I + E = U S Uᵀ`` must be positive definite, ``Q = U S^½ Uᵀ`` (the
-    exact matrix square root, never the ``I + E/2`` shortcut), ``b = (I + E)⁻¹ c``.
-    Frame ``"spd"``.
+    exact matrix square root; the ``I + E/2`` small-distortion shortcut only with the
+    option ``extraction="small"``), ``b = (I + E)⁻¹ c``. Frame ``"spd"``.
 Constant |H| (§3.3.5) [verified]
     With one field magnitude for every sample (all ground calibrations) centring removes
     ``F²`` and (C3) has an exact one-parameter family of solutions ``(α(I+E), αc)``:
@@ -374,6 +374,13 @@ OPTIONS = (
     noise(None, "per-axis noise σ; null = estimate it from a first σ = 0 pass"),
     max_iter(50),
     Option("tol", 1e-12, float, "threshold on the Fisher-weighted step ΔᵀFΔ", low=0, low_open=True),
+    Option(
+        "extraction",
+        "sqrt",
+        str,
+        "Q from I + E: the exact square root, or the small-distortion shortcut I + E/2",
+        choices=("sqrt", "small"),
+    ),
 )
 
 
@@ -392,6 +399,7 @@ def fit_twostep(
     noise: float | None,
     max_iter: int,
     tol: float,
+    extraction: str,
 ) -> Calibration:
     r"""TWOSTEP calibration ``h = Q (y − b)``, ``Q`` SPD (§3.3).
 
@@ -409,6 +417,11 @@ def fit_twostep(
         Gauss–Newton iterations of step 2 before ``success=False``.
     tol : float
         Stopping threshold on the Fisher-weighted step ``ΔᵀFΔ``.
+    extraction : {"sqrt", "small"}
+        ``Q`` from the estimated ``I + E`` (C5): the exact square root (default) or the
+        small-distortion shortcut ``Q ≈ I + E/2`` (in the pre-conditioned coordinates of
+        §2.2), the implementation detail docs/theory.md §3.3.5 suspects behind the
+        paper's poor C; ``magfit reproduce`` reports it as the column "C-small".
 
     Returns
     -------
@@ -431,6 +444,9 @@ def fit_twostep(
     diagnostics["centred_estimate_offset"] = (norm.mu + norm.scale * centred).tolist()
     if not np.all(np.isfinite(q_u)) or not np.all(np.isfinite(offset_u)):
         return failed_fit(norm.field, "spd", message, diagnostics)
+    diagnostics["extraction"] = extraction
+    if extraction == "small":
+        q_u = 0.5 * (np.eye(3) + q_u @ q_u)  # I + E/2 with E = Q² − I
     return norm.fitted(
         offset_u,
         q_u,

@@ -68,6 +68,7 @@ __all__ = [
 PAPER_METHODS = {"A": "A", "B": "B", "C": "C", "Cp": "C′", "D": "D", "Dp": "D′"}
 #: Further methods evaluated when registered (``magfit.available_methods()``).
 EXTRA_METHODS = (
+    "C-small",
     "sphere",
     "quadric",
     "li-griffiths",
@@ -82,8 +83,12 @@ EXTRA_METHODS = (
     "ekf",
     "rls",
 )
+#: Variants of a method with options, evaluated as their own columns: name → (method,
+#: options). "C-small" is TWOSTEP with the small-distortion shortcut Q ≈ I + E/2, the
+#: explanation of the paper's poor C that docs/theory.md §3.3.5 offers.
+VARIANTS = {"C-small": ("twostep", {"extraction": "small"})}
 #: The extras of ``quick`` runs: closed-form or fast methods only.
-QUICK_EXTRAS = ("sphere", "quadric", "li-griffiths", "nxp7", "nxp10", "minmax", "rls")
+QUICK_EXTRAS = ("C-small", "sphere", "quadric", "li-griffiths", "nxp7", "nxp10", "minmax", "rls")
 #: Registered but slow (global search, robust reweighting): only with ``methods=``.
 SLOW_METHODS = ("de", "robust-quadric")
 
@@ -196,10 +201,11 @@ def _fit_and_test(
     Magnetic Model) would supply it; only methods that use it (``auto``, ``aligned``) do.
     """
 
+    name, opts = VARIANTS.get(method, (method, {}))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            cal = fit(calib, method, inclination=inclination)
+            cal = fit(calib, name, inclination=inclination, **opts)
     except Exception as exc:  # any failure of a method counts as a failed fit
         return {k: math.nan for k in tests}, f"{type(exc).__name__}: {exc}"
     # The paper aliases keep fsolve's last iterate (docs/verdict.md): its numbers are
@@ -435,13 +441,22 @@ def _conclusions(result: dict, runs: list, present: list) -> list:
         ok = all(ratios[c] >= 1.5 for c in ("1-2", "2-2")) and all(
             ratios[c] < 1.5 for c in ("1-1", "2-1")
         )
-        out.append(
-            entry(
-                "c_degraded",
-                bool(ok),
-                "C/A: " + ", ".join(f"{c} {r:.2f}" for c, r in ratios.items()),
+        evidence = "C/A: " + ", ".join(f"{c} {r:.2f}" for c, r in ratios.items())
+        if "C-small" in present:
+            small = {c: m(c, "C-small") / m(c, "A") for c, _, _ in CASES}
+            hit = all(small[c] >= 1.5 for c in ("1-2", "2-2")) and all(
+                small[c] < 1.5 for c in ("1-1", "2-1")
             )
-        )
+            evidence += (
+                "; with the small-distortion shortcut Q ≈ I + E/2 (C-small), C/A: "
+                + ", ".join(f"{c} {r:.2f}" for c, r in small.items())
+                + (
+                    " — the shortcut reproduces the paper's pattern"
+                    if hit
+                    else " — the shortcut does not explain it either"
+                )
+            )
+        out.append(entry("c_degraded", bool(ok), evidence))
     # D worst
     note = missing("D")
     if note or len(paper) < 2:
@@ -497,12 +512,16 @@ def _method_list(methods: str | Sequence[str] | None, quick: bool = False) -> li
 
     names = available()
     if methods is None:
-        extras = [m for m in (QUICK_EXTRAS if quick else EXTRA_METHODS) if m in names]
+        extras = [
+            m
+            for m in (QUICK_EXTRAS if quick else EXTRA_METHODS)
+            if m in names or VARIANTS.get(m, ("",))[0] in names
+        ]
     else:
         given = methods.split(",") if isinstance(methods, str) else list(methods)
         extras = [m.strip() for m in given if m.strip()]
         for m in extras:
-            resolve(m)  # unknown names raise InputError with the valid list
+            resolve(VARIANTS.get(m, (m,))[0])  # unknown names raise InputError
     paper = []
     for alias in PAPER_METHODS:
         try:
