@@ -271,3 +271,49 @@ def test_integrate_matches_scipy_sequential_product():
         ref.append(cur)
     err = (Rotation.concatenate(ref).inv() * _integrate(gyr, t)).magnitude()
     assert np.degrees(err).max() < 1e-9
+
+
+# ---------------------------------------------------------------------- the guard
+def _dp_samples(rot_deg, inc_deg=60.0, n=400, noise=0.003, seed=0):
+    from scipy.spatial.transform import Rotation as Rot
+
+    rng = np.random.default_rng(seed)
+    att = Rot.random(n, random_state=rng)
+    inc = np.radians(inc_deg)
+    h_world = np.array([np.cos(inc), 0.0, np.sin(inc)])
+    down = att.inv().apply([0.0, 0.0, 1.0])
+    m_acc = att.inv().apply(h_world)
+    mis = Rot.from_rotvec(np.radians(rot_deg)).as_matrix()
+    m_hat = m_acc @ mis + rng.normal(scale=noise, size=(n, 3))  # R = mis maps m̂ → acc frame
+    return m_hat, down
+
+
+def test_guard_accepts_a_real_rotation():
+    from magfit.attitude.align import _guard
+
+    a = dot_product_alignment(*_dp_samples([2.0, -1.0, 3.0]))
+    assert _guard(a) == ""
+    np.testing.assert_allclose(a.rotation_vector_deg, [2.0, -1.0, 3.0], atol=0.1)
+
+
+def test_guard_refuses_a_rotation_that_explains_nothing():
+    from magfit.attitude.align import _guard
+
+    a = dot_product_alignment(*_dp_samples([0.0, 0.0, 0.0], noise=0.01))
+    assert "significantly" in _guard(a) or "does not lower" in _guard(a)
+
+
+def test_guard_refuses_a_rotation_that_moves_the_inclination():
+    import dataclasses
+
+    from magfit.attitude.align import _guard
+
+    a = dot_product_alignment(*_dp_samples([2.0, -1.0, 3.0]))
+    # the spurious case of a steep inclination: a 37° rotation whose inclination is far
+    # from the pre-rotation estimate, and whose residual still falls
+    spurious = dataclasses.replace(
+        a,
+        rotation_vector_deg=np.array([37.0, 0.0, 0.0]),
+        inclination_deg=a.extra["inclination_identity_deg"] + 12.0,
+    )
+    assert "spurious" in _guard(spurious)

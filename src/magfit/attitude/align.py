@@ -23,9 +23,11 @@ Uncertainty [proposed]
 When the rotation is applied [proposed]
     Only when it is well determined: enough static samples, attitude diversity about at
     least two axes (the Schur-complemented rotation information is not near singular), a
-    small rotation standard deviation, a small dot-product residual and, when the
-    inclination is known, ``asin κ`` consistent with it. Otherwise the input frame is kept
-    and :attr:`Alignment.reason` says why.
+    small rotation standard deviation (formal and jackknife), a small dot-product residual
+    and, when the inclination is known, ``asin κ`` consistent with it; and the guard of
+    :func:`_guard`: the residual falls significantly against ``R = I`` (F test) and the
+    inclination moves from its pre-rotation estimate only as a true rotation moves it.
+    Otherwise the input frame is kept and :attr:`Alignment.reason` says why.
 Minimum data
     DP: 10 static samples with attitudes about ≥ 2 axes (a rotation about the vertical is
     unobservable from level-only data). Gyro form: ≥ 5 sample pairs with rotations about
@@ -293,6 +295,13 @@ def dot_product_alignment(
     kappa_c = min(max(kappa, -1.0), 1.0)
     cos_i = math.sqrt(max(1.0 - kappa_c * kappa_c, 1e-12))
     rms_e = float(np.sqrt(np.mean(e * e)))
+    # The null model R = I (κ re-estimated), for the guard of align_calibration.
+    dots = np.einsum("ij,ij->i", m_hat, down)
+    k0 = float(np.sum(w * dots) / np.sum(w))
+    e0 = dots - k0
+    extra["ss_identity"] = float(np.sum(w * e0 * e0))
+    extra["ss_rotated"] = float(np.sum(w * e * e))
+    extra["inclination_identity_deg"] = math.degrees(math.asin(min(max(k0, -1.0), 1.0)))
     return Alignment(
         rotation=rot,
         rotation_vector_deg=np.degrees(Rotation.from_matrix(rot).as_rotvec()),
@@ -451,6 +460,56 @@ def gyro_alignment(
 
 
 # ---------------------------------------------------------------------- policy
+#: Tolerance (degrees) of the guard's inclination check: the issue's hand study found
+#: every spurious rotation moving the inclination by more, every helpful one by less.
+INCLINATION_MOVE_DEG = 3.0
+#: False-alarm probability of the F test of a rotation against R = I.
+GUARD_ALPHA = 1e-3
+
+
+def _guard(a: Alignment) -> str:
+    r"""Why a dot-product rotation is not trusted, or ``""`` (docs/verdict.md).
+
+    (a) F test of the rotated model against ``R = I`` (3 extra parameters): the
+    dot-product residual must fall significantly, ``F = ((SS₀ − SS₁)/3)/(SS₁/(n − 4))``
+    above its ``1 − GUARD_ALPHA`` quantile (``n`` static samples, robust weights);
+    (c), the rotation's jackknife uncertainty, is the ``max_rotation_std_deg`` gate; (b)
+    the inclination must move from the pre-rotation estimate (``R = I``) by what a true
+    rotation θ moves it on diverse attitudes, ``I − asin(sin I cos θ)``, within
+    ``max(INCLINATION_MOVE_DEG, 3σ_I)``: a spurious rotation trades inclination for
+    rotation and breaks this relation.
+    """
+    from scipy.stats import f as f_dist
+
+    ss0, ss1 = a.extra["ss_identity"], a.extra["ss_rotated"]
+    n_eff = float(a.n_used)
+    if not ss0 > ss1:
+        return (
+            f"the rotation does not lower the dot-product residual (sum of squares "
+            f"{ss1:.4g} vs {ss0:.4g} at R = I)"
+        )
+    stat = ((ss0 - ss1) / 3.0) / (ss1 / max(n_eff - 4.0, 1.0)) if ss1 > 0 else math.inf
+    limit = float(f_dist.ppf(1.0 - GUARD_ALPHA, 3, max(n_eff - 4.0, 1.0)))
+    if not stat > limit:
+        return (
+            f"the rotation does not lower the dot-product residual significantly "
+            f"(F = {stat:.3g} < {limit:.3g} against R = I, {n_eff:.0f} samples)"
+        )
+    theta = math.radians(float(np.linalg.norm(a.rotation_vector_deg)))
+    kappa = math.sin(math.radians(a.inclination_deg))
+    expected = abs(a.inclination_deg - math.degrees(math.asin(kappa * math.cos(theta))))
+    tol = max(INCLINATION_MOVE_DEG, 3.0 * a.inclination_std_deg)
+    moved = abs(a.inclination_deg - a.extra["inclination_identity_deg"])
+    if abs(moved - expected) > tol:
+        return (
+            f"the rotation moves the fitted inclination by {moved:.2f} deg from the "
+            f"pre-rotation {a.extra['inclination_identity_deg']:.2f} deg, where a true "
+            f"{math.degrees(theta):.1f} deg rotation moves it by {expected:.2f} (± {tol:.2f}): "
+            "a spurious solution"
+        )
+    return ""
+
+
 def _refusal(alignment: Alignment, inclination: float | None, gates: dict) -> str:
     a = alignment
     if a.n_used < gates["min_static"]:
@@ -483,6 +542,10 @@ def _refusal(alignment: Alignment, inclination: float | None, gates: dict) -> st
             f"the gyro solution's ellipsoid differs from the fit by "
             f"{100 * a.extra['shape_mismatch']:.1f} % (> 1 %): gyro bias or timing error"
         )
+    if a.source == "acc" and "ss_identity" in a.extra:
+        why = _guard(a)
+        if why:
+            return why
     worst = float(np.max(a.rotation_std_deg))
     if not worst <= gates["max_rotation_std_deg"]:
         return (
