@@ -109,3 +109,15 @@ def test_renders_in_headless_chromium(report_path):
     import numpy as np
 
     assert len(np.unique(np.asarray(img.convert("L")))) > 20  # something was drawn
+
+
+def test_predicted_error_is_shown_next_to_the_measured_one(report_path):
+    from magfit.analysis.diagnostics import assess
+
+    d = report_path.parent
+    cal = magfit.Calibration.from_json(d / "c.json")
+    q = assess(cal, magfit.read_csv(d / "s_calib.csv", unit="mG"))
+    text = report_path.read_text()
+    assert "<th>predicted [°]</th>" in text
+    assert f"<td>{q.predicted_heading_error_deg:.3g}</td>" in text
+    assert f"{q.predicted_heading_error_deg:.3g}° against the target" in text

@@ -124,6 +124,9 @@ def build_report(
         f'<p><span class="verdict {quality.verdict}">{quality.verdict}</span> '
         f"fit {'succeeded' if calibration.success else 'FAILED'}"
         f"{': ' + html.escape(calibration.message) if calibration.message else ''}</p>",
+        f"<p>Predicted heading error (random attitudes): "
+        f"{_num(quality.predicted_heading_error_deg, 3)}° against the target "
+        f"{_num(quality.target_deg, 3)}° (docs/verdict.md).</p>",
     ]
     if quality.reasons:
         parts.append(
@@ -162,6 +165,7 @@ def build_report(
             cells = [
                 before.heading_rmse_deg,
                 after.heading_rmse_deg,
+                quality.predicted_heading_error_deg,
                 before.azimuth_rmse_deg,
                 after.azimuth_rmse_deg,
             ]
@@ -173,10 +177,12 @@ def build_report(
         parts += [
             "<h2>Heading accuracy on the test recordings</h2>",
             "<table><tr><th class='l'>test</th><th>samples</th><th>heading RMSE before [°]</th>"
-            "<th>heading RMSE after [°]</th><th>azimuth RMSE before [°]</th>"
+            "<th>heading RMSE after [°]</th><th>predicted [°]</th><th>azimuth RMSE before [°]</th>"
             "<th>azimuth RMSE after [°]</th></tr>" + "".join(rows) + "</table>",
             "<p>Heading: tilt from the accelerometer (the paper's metric). Azimuth: tilt from the "
-            "reference orientation. Both after removing the circular-mean offset.</p>",
+            "reference orientation. Both after removing the circular-mean offset. Predicted: "
+            "the heading RMSE the verdict predicts on random attitudes, next to the measured "
+            "one (a test recording covers fewer attitudes).</p>",
             _img(plot_heading_errors(evaluations), "heading error against time"),
         ]
     flat = _flat_diagnostics({"diagnostics": calibration.diagnostics, "quality": quality.metrics})
