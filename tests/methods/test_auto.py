@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, inertial_data, near_planar_data
+from helpers import (
+    F_MG,
+    O_GEN,
+    T_GEN,
+    ellipsoid_data,
+    hyperboloid_data,
+    inertial_data,
+    near_planar_data,
+)
 from magfit.methods.auto import plane_ellipse_fit, tilt_aided_fit
 
 INC = math.radians(53.7)
@@ -49,17 +58,18 @@ def test_near_planar_with_acc_is_constrained_not_full():
     assert _max_tilted_heading_error(cal) < 0.5 * _max_tilted_heading_error(quad)
 
 
-def test_near_planar_without_acc_is_2d():
+def test_near_planar_without_acc_says_out_of_plane_not_determined():
     y, _ = near_planar_data(tau_deg=1.0)
     cal = magfit.fit(y, "auto", field_strength=F_MG)
-    assert cal.diagnostics["auto"]["choice"]["model"] == "plane-ellipse"
+    info = cal.diagnostics["auto"]
     assert "not determined" in cal.message
-    # the ellipse centre is o + T[:, 2]·F sin I (the image of the vertical field), which is
-    # what level headings need (the residual error is the tilt of the data plane, unknown
-    # without an accelerometer); tilted headings are not determined by such data
+    names = {c["name"] for c in info["candidates"]}
+    assert {"plane-ellipse", "ellipsoid", "sphere"} <= names
+    # the magnitude residual cannot see the out-of-plane terms: the cross-validated choice
+    # is no worse than quadric on level headings (docs/model-choice.md, limits)
     with pytest.warns(magfit.MagfitWarning):
         quad = magfit.fit(y, "quadric", field_strength=F_MG)
-    assert _max_tilted_heading_error(cal, level=True) < 0.5 * _max_tilted_heading_error(
+    assert _max_tilted_heading_error(cal, level=True) <= 1.05 * _max_tilted_heading_error(
         quad, level=True
     )
 
@@ -111,14 +121,119 @@ def test_tilt_aided_estimates_inclination_when_unknown():
     assert abs(cal.diagnostics["inclination_deg"] - 53.7) < 1.0
 
 
-def test_partial_coverage_falls_back_to_hard_iron_and_says_so(data_dir):
-    # x-io's recording never turned upside down: quadric makes a hyperboloid there
+def test_partial_coverage_chooses_hard_iron_by_cross_validation(data_dir):
+    # x-io's recording never turned upside down: quadric makes a hyperboloid there, and
+    # the full ellipsoid (li-griffiths) predicts held-out blocks worse than the sphere
     rec = magfit.read_csv(data_dir / "xio" / "sensor_data.csv.gz", unit="uT")
     assert not magfit.fit(rec, "quadric").success
     cal = magfit.fit(rec, "auto")
     assert cal.success
     auto = cal.diagnostics["auto"]
     assert auto["choice"]["model"] == "sphere"
-    assert any("coverage" in r for r in auto["reasons"])
+    scores = {c["name"]: c["cv_score"] for c in auto["candidates"]}
+    assert scores["sphere"] < scores["ellipsoid"]
+    assert any("CV score" in r for r in auto["reasons"])
     quality = magfit.assess(cal, rec)
     assert quality.verdict == "insufficient"
+
+
+# ------------------------------------------------------------ model choice by evidence
+def test_every_candidate_score_is_recorded():
+    y = ellipsoid_data(1200, noise=2.0, seed=11)
+    cal = magfit.fit(y, "auto", field_strength=F_MG)
+    cands = {c["name"]: c for c in cal.diagnostics["auto"]["candidates"]}
+    assert set(cands) == {"identity", "sphere", "nxp7", "ellipsoid", "robust-quadric"}
+    assert cands["ellipsoid"]["cv_score"] < cands["sphere"]["cv_score"]
+    assert cands["sphere"]["cv_score"] < cands["identity"]["cv_score"]
+    for c in cands.values():
+        assert {"cv_score", "cv_se", "bic", "n_params", "skipped"} <= set(c)
+
+
+def test_ellipsoid_on_a_small_cap_is_chosen_when_cross_validation_supports_it():
+    # a 90°-tilt cap of a strongly distorted sensor: the old coverage rule fell back to the
+    # sphere; the held-out blocks say the ellipsoid is determined and much better
+    rng = np.random.default_rng(12)
+    n = 1500
+    u = unit_vectors_cap(n, rng, max_angle_deg=70.0)
+    y = F_MG * u @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
+    cal = magfit.fit(y, "auto", field_strength=F_MG)
+    assert cal.diagnostics["auto"]["choice"]["model"] in ("quadric", "robust-quadric")
+    sphere = magfit.fit(y, "sphere", field_strength=F_MG)
+    h = F_MG * unit_vectors_cap(500, np.random.default_rng(13), max_angle_deg=70.0)
+    raw = h @ T_GEN.T + O_GEN
+
+    def magnitude_err(c):
+        m = c.apply(raw)
+        # the spd frame leaves a constant rotation: compare the magnitudes
+        return float(np.sqrt(np.mean((np.linalg.norm(m, axis=1) / F_MG - 1) ** 2)))
+
+    assert magnitude_err(cal) < 0.2 * magnitude_err(sphere)
+
+
+def unit_vectors_cap(n, rng, max_angle_deg):
+    """Directions within ``max_angle_deg`` of +z (uniform on the cap), shape (n, 3)."""
+    c = rng.uniform(math.cos(math.radians(max_angle_deg)), 1.0, n)
+    phi = rng.uniform(0, 2 * math.pi, n)
+    s = np.sqrt(1 - c * c)
+    return np.c_[s * np.cos(phi), s * np.sin(phi), c]
+
+
+def test_already_calibrated_data_keep_the_raw_data():
+    rng = np.random.default_rng(14)
+    h = unit_vectors_cap(1000, rng, 180.0) * 50.0
+    y = h + rng.normal(scale=0.4, size=h.shape)
+    cal = magfit.fit(y, "auto", field_strength=50.0)
+    assert cal.success
+    assert cal.diagnostics["auto"]["choice"]["model"] in ("identity", "sphere")
+    assert np.max(np.abs(cal.hard_iron_offset)) < 0.3
+
+
+@pytest.mark.parametrize("kind", ["hyperboloid", "line", "still"])
+def test_data_that_determine_no_model_fail_with_the_reason(kind):
+    rng = np.random.default_rng(15)
+    if kind == "hyperboloid":
+        y = hyperboloid_data(900) + rng.normal(scale=0.05, size=(900, 3))
+        words = "not an ellipsoid"
+    elif kind == "line":
+        t = rng.uniform(-1, 1, 500)
+        y = np.outer(t, [1.0, 2.0, 3.0]) * 100 + rng.normal(scale=0.5, size=(500, 3))
+        words = "line"
+    else:
+        y = np.tile([100.0, 200.0, 300.0], (500, 1)) + rng.normal(scale=1.0, size=(500, 3))
+        words = "not rotated"
+    cal = magfit.fit(y, "auto")
+    assert not cal.success
+    assert words in cal.message
+    assert cal.diagnostics["auto"]["choice"]["model"] == "none"
+
+
+def test_robust_step_keeps_the_samples_of_clean_partial_coverage():
+    # partial coverage: extrapolation errors of the held-out blocks are not outliers
+    rng = np.random.default_rng(16)
+    u = unit_vectors_cap(1200, rng, 80.0)
+    y = F_MG * u @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(1200, 3))
+    cal = magfit.fit(y, "auto", field_strength=F_MG)
+    assert cal.diagnostics["auto"]["choice"]["robust"] is False
+    assert "n_inliers" not in cal.diagnostics["auto"]
+
+
+REAL_FIXED = ("sphere", "nxp7", "quadric", "li-griffiths", "robust-quadric", "ml", "aligned")
+
+
+@pytest.mark.parametrize("name", ["tyrex-d1", "broad-32", "broad-34"])
+def test_real_walks_auto_within_0p3_deg_of_the_best_fixed_method(data_dir, name):
+    from magfit.io import datasets
+    from magfit.studies.compare import compare
+
+    pairing = datasets.PAIRINGS[name]
+    calib, tests = pairing.paths(data_dir)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = compare(calib, tests, methods=["auto", *REAL_FIXED], **pairing.options())
+    for i in range(len(tests)):
+        best = min(
+            res[m].tests[i].azimuth_rmse_deg
+            for m in REAL_FIXED
+            if res[m].tests[i].azimuth_rmse_deg is not None
+        )
+        assert res["auto"].tests[i].azimuth_rmse_deg <= best + 0.3

@@ -1,52 +1,61 @@
-r"""``auto``: pick the model the data can support, and say why (§2.4, §4.6, §5.4).
+r"""``auto``: choose the model by its out-of-sample evidence, and say why (§11, §2.4, §4.6).
 
-Decision ladder [proposed]
-    1. **Coverage.** Planarity index ``κ_p`` (§2.4 item 1) of the raw samples, and the
-       share of occupied direction cells (§2.4 item 2) about a sphere-fit centre: below
-       25 % only the hard iron is fitted (``sphere``), and a full fit that fails (e.g. a
-       hyperboloid on partial coverage) falls back to ``li-griffiths``, then ``sphere``.
-       ``κ_p ≥ 0.1`` (:data:`~magfit.methods.registry.PLANAR_WARN`): a 9-parameter ellipsoid
-       (``quadric``) is determined. Below it the out-of-plane parameters are not, and
-       ``auto`` never returns an unconstrained full fit:
-
-       * with an accelerometer, a **tilt-aided fit** uses what the data cannot give by
-         magnitude alone — the measured down vector ``d_k`` and a known (or jointly
-         estimated) inclination ``I``: residuals ``r_v = d_kᵀ m_k − F sin I`` and
-         ``r_h = |m_k − (d_kᵀ m_k) d_k| − F cos I`` (the vertical and horizontal parts of
-         the Earth field, §4.6.1 extended to the full vector), unknowns ``o`` (3),
-         symmetric ``S`` (6) and a rotation ``ω`` (3), ``W = exp([ω]×) S``, solved by
-         ``scipy.optimize.least_squares`` (LM) from the 2-D fit below. The tilt variation
-         of a few degrees that near-planar hand or vehicle motion still has, measured by
-         the accelerometer, is what determines the out-of-plane terms and the rotation
-         (the part about the vertical only weakly: it is a constant heading offset on
-         level tests but matters at large tilts). Frame ``"aligned"``;
-       * without one, a **2-D ellipse** in the plane of the data (§2.4: "fall back to a
-         2-D ellipse fit in that plane"): in-plane offset and shape; along the normal the
-         offset is the data mean and the scale the mean in-plane scale (not determined —
-         said in ``message``).
-    2. **Outliers.** Residuals of the first fit with a robust scale ``1.4826·MAD``; when
-       more than 0.5 % exceed 4 scales the fit is redone on the inliers (twice), or with
-       ``robust-quadric`` when that method is registered.
-    3. **Alignment.** With inertial data the result is rotated into the accelerometer/gyro
-       frame when :func:`~magfit.attitude.align.align_calibration` finds the rotation well
-       determined.
+Model choice [proposed] (docs/model-choice.md)
+    1. **Candidates.** ``identity`` ("no change": the raw data as they are, for data that
+       are already calibrated), ``sphere`` (4), ``nxp7`` (diagonal, 7), ``ellipsoid``
+       (``quadric``, or ``li-griffiths`` when the quadric is not an ellipsoid; 9) and
+       ``robust-quadric`` (9). On near-planar data (planarity index ``κ_p`` below
+       :data:`~magfit.methods.problem.PLANAR_WARN`) also the **2-D ellipse** in the plane of
+       the data (:func:`plane_ellipse_fit`) and, with an accelerometer, the **tilt-aided
+       fit** (:func:`tilt_aided_fit`, below); exactly planar data get only these two.
+    2. **Score.** :func:`magfit.methods.selection.select_model`: blocked (contiguous in
+       time) 5-fold cross-validation of the magnitude residual, plus the dip residual when
+       accelerometer data exist; ties within one standard error of the fold differences
+       go to the lowest BIC. Every candidate's score is in
+       ``diagnostics["auto"]["candidates"]``. No coverage threshold decides the model.
+    3. **No model.** ``success=False`` with the reason when no candidate can be fitted,
+       when the samples lie on a quadric that is not an ellipsoid (a hyperboloid predicts
+       the held-out blocks better, down to its own noise), on a line, or when the sensor
+       was not rotated (direction spread within :data:`NOT_ROTATED_SCALES` noise scales).
+    4. **Robust step, after the choice.** The threshold is :data:`OUTLIER_SCALES` robust
+       scales (``1.4826·MAD``) of the *chosen* model's out-of-sample residual; when more
+       than :data:`OUTLIER_SHARE` of its in-sample residuals exceed it, the chosen model is
+       refitted without them (kept only if the bulk fits at least as well). A too-simple
+       model's misfit is in that scale, so it is not thrown away as outliers.
+    5. **Alignment.** With inertial data the result is rotated into the accelerometer/gyro
+       frame when :func:`~magfit.attitude.align.align_calibration` accepts the rotation and,
+       where the rotation can be fitted on the training blocks, it lowers the held-out dip
+       error (§11.3 test 1).
+Tilt-aided fit
+    Residuals ``r_v = d_kᵀ m_k − F sin I`` and ``r_h = |m_k − (d_kᵀ m_k) d_k| − F cos I``
+    (the vertical and horizontal parts of the Earth field, §4.6.1 extended to the full
+    vector), unknowns ``o`` (3), symmetric ``S`` (6) and a rotation ``ω`` (3),
+    ``W = exp([ω]×) S``, solved by ``scipy.optimize.least_squares`` (LM) from the 2-D fit.
+    The tilt variation of near-planar motion, measured by the accelerometer, determines the
+    out-of-plane terms. Without a given inclination ``auto`` takes it from the full
+    ellipsoid's median dip (:data:`TILT_INCLINATION_FROM_FULL`). Frame ``"aligned"``.
+2-D ellipse
+    In-plane offset and shape; along the normal the offset is the data mean and the scale
+    the mean in-plane scale (not determined — said in ``message``).
 Diagnostics
-    ``diagnostics["auto"]``: ``choice`` (model, robust, aligned), ``reasons`` (one line
-    per decision) and the numbers they were based on; near-planar results also carry the
-    predicted random-attitude heading error of the unconstrained 9-parameter fit.
+    ``diagnostics["auto"]``: ``candidates``, ``tied``, ``choice`` (model, robust,
+    aligned), ``reasons`` (one line per decision) and the numbers they were based on;
+    near-planar results also carry the predicted random-attitude heading error of the
+    unconstrained 9-parameter fit.
 Minimum data
-    9 samples; near-planar data need an accelerometer for the out-of-plane terms.
+    9 samples.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from magfit.analysis.diagnostics import _directions, coverage_fraction, predicted_error
+from magfit.analysis.diagnostics import predicted_error
 from magfit.attitude.align import align_calibration, down_vectors
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
@@ -55,43 +64,356 @@ from magfit.core.linear import precondition
 from magfit.core.numeric import UPPER_PAIRS, symmetric_matrix, symmetric_values
 from magfit.methods.lsq import solve
 from magfit.methods.options import Option
-from magfit.methods.problem import PLANAR_WARN, FitProblem, planarity_index
+from magfit.methods.problem import PLANAR_EXACT, PLANAR_WARN, FitProblem, planarity_index
 from magfit.methods.registry import call, check_options, register, resolve
+from magfit.methods.selection import DEFAULT_FOLDS, Candidate, blocked_folds, select_model
 
-__all__ = ["fit_auto", "plane_ellipse_fit", "tilt_aided_fit"]
+__all__ = ["fit_auto", "identity_calibration", "plane_ellipse_fit", "tilt_aided_fit"]
 
 OUTLIER_SCALES = 4.0
 OUTLIER_SHARE = 0.005
-#: Below this share of occupied direction cells (12×24, §2.4 item 2) only the hard iron is
-#: fitted: a 9-parameter ellipsoid on a small cap of the sphere is arbitrary.
-COVERAGE_FOR_ELLIPSOID = 0.25
+#: A recording whose calibrated directions spread less than this many relative noise scales
+#: (the smaller of the sample-to-sample noise over the radius and the chosen model's
+#: residual scale) was not rotated: noise alone spreads them by about one scale.
+NOT_ROTATED_SCALES = 10.0
+#: Without a given inclination the tilt-aided candidate takes it from the full ellipsoid's
+#: median dip (the jointly estimated one is unreliable on near-planar data).
+TILT_INCLINATION_FROM_FULL = True
+#: Tie-break of :func:`~magfit.methods.selection.select_model` (``"bic"`` or ``"params"``).
+TIE_BREAK = "bic"
 
 
-def _run(problem: FitProblem, key: str, mask: np.ndarray | None = None) -> Calibration:
+def _sub(problem: FitProblem, rows: np.ndarray | None) -> FitProblem:
+    if rows is None:
+        return problem
+    return FitProblem(
+        mag=problem.mag[rows],
+        field_strength=problem.field_strength,
+        unit=problem.unit,
+        acc=None if problem.acc is None else problem.acc[rows],
+        gyr=None if problem.gyr is None else problem.gyr[rows],
+        t=None if problem.t is None else problem.t[rows],
+        inclination=problem.inclination,
+    )
+
+
+def _run(problem: FitProblem, key: str, rows: np.ndarray | None = None) -> Calibration:
     spec, preset = resolve(key)
-    sub = problem
-    if mask is not None:
-        sub = FitProblem(
-            mag=problem.mag[mask],
-            field_strength=problem.field_strength,
-            unit=problem.unit,
-            acc=None if problem.acc is None else problem.acc[mask],
-            gyr=None if problem.gyr is None else problem.gyr[mask],
-            t=None if problem.t is None else problem.t[mask],
-            inclination=problem.inclination,
-        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MagfitWarning)
-        return call(spec, sub, check_options(spec, preset))
+        return call(spec, _sub(problem, rows), check_options(spec, preset))
 
 
-def _outliers(cal: Calibration, mag: np.ndarray) -> np.ndarray:
-    res = cal.residuals(mag)
-    med = float(np.median(res))
-    scale = 1.4826 * float(np.median(np.abs(res - med)))
-    if scale <= 0:
-        return np.zeros(len(mag), bool)
-    return np.abs(res - med) > OUTLIER_SCALES * scale
+def identity_calibration(mag: np.ndarray, field_strength: float = 1.0) -> Calibration:
+    r""" "No change": the raw samples as they are, scaled to ``field_strength``.
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+        Raw samples (already calibrated, e.g. by the sensor's factory calibration).
+    field_strength : float
+        Target magnitude; the single parameter is the scale ``F / median |y|``.
+
+    Returns
+    -------
+    Calibration
+        Zero offset, ``W = (F / median|y|) I``, frame ``"spd"``.
+    """
+    med = float(np.median(np.linalg.norm(mag, axis=1)))
+    ok = med > 0 and math.isfinite(med)
+    return Calibration(
+        hard_iron_offset=np.zeros(3),
+        soft_iron_matrix=np.eye(3) * (field_strength / med if ok else 1.0),
+        field_strength=field_strength,
+        frame="spd",
+        success=ok,
+        message="no change: the raw data scaled to the field strength" if ok else "zero data",
+    )
+
+
+def _ellipsoid(problem: FitProblem, rows: np.ndarray | None) -> Calibration:
+    cal = _run(problem, "quadric", rows)
+    if not cal.success:
+        cal = _run(problem, "li-griffiths", rows)
+    return cal
+
+
+def _candidates(problem: FitProblem) -> list[Candidate]:
+    """The full-model candidates, fewest parameters first (module docstring)."""
+    f = problem.field_strength
+    mag = problem.mag
+    return [
+        Candidate("identity", lambda r: identity_calibration(mag[r], f), 1),
+        Candidate("sphere", lambda r: _run(problem, "sphere", r), 4),
+        Candidate("nxp7", lambda r: _run(problem, "nxp7", r), 7),
+        Candidate("ellipsoid", lambda r: _ellipsoid(problem, r), 9),
+        Candidate("robust-quadric", lambda r: _run(problem, "robust-quadric", r), 9),
+    ]
+
+
+def _planar_candidates(problem: FitProblem) -> list[Candidate]:
+    """2-D ellipse, and the tilt-aided fit when there is an accelerometer."""
+    mag, f = problem.mag, problem.field_strength
+    out = [Candidate("plane-ellipse", lambda r: plane_ellipse_fit(mag[r], f), 7)]
+    if problem.acc is not None:
+
+        def tilt(rows: np.ndarray) -> Calibration:
+            sub = _sub(problem, rows)
+            plane = plane_ellipse_fit(sub.mag, f)
+            if not plane.success:
+                return plane
+            keep = static_mask(sub.acc, sub.gyr, sub.t)
+            if keep.sum() < 30:
+                keep = np.ones(len(sub.mag), bool)
+            inc = problem.inclination
+            if inc is None and TILT_INCLINATION_FROM_FULL:
+                # the jointly estimated inclination is unreliable on near-planar data
+                # (docs/model-choice.md): take it from the full ellipsoid's dip instead
+                full = _ellipsoid(problem, rows)
+                if full.success:
+                    m = full.apply(sub.mag[keep])
+                    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+                    dip = np.einsum("ij,ij->i", down_vectors(sub.acc[keep]), m)
+                    inc = math.asin(min(max(float(np.median(dip)), -1.0), 1.0))
+            return tilt_aided_fit(sub.mag[keep], sub.acc[keep], f, inc, initial=plane)
+
+        out.append(Candidate("tilt-aided", tilt, 12 + (problem.inclination is None)))
+    return out
+
+
+def _difference_noise(mag: np.ndarray) -> float:
+    """Per-axis noise σ from successive differences (robust: 1.4826·MAD/√2), raw units."""
+    if len(mag) < 3:
+        return 0.0
+    d = np.diff(mag, axis=0)
+    return float(np.mean(1.4826 * np.median(np.abs(d - np.median(d, axis=0)), axis=0))) / math.sqrt(
+        2
+    )
+
+
+def _direction_spread(cal: Calibration, mag: np.ndarray) -> float:
+    """RMS angle (rad, small-angle) of the calibrated directions about their mean."""
+    m = cal.apply(mag)
+    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+    return float(np.sqrt(np.mean(np.sum((m - m.mean(axis=0)) ** 2, axis=1))))
+
+
+def _dip_error(cal: Calibration, mag: np.ndarray, down: np.ndarray, sin_i: float) -> float:
+    m = cal.apply(mag)
+    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+    return float(np.mean((np.einsum("ij,ij->i", down, m) - sin_i) ** 2))
+
+
+def _aligned_helps(
+    problem: FitProblem, fit_rows, rows: np.ndarray, source: str, k: int
+) -> tuple[bool, float, float]:
+    r"""§11.3 test 1: is the held-out dip error lower with the rotation than without it?
+
+    Returns ``(helps, error_without, error_with)`` (mean squared dip error over the
+    held-out blocks; the rotation is fitted on the training blocks only).
+    """
+    down = down_vectors(problem.acc[rows])
+    mag = problem.mag[rows]
+    without, with_ = [], []
+    every = np.arange(len(rows))
+    for test in blocked_folds(len(rows), k):
+        train = np.setdiff1d(every, test, assume_unique=True)
+        cal = fit_rows(rows[train])
+        if not cal.success:
+            return False, math.nan, math.nan
+        sub = _sub(problem, rows[train])
+        al = align_calibration(
+            cal,
+            sub.mag,
+            acc=sub.acc,
+            gyr=sub.gyr,
+            t=sub.t,
+            inclination=problem.inclination,
+            source=source,
+        )
+        for c, out in ((cal, without), (al, with_)):
+            m = c.apply(sub.mag)
+            m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+            sin_i = (
+                math.sin(problem.inclination)
+                if problem.inclination is not None
+                else float(np.median(np.einsum("ij,ij->i", down[train], m)))
+            )
+            out.append(_dip_error(c, mag[test], down[test], sin_i))
+    e0, e1 = float(np.mean(without)), float(np.mean(with_))
+    return e1 < e0, e0, e1
+
+
+def _choose_full(
+    problem: FitProblem,
+    robust: bool,
+    align: bool,
+    source: str,
+    reasons: list,
+    info: dict,
+    choice: dict,
+    extra: Sequence[Candidate] = (),
+    only_extra: bool = False,
+) -> Calibration:
+    """Cross-validated model choice, robust step, alignment (module docstring)."""
+    mag = problem.mag
+    cands = _candidates(problem)
+    if not robust:
+        cands[-1].skip_reason = "robust=false"
+    if only_extra:
+        for c in cands:
+            c.skip_reason = "exactly planar samples: not determined"
+    cands = [*cands, *extra]
+    sel = select_model(
+        mag,
+        cands,
+        acc=problem.acc,
+        inclination=problem.inclination,
+        check_conic=not extra,
+        tie_break=TIE_BREAK,
+    )
+    info["candidates"] = [s.to_dict() for s in sel.scores]
+    info["tied"] = sel.tied
+    info["noise_scale_relative"] = sel.noise_scale
+    info["conic"] = sel.conic
+    reasons.append(sel.reason)
+    if sel.chosen is not None:
+        c0 = sel.chosen.calibration
+        spread = _direction_spread(c0, mag)
+        # noise: the smaller of the sample-to-sample scatter (large on i.i.d. attitudes)
+        # and the chosen model's residual scale (large when the model misfits)
+        res = c0.residuals(mag) / c0.field_strength
+        noise = min(
+            _difference_noise(mag)
+            / max(float(np.median(np.linalg.norm(mag - c0.hard_iron_offset, axis=1))), 1e-300),
+            1.4826 * float(np.median(np.abs(res - np.median(res)))),
+        )
+        info["direction_spread"] = spread
+        if spread < NOT_ROTATED_SCALES * noise:
+            sel.chosen = None
+            reasons.append(
+                f"the sensor was not rotated: the direction spread {spread:.3g} rad is within "
+                f"{NOT_ROTATED_SCALES:g}x the relative noise {noise:.3g}"
+            )
+    if sel.chosen is None:
+        cal = Calibration(
+            hard_iron_offset=np.zeros(3),
+            soft_iron_matrix=np.eye(3),
+            field_strength=problem.field_strength,
+            frame="spd",
+            success=False,
+            message="no model is determined by the data",
+        )
+        choice["model"] = "none"
+        return cal
+    chosen = sel.chosen
+    cand = next(c for c in cands if c.name == chosen.name)
+    cal = chosen.calibration
+    key = chosen.name
+    if key == "ellipsoid":
+        key = cal.method or "quadric"
+        if key != "quadric":
+            reasons.append("the quadric is not an ellipsoid: li-griffiths instead")
+    choice["model"] = key
+    if key == "robust-quadric":
+        choice["robust"] = True
+    rows = np.arange(len(mag))
+    # robust step: scale from the chosen model's own out-of-sample residual
+    if robust and key not in ("robust-quadric", "identity") and chosen.oos_residual is not None:
+        # scale from the out-of-sample residual (it contains the model's own error, so a
+        # misfit or an extrapolation error is not mistaken for outliers); the samples
+        # judged are the in-sample residuals of the chosen fit
+        r = chosen.oos_residual
+        scale = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+        r_in = cal.residuals(mag) / cal.field_strength
+        med = float(np.median(r_in))
+        out = (
+            np.abs(r_in - med) > OUTLIER_SCALES * scale if scale > 0 else np.zeros(len(r_in), bool)
+        )
+        share = float(out.mean())
+        info["outlier_share"] = share
+        if OUTLIER_SHARE < share < 0.5:
+            try:
+                refit = cand.fit(np.flatnonzero(~out))
+            except (ValueError, np.linalg.LinAlgError):
+                refit = None
+            before = float(np.median(np.abs(cal.residuals(mag))))
+            if (
+                refit is not None
+                and refit.success
+                and float(np.median(np.abs(refit.residuals(mag)))) <= before
+            ):
+                choice["robust"] = True
+                reasons.append(
+                    f"{100 * share:.1f} % of the residuals of {key} beyond {OUTLIER_SCALES:g} "
+                    "robust scales of its out-of-sample residual: refit without them"
+                )
+                cal = refit
+                rows = np.flatnonzero(~out)
+                info["n_inliers"] = len(rows)
+            else:
+                reasons.append(
+                    f"{100 * share:.1f} % of the residuals beyond {OUTLIER_SCALES:g} scales, "
+                    "but the refit does not fit the bulk better: kept"
+                )
+    if key == "tilt-aided":
+        choice["aligned"] = True
+        if not align:
+            cal = cal.as_frame("spd")
+            choice["aligned"] = False
+            reasons.append("align=false: the tilt-aided result is given in the spd frame")
+        return cal
+    if key == "plane-ellipse":
+        reasons.append("2-D ellipse in the plane: out-of-plane terms not determined by these data")
+        return cal
+    if align and problem.acc is not None and key != "identity":
+        sub = _sub(problem, rows)
+        aligned = align_calibration(
+            cal,
+            sub.mag,
+            acc=sub.acc,
+            gyr=sub.gyr,
+            t=sub.t,
+            inclination=problem.inclination,
+            source=source,
+        )
+        al = aligned.diagnostics.get("alignment", {})
+        if aligned.frame == "aligned":
+            helps, e0, e1 = _aligned_helps(problem, cand.fit, rows, source, DEFAULT_FOLDS)
+            info["dip_cv"] = {"without": e0, "with": e1}
+            if not e1 != e0:
+                # no training fold determined a rotation (the gyro form needs contiguous
+                # time; blocks cut it): no held-out test, the guard's decision stands
+                choice["aligned"] = True
+                reasons.append(
+                    f"rotation to the {al.get('source')} frame well determined "
+                    f"(std {max(al.get('rotation_std_deg', [0])):.3f} deg; not determined on "
+                    "the training blocks, so not tested out of sample): aligned"
+                )
+                cal = aligned
+            elif helps:
+                choice["aligned"] = True
+                reasons.append(
+                    f"rotation to the {al.get('source')} frame well determined "
+                    f"(std {max(al.get('rotation_std_deg', [0])):.3f} deg) and lowers the "
+                    f"held-out dip error ({e0:.3g} -> {e1:.3g}): aligned"
+                )
+                cal = aligned
+            else:
+                reasons.append(
+                    f"alignment not applied: the held-out dip error does not fall "
+                    f"({e0:.3g} -> {e1:.3g})"
+                )
+                cal.diagnostics["alignment"] = al
+        else:
+            reasons.append(f"alignment not applied: {al.get('reason', '')}")
+            cal.diagnostics["alignment"] = al
+    elif align and problem.acc is None and problem.gyr is not None and key != "identity":
+        aligned = problem.align_calibration(cal, source)
+        if aligned.frame == "aligned":
+            choice["aligned"] = True
+            cal = aligned
+    return cal
 
 
 def plane_ellipse_fit(mag: np.ndarray, field_strength: float = 1.0) -> Calibration:
@@ -113,8 +435,22 @@ def plane_ellipse_fit(mag: np.ndarray, field_strength: float = 1.0) -> Calibrati
         determined by such data.
     """
     mu = mag.mean(axis=0)
-    _, vecs = np.linalg.eigh(np.cov((mag - mu).T))
+    vals, vecs = np.linalg.eigh(np.cov((mag - mu).T))
     basis = vecs[:, ::-1]  # columns: e1, e2 (in plane), n (normal)
+    if not vals[1] > PLANAR_WARN**2 * vals[2]:
+        return Calibration(
+            hard_iron_offset=mu,
+            soft_iron_matrix=np.eye(3),
+            field_strength=field_strength,
+            frame="spd",
+            success=False,
+            message=(
+                f"the samples lie on a line (in-plane spread ratio "
+                f"{math.sqrt(max(vals[1], 0.0) / vals[2]) if vals[2] > 0 else 0.0:.3g} "
+                f"< {PLANAR_WARN}): no model is determined"
+            ),
+            diagnostics={"line": True},
+        )
     p = (mag - mu) @ basis[:, :2]
     s = float(np.sqrt(np.mean(np.sum(p * p, axis=1))))
     q = p / s
@@ -287,115 +623,44 @@ def fit_auto(problem: FitProblem, *, robust: bool) -> Calibration:
     info: dict = {"planarity_index": kp}
     choice = {"model": "", "robust": False, "aligned": False}
     if kp >= PLANAR_WARN:
-        key = "quadric"
-        sphere = _run(problem, "sphere")
-        cover = coverage_fraction(_directions(sphere, mag)) if sphere.success else 1.0
-        info["coverage_fraction"] = cover
-        if cover < COVERAGE_FOR_ELLIPSOID:
-            key = "sphere"
-            reasons.append(
-                f"direction coverage {100 * cover:.0f} % < {100 * COVERAGE_FOR_ELLIPSOID:.0f} %:"
-                " only the hard iron is determined (sphere)"
-            )
-            cal = sphere
-        else:
-            reasons.append(f"planarity index {kp:.3f} >= {PLANAR_WARN}: full ellipsoid (quadric)")
-            cal = _run(problem, key)
-            for fallback in ("li-griffiths", "sphere"):
-                if cal.success:
-                    break
-                reasons.append(f"{key} failed ({cal.message}): {fallback} instead")
-                key, cal = fallback, _run(problem, fallback)
-        choice["model"] = key
-        mask = None
-        if robust and cal.success:
-            for _ in range(2):
-                out = _outliers(cal, mag)
-                share = float(out.mean())
-                if share <= OUTLIER_SHARE:
-                    break
-                choice["robust"] = True
-                info["outlier_share"] = share
-                reasons.append(
-                    f"{100 * share:.1f} % of residuals beyond {OUTLIER_SCALES:g} robust scales:"
-                    " refit without them"
-                )
-                mask = ~out
-                refit = _run(problem, key, mask)
-                if not refit.success:
-                    break
-                cal = refit
-        if mask is not None:
-            info["n_inliers"] = int(mask.sum())
-        if align and cal.success:
-            acc = problem.acc
-            sel = slice(None) if mask is None else mask
-            aligned = align_calibration(
-                cal,
-                mag[sel],
-                acc=None if acc is None else acc[sel],
-                gyr=None if problem.gyr is None else problem.gyr[sel],
-                t=None if problem.t is None else problem.t[sel],
-                inclination=problem.inclination,
-                source=source,
-            )
-            al = aligned.diagnostics.get("alignment", {})
-            if aligned.frame == "aligned":
-                choice["aligned"] = True
-                reasons.append(
-                    f"rotation to the {al.get('source')} frame well determined "
-                    f"(std {max(al.get('rotation_std_deg', [0])):.3f} deg): aligned"
-                )
-                cal = aligned
-            else:
-                reasons.append(f"alignment not applied: {al.get('reason', '')}")
-                cal.diagnostics["alignment"] = al
+        cal = _choose_full(problem, robust, align, source, reasons, info, choice)
     else:
         reasons.append(
-            f"planarity index {kp:.3f} < {PLANAR_WARN}: a full ellipsoid is not determined"
+            f"planarity index {kp:.3f} < {PLANAR_WARN}: near-planar data, the out-of-plane "
+            "terms are not determined by the magnitude alone; the 2-D ellipse "
+            + ("and the tilt-aided fit are" if problem.acc is not None else "is")
+            + " added to the candidates"
         )
-        try:
-            quad = _run(problem, "quadric")
-            if quad.success:
-                info["unconstrained_predicted_heading_error_deg"] = predicted_error(
-                    quad, mag, inclination=problem.inclination, attitudes="random"
-                )
-        except (ImportError, ValueError, np.linalg.LinAlgError):
-            pass
         plane = plane_ellipse_fit(mag, problem.field_strength)
-        if problem.acc is not None and plane.success:
-            keep = static_mask(problem.acc, problem.gyr, problem.t)
-            if keep.sum() < 30:
-                keep = np.ones(len(mag), bool)
-            cal = tilt_aided_fit(
-                mag[keep],
-                problem.acc[keep],
-                problem.field_strength,
-                problem.inclination,
-                initial=plane,
-            )
-            choice["model"] = "tilt-aided"
-            choice["aligned"] = True
-            reasons.append(
-                "accelerometer present: out-of-plane terms from the tilt variation and "
-                + (
-                    "the given inclination"
-                    if problem.inclination is not None
-                    else "a jointly estimated inclination"
-                )
-            )
-            if not cal.success:
-                reasons.append(f"tilt-aided fit failed ({cal.message}): 2-D ellipse kept")
-                cal, choice["model"], choice["aligned"] = plane, "plane-ellipse", False
-            elif not align:
-                cal = cal.as_frame("spd")
-                choice["aligned"] = False
-                reasons.append("align=false: the tilt-aided result is given in the spd frame")
-        else:
+        if not plane.success and plane.diagnostics.get("line"):
+            reasons.append(plane.message)
+            choice["model"] = "none"
             cal = plane
-            choice["model"] = "plane-ellipse"
-            reasons.append(
-                "no accelerometer: 2-D ellipse in the plane; out-of-plane terms not determined"
+        else:
+            try:
+                quad = _run(problem, "quadric")
+                if quad.success:
+                    info["unconstrained_predicted_heading_error_deg"] = predicted_error(
+                        quad, mag, inclination=problem.inclination, attitudes="random"
+                    )
+            except (ImportError, ValueError, np.linalg.LinAlgError):
+                pass
+            exact = kp < PLANAR_EXACT
+            if exact:
+                reasons.append(
+                    f"planarity index {kp:.2g} < {PLANAR_EXACT:g}: the samples are exactly "
+                    "planar, the 3-D models are not determined at all (not scored)"
+                )
+            cal = _choose_full(
+                problem,
+                robust,
+                align,
+                source,
+                reasons,
+                info,
+                choice,
+                _planar_candidates(problem),
+                only_extra=exact,
             )
     info["choice"] = choice
     info["reasons"] = reasons

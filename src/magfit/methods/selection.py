@@ -1,0 +1,401 @@
+r"""Model choice by blocked cross-validation (docs/theory.md §11.1).
+
+The recording is split into ``K`` blocks that are contiguous in time; each candidate model
+is fitted on ``K − 1`` blocks and scored on the block left out. Blocks rather than a
+random split, because consecutive samples of a hand movement are near-copies of each
+other: a random split would leave over-fitting unpunished.
+
+Score of a fold
+    The mean Huber loss of the relative magnitude residual ``r_k = |W(y_k − o)|/F − 1``
+    on the held-out block, with the Huber threshold ``δ = 3 σ̂`` where ``σ̂`` is the robust
+    scale (``1.4826·MAD``) of the in-sample residual of the most flexible candidate that
+    succeeded — the noise floor. Residuals within ``δ`` count squared, larger ones (a
+    disturbance burst, or the misfit of a too-simple model) linearly: a burst in one
+    block does not decide the choice, and a misfit is still penalised. With an
+    accelerometer the dip residual ``d_kᵀ m̂_k − sin I`` (``sin I`` given, or the median
+    on the training blocks) is scored the same way with its own ``δ``, and added.
+    A fold on which a candidate cannot be fitted (hyperboloid, singular system) scores
+    ``inf``.
+Not an ellipsoid
+    The unconstrained quadric is cross-validated as a reference; when it is not an
+    ellipsoid, predicts the held-out blocks better than every candidate (by more than one
+    standard error) and generalises (its held-out error is that of its in-sample noise),
+    the samples lie on a hyperboloid: no candidate is chosen.
+Choice (the one-standard-error rule of §11.1)
+    The winner is the lowest mean score. Every candidate whose mean fold difference to the
+    winner is within one standard error of those differences (``std/√K`` of the per-fold
+    differences) ties with it; among the tied ones the lowest BIC
+    ``n log(RSS/n) + p log n`` (in-sample, relative residuals) is chosen, which favours
+    fewer parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from magfit.attitude.align import down_vectors
+from magfit.core.calibration import Calibration
+
+__all__ = [
+    "Candidate",
+    "CandidateScore",
+    "Selection",
+    "blocked_folds",
+    "conic_check",
+    "select_model",
+]
+
+#: Huber threshold in robust noise scales.
+HUBER_SCALES = 3.0
+#: A quadric "generalises" when its held-out Huber score is within this factor of the
+#: score its in-sample residual scale implies (held-out RMS within about √2 of in-sample).
+CONIC_GENERALISES = 2.0
+#: Default number of contiguous blocks.
+DEFAULT_FOLDS = 5
+
+
+@dataclass
+class Candidate:
+    r"""A model that :func:`select_model` may choose.
+
+    Attributes
+    ----------
+    name : str
+        Label (``"identity"``, ``"sphere"``, ``"nxp7"``, ``"quadric"``, …).
+    fit : callable
+        ``fit(rows) -> Calibration`` for an index array ``rows`` (shape (M,)) of the
+        recording; an unsuccessful Calibration or a raised ``ValueError``/``LinAlgError``
+        means the model is not determined on those rows.
+    n_params : int
+        Free parameters (for BIC).
+    skip_reason : str
+        Non-empty: not scored, with this reason.
+    """
+
+    name: str
+    fit: Callable[[np.ndarray], Calibration]
+    n_params: int
+    skip_reason: str = ""
+
+
+@dataclass
+class CandidateScore:
+    r"""Cross-validated score of one candidate (plain-JSON form via :meth:`to_dict`)."""
+
+    name: str
+    n_params: int
+    cv_score: float = math.inf
+    cv_se: float = math.inf
+    fold_scores: list = field(default_factory=list)
+    mag_fold_scores: list = field(default_factory=list)
+    bic: float = math.inf
+    skipped: str = ""
+    calibration: Calibration | None = None
+    oos_residual: np.ndarray | None = None
+
+    def to_dict(self) -> dict:
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {
+            "name": self.name,
+            "n_params": self.n_params,
+            "cv_score": num(self.cv_score),
+            "cv_se": num(self.cv_se),
+            "bic": num(self.bic),
+            "skipped": self.skipped,
+        }
+
+
+@dataclass
+class Selection:
+    r"""Result of :func:`select_model`.
+
+    Attributes
+    ----------
+    chosen : CandidateScore or None
+        ``None`` when no candidate was determined on every fold and on all the data.
+    scores : list of CandidateScore
+        Every candidate, in the order given.
+    tied : list of str
+        Candidates within one standard error of the best score.
+    reason : str
+        One line: why ``chosen`` (or why none).
+    noise_scale : float
+        ``σ̂``, relative to F.
+    conic : dict
+        :func:`conic_check` (empty when not reached).
+    """
+
+    chosen: CandidateScore | None
+    scores: list
+    tied: list
+    reason: str
+    noise_scale: float
+    conic: dict = field(default_factory=dict)
+
+
+def blocked_folds(n: int, k: int = DEFAULT_FOLDS) -> list[np.ndarray]:
+    r"""``k`` contiguous blocks of ``range(n)`` (sizes differ by at most one), shape (n_i,)."""
+    k = max(2, min(int(k), n))
+    return [b for b in np.array_split(np.arange(n), k) if len(b)]
+
+
+def _fit(cand: Candidate, rows: np.ndarray) -> Calibration | None:
+    try:
+        cal = cand.fit(rows)
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+        return None
+    if cal is None or not cal.success:
+        return None
+    if not np.all(np.isfinite(cal.soft_iron_matrix)) or not np.all(
+        np.isfinite(cal.hard_iron_offset)
+    ):
+        return None
+    return cal
+
+
+def _rel_mag(cal: Calibration, mag: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(cal.apply(mag), axis=1) / cal.field_strength - 1.0
+
+
+def _dip(cal: Calibration, mag: np.ndarray, down: np.ndarray) -> np.ndarray:
+    m = cal.apply(mag)
+    norm = np.linalg.norm(m, axis=1)
+    norm[norm == 0] = 1.0
+    return np.einsum("ij,ij->i", down, m) / norm
+
+
+def _huber(r: np.ndarray, delta: float) -> float:
+    a = np.abs(r)
+    return float(np.mean(np.where(a <= delta, 0.5 * a * a, delta * (a - 0.5 * delta))))
+
+
+def _mad(r: np.ndarray) -> float:
+    return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+
+
+def _conic_fit(mag: np.ndarray) -> tuple | None:
+    """Unconstrained quadric (any conic), total least squares on centred, scaled samples."""
+    mu = mag.mean(axis=0)
+    scale = float(np.sqrt(np.mean(np.sum((mag - mu) ** 2, axis=1))))
+    if not scale > 0:
+        return None
+    u = (mag - mu) / scale
+    x, y, z = u.T
+    design = np.column_stack(
+        [x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, 2 * x, 2 * y, 2 * z, np.ones(len(u))]
+    )
+    v = np.linalg.svd(design, full_matrices=False)[2][-1]
+    a = np.array([[v[0], v[3], v[4]], [v[3], v[1], v[5]], [v[4], v[5], v[2]]])
+    try:
+        centre = -np.linalg.solve(a, v[6:9])
+    except np.linalg.LinAlgError:
+        return None
+    k = float(centre @ a @ centre - v[9])
+    if not (math.isfinite(k) and abs(k) > 1e-12):
+        return None
+    return mu, scale, a / k, centre
+
+
+def _conic_residual(params: tuple, mag: np.ndarray) -> np.ndarray:
+    mu, scale, a, centre = params
+    u = (mag - mu) / scale - centre
+    return 0.5 * (np.einsum("ij,jk,ik->i", u, a, u) - 1.0)
+
+
+def conic_check(mag: np.ndarray, best_folds: Sequence[float], delta: float, k: int) -> dict:
+    r"""Do the samples lie on a quadric that is not an ellipsoid (§11.1, "hyperboloid")?
+
+    The unconstrained quadric (relative algebraic residual, which equals the relative
+    magnitude residual to first order on an ellipsoid) is cross-validated on the same
+    blocks and Huber loss as the candidates.
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+    best_folds : sequence of float
+        Magnitude-only fold scores of the best candidate, shape (K,).
+    delta : float
+        Huber threshold used for the candidates.
+    k : int
+        Number of blocks.
+
+    Returns
+    -------
+    dict
+        ``ellipsoid`` (bool, on all the data), ``cv_score``, ``better`` (true when the
+        non-ellipsoid quadric predicts the held-out blocks better than the best candidate
+        by more than one standard error of the fold differences), ``in_sample_floor``
+        (``σ_c²/2`` from the quadric's own in-sample robust residual scale) and
+        ``generalises`` (held-out score within :data:`CONIC_GENERALISES` times that floor:
+        the quadric describes the data down to their noise, rather than bending into
+        directions the samples do not constrain).
+    """
+    full = _conic_fit(mag)
+    if full is None:
+        return {"ellipsoid": False, "cv_score": None, "better": False}
+    w = np.linalg.eigvalsh(full[2])
+    ellipsoid = bool(np.all(w > 0))
+    n = len(mag)
+    every = np.arange(n)
+    per_fold = []
+    for test in blocked_folds(n, k):
+        p = _conic_fit(mag[np.setdiff1d(every, test, assume_unique=True)])
+        if p is None:
+            return {"ellipsoid": ellipsoid, "cv_score": None, "better": False}
+        per_fold.append(_huber(_conic_residual(p, mag[test]), delta))
+    d = np.asarray(best_folds) - np.asarray(per_fold)
+    se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.inf
+    cv = float(np.mean(per_fold))
+    floor = 0.5 * _mad(_conic_residual(full, mag)) ** 2
+    return {
+        "ellipsoid": ellipsoid,
+        "cv_score": cv,
+        "in_sample_floor": floor,
+        "better": bool(float(d.mean()) > se),
+        "generalises": bool(cv <= CONIC_GENERALISES * floor),
+    }
+
+
+def select_model(
+    mag: np.ndarray,
+    candidates: Sequence[Candidate],
+    *,
+    acc: np.ndarray | None = None,
+    inclination: float | None = None,
+    k: int = DEFAULT_FOLDS,
+    gravity_sign: float = 1.0,
+    check_conic: bool = True,
+    tie_break: str = "bic",
+) -> Selection:
+    r"""Score ``candidates`` by blocked K-fold cross-validation and choose one (module doc).
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+        Raw samples in time order.
+    candidates : sequence of Candidate
+        Ordered from fewest to most parameters (the last successful one sets ``σ̂``).
+    acc : ndarray, shape (N, 3), optional
+        Specific force on the same rows: adds the dip residual to the score.
+    inclination : float, optional
+        Known inclination, radians (else ``sin I`` is the training-block median).
+    k : int
+        Number of contiguous blocks (default 5).
+    gravity_sign : float
+        ``-1`` for gravity-reporting accelerometers.
+    check_conic : bool
+        Run :func:`conic_check` (meaningless on near-planar data, whose out-of-plane
+        quadric terms are not determined).
+    tie_break : {"bic", "params"}
+        Among tied candidates: lowest BIC, or fewest parameters (then BIC).
+
+    Returns
+    -------
+    Selection
+    """
+    n = len(mag)
+    folds = blocked_folds(n, k)
+    every = np.arange(n)
+    down = None if acc is None else down_vectors(acc, gravity_sign)
+    scores = [CandidateScore(c.name, c.n_params, skipped=c.skip_reason) for c in candidates]
+    full: list[Calibration | None] = []
+    for cand, sc in zip(candidates, scores, strict=True):
+        cal = None if cand.skip_reason else _fit(cand, every)
+        if cal is None and not sc.skipped:
+            sc.skipped = "not determined on all the data (fit failed)"
+        sc.calibration = cal
+        full.append(cal)
+    ref = next((c for c in reversed(full) if c is not None), None)
+    if ref is None:
+        return Selection(None, scores, [], "no candidate model is determined by the data", 0.0)
+    sigma = max(_mad(_rel_mag(ref, mag)), 1e-6)
+    delta = HUBER_SCALES * sigma
+    delta_dip = None
+    if down is not None:
+        dip_ref = _dip(ref, mag, down)
+        delta_dip = HUBER_SCALES * max(_mad(dip_ref), 1e-6)
+    # fold scores
+    for cand, sc in zip(candidates, scores, strict=True):
+        if sc.calibration is None:
+            continue
+        per_fold, mag_fold, oos = [], [], np.full(n, np.nan)
+        for test in folds:
+            train = np.setdiff1d(every, test, assume_unique=True)
+            cal = _fit(cand, train)
+            if cal is None:
+                per_fold = []
+                sc.skipped = "not determined on a training fold (fit failed)"
+                break
+            r = _rel_mag(cal, mag[test])
+            oos[test] = r
+            s = _huber(r, delta)
+            mag_fold.append(s)
+            if down is not None:
+                dip_train = _dip(cal, mag[train], down[train])
+                sin_i = (
+                    math.sin(inclination)
+                    if inclination is not None
+                    else float(np.median(dip_train))
+                )
+                s += _huber(_dip(cal, mag[test], down[test]) - sin_i, delta_dip)
+            per_fold.append(s)
+        if not per_fold:
+            continue
+        f = np.asarray(per_fold)
+        sc.fold_scores = f.tolist()
+        sc.mag_fold_scores = mag_fold
+        sc.cv_score = float(f.mean())
+        sc.cv_se = float(f.std(ddof=1) / math.sqrt(len(f))) if len(f) > 1 else math.inf
+        sc.oos_residual = oos
+        rss = float(np.sum(_rel_mag(sc.calibration, mag) ** 2))
+        sc.bic = n * math.log(max(rss, 1e-300) / n) + sc.n_params * math.log(n)
+    ok = [s for s in scores if math.isfinite(s.cv_score)]
+    if not ok:
+        return Selection(None, scores, [], "no candidate model is determined on every fold", sigma)
+    best = min(ok, key=lambda s: s.cv_score)
+    fb = np.asarray(best.fold_scores)
+    tied = []
+    for s in ok:
+        d = np.asarray(s.fold_scores) - fb
+        se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else 0.0
+        if s is best or float(d.mean()) <= se:
+            tied.append(s)
+    if tie_break == "params":
+        chosen = min(tied, key=lambda s: (s.n_params, s.bic))
+    else:
+        chosen = min(tied, key=lambda s: (s.bic, s.n_params))
+    conic = conic_check(mag, best.mag_fold_scores, delta, len(folds)) if check_conic else {}
+    if conic and not conic["ellipsoid"] and conic["better"] and conic["generalises"]:
+        return Selection(
+            None,
+            scores,
+            [s.name for s in tied],
+            "the samples lie on a quadric that is not an ellipsoid (a hyperboloid predicts "
+            f"held-out blocks better: CV {conic['cv_score']:.3g} against {best.name} "
+            f"{best.cv_score:.3g}); no calibration model fits them",
+            sigma,
+            conic,
+        )
+    if len(tied) == 1:
+        reason = (
+            f"{chosen.name}: lowest blocked {len(folds)}-fold CV score "
+            f"{chosen.cv_score:.3g} ± {chosen.cv_se:.2g}"
+        )
+    else:
+        names = ", ".join(s.name for s in tied)
+        reason = (
+            f"{names} tie within one standard error of the CV score "
+            f"(best {best.name} {best.cv_score:.3g} ± {best.cv_se:.2g}): "
+            + (
+                f"{chosen.name} has the fewest parameters ({chosen.n_params})"
+                if tie_break == "params"
+                else f"{chosen.name} has the lowest BIC ({chosen.bic:.1f})"
+            )
+        )
+    return Selection(chosen, scores, [s.name for s in tied], reason, sigma, conic)
