@@ -639,7 +639,10 @@ def disturbance_events(
     With ``z = (r − median r)/σ_rob`` (``σ_rob`` = 1.4826 × the median absolute deviation) and
     ``p`` the share of samples with ``|z| > 4`` (at least the Gaussian 6.3e-5), a run of
     ``L`` successive ones happens by chance at ``N p^L`` places; runs longer than the
-    ``L`` that makes that :data:`FALSE_ALARM`·10³ are events (isolated outliers are not).
+    ``L`` that makes that :data:`FALSE_ALARM`·10³ are events (isolated outliers are not),
+    with ``L`` scaled by ``(1 + ρ)/(1 − ρ)`` for the lag-1 autocorrelation ρ of the
+    residual's bulk (successive samples within 2 robust σ; time-correlated noise makes
+    chance runs longer).
 
     Returns
     -------
@@ -661,6 +664,16 @@ def disturbance_events(
         return []
     n = len(mag)
     length = max(3, math.ceil(math.log(FALSE_ALARM * 1e3 / n) / math.log(p)))
+    # Correlated residuals (real sensors, slow motion) make runs longer by chance: scale
+    # the run length by (1 + ρ)/(1 − ρ), ρ the lag-1 autocorrelation of the bulk residual
+    # (successive pairs within 2 robust σ, so that a burst does not raise its own bar).
+    signed = r - np.median(r)
+    pair = (z[1:] < 2.0) & (z[:-1] < 2.0)  # pairs of bulk samples only, bursts excluded
+    a, b = signed[1:][pair], signed[:-1][pair]
+    denom = float(np.sqrt(np.dot(a - a.mean(), a - a.mean()) * np.dot(b - b.mean(), b - b.mean())))
+    rho = float(np.dot(a - a.mean(), b - b.mean()) / denom) if denom > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.99)
+    length = math.ceil(length * (1.0 + rho) / (1.0 - rho))
     times = np.arange(n, dtype=float) if t is None else np.asarray(t, dtype=float)
     return [(float(times[a]), float(times[b - 1])) for a, b in _runs(big) if b - a >= length]
 
