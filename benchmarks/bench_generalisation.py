@@ -1,0 +1,141 @@
+"""Generalisation benchmark of ``auto`` on random scenarios (docs/model-choice.md).
+
+Scenarios: :func:`magfit.studies.generalisation.random_scenario` (coverage from full tumble
+to caps and near-planar motion, N 300–3,000, noise 0.2–1.5 % of F, inclination ±72°, soft
+iron with a 0–6° rotational part, 0–6 % disturbed samples in bursts, already-calibrated
+data, with and without accelerometer/gyro). For each seed and each mode (``field``: F and
+inclination given; ``nofield``: neither) it reports, for ``auto``:
+
+* the ratio of its random-attitude heading RMSE to the true calibration's (oracle);
+* the regret against the best fixed method in hindsight, and the share of scenarios within
+  the issue's targets (``≤ 1.25× + 0.1°``, ``≤ 2× + 0.5°``, ``≤ 1.5× + 0.2°``);
+* the verdict of :func:`magfit.analysis.diagnostics.assess` against the measured error
+  (confusion table) and the predicted-to-measured ratio of the predicted heading error.
+
+Run: ``python benchmarks/bench_generalisation.py [--scenarios 200] [--seeds 0 1]
+[--workers 2] [--quick]`` (``--quick``: 20 scenarios, one seed). Prints one JSON document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from magfit.studies.generalisation import run_scenario
+
+
+def _task(args: tuple[int, int]) -> dict:
+    return run_scenario(*args)
+
+
+def _quantiles(x: list[float]) -> dict:
+    if not x:
+        return {}
+    a = np.asarray(x, float)
+    return {q: float(np.quantile(a, p)) for q, p in (("p10", 0.1), ("median", 0.5), ("p90", 0.9))}
+
+
+def _within(a: float | None, b: float | None, factor: float, add: float) -> bool:
+    if b is None:
+        return True  # nothing to beat: every fixed method failed
+    return a is not None and a <= factor * b + add
+
+
+def summarise(results: list[dict], mode: str) -> dict:
+    r"""Aggregate one mode over scenarios (see the module docstring)."""
+    rows = [(r, r[mode]) for r in results]
+    ratio_oracle, regret, pred_ratio = [], [], []
+    t125 = t2 = t15 = 0
+    worst = []
+    fails = 0
+    confusion: dict = {}
+    good_eligible = good_hits = good_bad = 0
+    for r, m in rows:
+        a, b, o = m["auto_deg"], m["best_fixed_deg"], r["oracle_deg"]
+        if a is None:
+            fails += 1
+        if a is not None and o > 0:
+            ratio_oracle.append(a / o)
+        if a is not None and b is not None:
+            regret.append(a - b)
+        t125 += _within(a, b, 1.25, 0.1)
+        t2 += _within(a, b, 2.0, 0.5)
+        t15 += _within(a, b, 1.5, 0.2)
+        if b is not None and not _within(a, b, 2.0, 0.5):
+            worst.append(
+                {
+                    "index": r["params"]["index"],
+                    "coverage": r["params"]["coverage"],
+                    "auto_model": m["auto_model"],
+                    "auto_deg": a,
+                    "best_fixed": m["best_fixed"],
+                    "best_fixed_deg": b,
+                }
+            )
+        measured = "failed" if a is None else ("<=1.5" if a <= 1.5 else ("<=3" if a <= 3 else ">3"))
+        v = m["verdict"] or "none"
+        confusion.setdefault(v, {}).setdefault(measured, 0)
+        confusion[v][measured] += 1
+        if a is not None and a <= 1.5 and a <= 1.5 * o:
+            good_eligible += 1
+            good_hits += v == "good"
+        if a is not None and a > 3 and v == "good":
+            good_bad += 1
+        if a is not None and m["predicted_deg"] is not None and a > 0:
+            pred_ratio.append(m["predicted_deg"] / a)
+    n = len(rows)
+    pr = np.asarray(pred_ratio, float)
+    return {
+        "scenarios": n,
+        "auto_failed": fails,
+        "ratio_to_oracle": _quantiles(ratio_oracle),
+        "regret_deg": _quantiles(regret),
+        "share_within_1.25x+0.1": t125 / n,
+        "share_within_2x+0.5": t2 / n,
+        "share_within_1.5x+0.2": t15 / n,
+        "beyond_2x+0.5": worst,
+        "verdict_confusion": confusion,
+        "good_when_eligible": good_hits / good_eligible if good_eligible else None,
+        "eligible_for_good": good_eligible,
+        "good_when_measured_above_3deg": good_bad,
+        "predicted_over_measured": _quantiles(pred_ratio),
+        "predicted_within_factor_2": float(np.mean((pr >= 0.5) & (pr <= 2.0))) if len(pr) else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", type=int, default=200)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="20 scenarios, seed 0")
+    ap.add_argument("--raw", action="store_true", help="include every scenario's numbers")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.scenarios, args.seeds = 20, [args.seeds[0]]
+    t0 = time.perf_counter()
+    out: dict = {"scenarios": args.scenarios, "seeds": args.seeds, "by_seed": {}}
+    for seed in args.seeds:
+        tasks = [(seed, i) for i in range(args.scenarios)]
+        if args.workers > 1:
+            with ProcessPoolExecutor(args.workers) as pool:
+                results = list(pool.map(_task, tasks, chunksize=4))
+        else:
+            results = [_task(t) for t in tasks]
+        entry = {mode: summarise(results, mode) for mode in ("field", "nofield")}
+        if args.raw:
+            entry["raw"] = results
+        out["by_seed"][str(seed)] = entry
+    out["seconds"] = time.perf_counter() - t0
+    json.dump(out, sys.stdout, indent=1, default=lambda x: None if x is None else float(x))
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
