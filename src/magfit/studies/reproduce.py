@@ -596,8 +596,9 @@ def reproduce(
                 if progress is not None:
                     progress(done, len(tasks))
         except KeyboardInterrupt:  # Ctrl-C: drop the pending runs, stop the running ones
+            running = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
-            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            for proc in running:
                 proc.terminate()
             raise
         pool.shutdown()
