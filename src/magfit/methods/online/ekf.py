@@ -101,6 +101,10 @@ from magfit.methods.twostep import (
 DIVERGED_RELATIVE_RESIDUAL = 0.1
 #: ... and as not converged when its residual exceeds this multiple of the batch fit's.
 NOT_CONVERGED_RATIO = 1.25
+#: Relative residuals below this are rounding (an exact fit's |m|/F − 1 is a few ulp per
+#: sample), where the filter and the batch fit cannot be told apart: the comparison with
+#: the batch fit uses at least this.
+ROUNDING_RESIDUAL = 1000 * float(np.finfo(float).eps)
 
 __all__ = [
     "P0_SCALE",
@@ -731,7 +735,7 @@ def fit_ekf(
                 )
                 ref_rel = float(np.sqrt(np.mean((ref_norms / ref.field_strength - 1.0) ** 2)))
                 cal.diagnostics["batch_relative_residual"] = ref_rel
-                if rel > NOT_CONVERGED_RATIO * ref_rel:
+                if rel > NOT_CONVERGED_RATIO * max(ref_rel, ROUNDING_RESIDUAL):
                     cal.success = False
                     cal.message = (
                         f"the filter has not converged: |m| residual {100 * rel:.2f} % vs "
