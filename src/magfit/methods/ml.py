@@ -79,17 +79,9 @@ def _pack(o: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.r_[o, symmetric_values(w, UPPER_PAIRS)]
 
 
-#: ``vec(x yᵀ) @ _SYM = [xᵀ B_l y]_l``: the bilinear forms of the six basis matrices of W.
-_SYM = _BASIS.reshape(6, 9).T.copy()
-
 #: Samples per block of the residual and normal-equation sums: the work arrays are a few
 #: (CHUNK, 9) blocks whatever N is.
 CHUNK = 32768
-
-
-def _sym(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``xᵀ B_l y`` for the six basis matrices of W, rows of x, y (M, 3) → (M, 6)."""
-    return (x[:, :, None] * y[:, None, :]).reshape(len(x), 9) @ _SYM
 
 
 def _norm(x: np.ndarray) -> np.ndarray:
@@ -136,17 +128,20 @@ def _residuals_and_jacobian(
     q = g @ w  # W g (W symmetric)
     qh = np.einsum("ka,ka->k", q, h)
     jac = np.empty((len(u), 9))
-    # offset: dv = −W e_i, so dn = −g_i and q·dĥ = (qh g_i − (W q)_i) / n.
-    dn_o = -g
-    dsg_o = (qh[:, None] * g - q @ w) / n[:, None]
-    # W_ab: dv = B d, dn = hᵀB d, q·dĥ = (qᵀB d − qh hᵀB d) / n, gᵀ dW ĥ = gᵀB ĥ.
-    dn_w = _sym(h, d)
-    dsg_w = _sym(g, h) + (_sym(q, d) - qh[:, None] * dn_w) / n[:, None]
     r = (n - field) / (sigma * s)
-    a = (1.0 / (sigma * s))[:, None]
-    b = ((n - field) / (s * s))[:, None]  # ds = dsg / s, dr = (dn − (n − F) ds / s) / (σ s)
-    jac[:, :3] = a * (dn_o - b * dsg_o)
-    jac[:, 3:] = a * (dn_w - b * dsg_w)
+    a = 1.0 / (sigma * s)
+    ab = a * (n - field) / (s * s)  # ds = dsg / s, dr = (dn − (n − F) ds / s) / (σ s)
+    # offset: dv = −W e_i, so dn = −g_i and q·dĥ = (qh g_i − (W q)_i) / n.
+    jac[:, :3] = -a[:, None] * g - (ab / n)[:, None] * (qh[:, None] * g - q @ w)
+    # W_ab: dv = B d, dn = hᵀB d, q·dĥ = (qᵀB d − qh hᵀB d) / n, gᵀ dW ĥ = gᵀB ĥ, so the
+    # column is Σ_t x_tᵀ B_ab y_t for the three pairs (x_t, y_t) below (x_a y_b + x_b y_a).
+    x = (((a + ab * qh / n)[:, None] * h).T, (-ab[:, None] * g).T, (-(ab / n)[:, None] * q).T)
+    y = (d.T, h.T, d.T)
+    for col, (i, j) in enumerate(UPPER_PAIRS, start=3):
+        acc = x[0][i] * y[0][j] + x[1][i] * y[1][j] + x[2][i] * y[2][j]
+        if i != j:
+            acc += x[0][j] * y[0][i] + x[1][j] * y[1][i] + x[2][j] * y[2][i]
+        jac[:, col] = acc
     return r, jac
 
 
@@ -156,8 +151,8 @@ def ml_jacobian(theta: np.ndarray, u: np.ndarray, field: float, sigma: float) ->
     With ``v = W (u − o)``, ``n = |v|``, ``ĥ = v/n``, ``g = W ĥ``, ``s = |g|``:
     ``dn = ĥ·dv``, ``dĥ = (I − ĥĥᵀ) dv / n``, ``dg = dW ĥ + W dĥ``, ``ds = g·dg / s`` and
     ``dr = (dn − (n − F) ds / s) / (σ s)``; ``dv = −W e_i`` for ``o_i`` and ``E_ab (u − o)``
-    for ``W_ab``. Computed from (N, 3) products only (``g·W dĥ = (W g)·dĥ``), in blocks of
-    :data:`CHUNK` samples.
+    for ``W_ab``. Computed from (N, 3) products only (``g·W dĥ = (W g)·dĥ``, each ``W_ab``
+    column a sum of products of columns), in blocks of :data:`CHUNK` samples.
     """
     jac = np.empty((len(u), 9))
     for start in range(0, len(u), CHUNK):
