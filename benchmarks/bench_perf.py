@@ -14,7 +14,8 @@ One JSON document, every ratio measured in this run next to ``quadric`` on the s
   relative).
 * ``auto`` on the README's demo recording (``magfit simulate paper-cb``, calibration
   set): median time unloaded and while two busy-loop processes run (bounded to the
-  measurement), ratio (target ≤ 2×).
+  measurement), ratio (target ≤ 2×); the same with the BLAS thread limit of
+  :mod:`magfit.core.threads` switched off, for comparison.
 
 Run: ``python benchmarks/bench_perf.py [--repeat R] [--big]``.
 """
@@ -37,6 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import magfit
 from helpers import T_SYM, ellipsoid_data
+from magfit.core import threads
 
 N = 2300
 BUSY = "import time\nend = time.time() + {seconds}\nwhile time.time() < end:\n    pass\n"
@@ -92,15 +94,24 @@ def auto_under_load(repeat: int) -> dict:
     def one() -> None:
         magfit.fit(rec, "auto")
 
+    def unlimited() -> None:
+        saved, threads.SMALL_PROBLEM = threads.SMALL_PROBLEM, 0  # no fit counts as small
+        try:
+            one()
+        finally:
+            threads.SMALL_PROBLEM = saved
+
     one()
     unloaded = median_time(one, repeat)
-    seconds = 5.0 + 3.0 * repeat * unloaded
+    unloaded_free = median_time(unlimited, repeat)
+    seconds = 5.0 + 6.0 * repeat * unloaded
     busy = [
         subprocess.Popen([sys.executable, "-c", BUSY.format(seconds=seconds)]) for _ in range(2)
     ]
     try:
         time.sleep(0.3)
         loaded = median_time(one, repeat)
+        loaded_free = median_time(unlimited, repeat)
     finally:
         for proc in busy:
             proc.kill()
@@ -111,6 +122,11 @@ def auto_under_load(repeat: int) -> dict:
         "loaded_ms": loaded * 1e3,
         "ratio": loaded / unloaded,
         "target": 2.0,
+        "without_thread_limit": {
+            "unloaded_ms": unloaded_free * 1e3,
+            "loaded_ms": loaded_free * 1e3,
+            "ratio": loaded_free / unloaded_free,
+        },
     }
 
 
