@@ -46,6 +46,7 @@ import numpy as np
 
 from magfit.core.errors import FormatVersionError, InputError, UnitMismatchError
 from magfit.core.files import atomic_write_text, message_text
+from magfit.core.recording import masked_rows
 
 __all__ = [
     "FORMAT_VERSION",
@@ -623,7 +624,9 @@ class Calibration:
         -------
         ndarray, shape (N, 3) or (3,)
             Calibrated field in the units of :attr:`field_strength`; one row per sample,
-            or a single vector for a single sample of shape (3,).
+            or a single vector for a single sample of shape (3,). A
+            :class:`numpy.ma.MaskedArray` input gives a masked output, a row with any
+            masked entry masked whole (its hidden values are never used).
 
         Raises
         ------
@@ -639,15 +642,29 @@ class Calibration:
             raise UnitMismatchError(
                 f"calibration was fitted on data in {self.unit!r} but the data are in {unit!r}"
             )
+        hidden = masked_rows(mag)
         try:
-            arr = np.asarray(mag, dtype=float)
+            if hidden is not None:
+                arr = np.ma.filled(np.ma.asarray(mag).astype(float), np.nan)
+            else:
+                arr = np.asarray(mag, dtype=float)
         except (TypeError, ValueError):
             raise InputError("`mag` must be numeric, shape (N, 3) or (3,)") from None
         if arr.shape == (3,):
-            return self.soft_iron_matrix @ (arr - self.hard_iron_offset)
-        if arr.ndim != 2 or arr.shape[1] != 3:
+            out = self.soft_iron_matrix @ (arr - self.hard_iron_offset)
+        elif arr.ndim != 2 or arr.shape[1] != 3:
             raise InputError(f"Expected `mag` to have shape (N, 3) or (3,), got {arr.shape}.")
-        return (arr - self.hard_iron_offset) @ self.soft_iron_matrix.T
+        else:
+            out = (arr - self.hard_iron_offset) @ self.soft_iron_matrix.T
+        if hidden is None:
+            return out
+        # a masked input gives a masked output: a row with any masked entry is masked whole
+        mask = (
+            np.broadcast_to(np.asarray(hidden)[..., None], out.shape)
+            if out.ndim == 2
+            else (np.broadcast_to(np.asarray(hidden), out.shape))
+        )
+        return np.ma.masked_array(out, mask=mask)
 
     def residuals(self, mag: Any, unit: str | None = None) -> np.ndarray:
         r"""Magnitude residuals ``|m_k| − field_strength`` of raw samples.

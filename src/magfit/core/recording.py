@@ -6,17 +6,28 @@ evaluation and export accepts. Arrays are float64 rows of x, y, z (shape ``(N, 3
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from magfit.core.errors import InputError
+from magfit.core.errors import InputError, MagfitWarning
 
-__all__ = ["Recording", "as_mag_array", "parse_range"]
+__all__ = ["Recording", "as_mag_array", "masked_rows", "parse_range"]
+
+
+def masked_rows(value: object) -> np.ndarray | None:
+    """Rows of a :class:`numpy.ma.MaskedArray` with any masked entry; ``None`` if not masked."""
+    if not np.ma.isMaskedArray(value):
+        return None
+    mask = np.ma.getmaskarray(value)
+    return mask.any(axis=-1) if mask.ndim > 1 else mask
 
 
 def as_rows(value: object, name: str) -> np.ndarray:
     """Convert ``value`` to a float64 array of shape (N, 3); non-finite values are kept.
+
+    A masked array's masked entries become NaN (never their hidden data values).
 
     Raises
     ------
@@ -24,7 +35,10 @@ def as_rows(value: object, name: str) -> np.ndarray:
         On a wrong shape or a non-numeric value.
     """
     try:
-        arr = np.asarray(value, dtype=float)
+        if np.ma.isMaskedArray(value):
+            arr = np.ma.filled(np.ma.asarray(value).astype(float), np.nan)
+        else:
+            arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise InputError(f"Expected `{name}` to be numeric with shape (N, 3).") from None
     if arr.ndim != 2 or arr.shape[1] != 3:
@@ -35,12 +49,24 @@ def as_rows(value: object, name: str) -> np.ndarray:
 def as_mag_array(mag: object, name: str = "mag") -> np.ndarray:
     """Validate and convert ``mag`` to a float64 array of shape (N, 3).
 
+    The rows of a :class:`numpy.ma.MaskedArray` with a masked entry are dropped, with a
+    :class:`~magfit.core.errors.MagfitWarning` counting them.
+
     Raises
     ------
     InputError
-        On a wrong shape, a non-numeric value or a non-finite value.
+        On a wrong shape, a non-numeric value or a non-finite value (in an unmasked row).
     """
     arr = as_rows(mag, name)
+    hidden = masked_rows(mag)
+    if hidden is not None and hidden.any():
+        n = int(np.count_nonzero(hidden))
+        warnings.warn(
+            f"`{name}`: dropped {n} of {len(arr)} masked rows", MagfitWarning, stacklevel=3
+        )
+        arr = arr[~hidden]
+        if len(arr) == 0:
+            raise InputError(f"`{name}` has no unmasked rows")
     if not np.isfinite(arr).all():
         bad = int(np.count_nonzero(~np.all(np.isfinite(arr), axis=1)))
         raise InputError(f"`{name}` has {bad} row(s) with NaN or infinite values.")

@@ -214,7 +214,16 @@ class CsvStream:
             text = raw.decode("utf-8")
         except UnicodeDecodeError:
             raise InputError(f"{self.name} is not a text CSV file (not UTF-8)") from None
-        rows = list(csv.reader([text], skipinitialspace=True))
+        text = text.rstrip("\r\n")
+        if "\r" in text:
+            raise InputError(
+                f"{self.name}: the header line holds a carriage return (CR-only line endings "
+                "are not read; convert them to LF or CRLF)"
+            )
+        try:
+            rows = list(csv.reader([text], skipinitialspace=True))
+        except csv.Error as exc:
+            raise InputError(f"{self.name}: unreadable header line ({exc})") from None
         names = [c.strip() for c in rows[0]] if rows else []
         if text.count('"') % 2:
             raise InputError(f"{self.name}: the header line has an unclosed quote")

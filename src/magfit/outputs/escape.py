@@ -38,7 +38,7 @@ __all__ = [
 ]
 
 #: Unit labels an export writes; ``None`` (no label) is shown as "raw units".
-UNIT_LABELS = ("G", "mG", "uT", "nT", "T", "LSB")
+UNIT_LABELS = ("G", "mG", "uT", "nT", "LSB")
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _PARAM = re.compile(r"[A-Z][A-Z0-9_]*\Z")
