@@ -317,3 +317,21 @@ def test_guard_refuses_a_rotation_that_moves_the_inclination():
         inclination_deg=a.extra["inclination_identity_deg"] + 12.0,
     )
     assert "spurious" in _guard(spurious)
+
+
+def test_gyro_bias_and_time_offset_are_estimated_jointly():
+    from magfit.attitude.align import estimate_gyro_bias_and_offset
+    from magfit.studies.simulate import simulate_scenario
+
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    bias = np.array([0.02, -0.01, 0.015])  # rad/s, ≈ 1°/s
+    late = np.vstack([rec.gyr[3:], rec.gyr[-3:]]) + bias  # gyro clock 0.03 s off
+    got_bias, got_offset, info = estimate_gyro_bias_and_offset(rec.mag, late, rec.t)
+    np.testing.assert_allclose(got_bias, bias, atol=1e-3)
+    # trapezoidal integration puts the zero-offset estimate half a sample (5 ms) early
+    assert abs(got_offset - (-0.03 - 0.005)) < 0.003
+    assert info["residual_after"] < 0.05 * info["residual_before"]
+    cal = magfit.fit(rec, "quadric")
+    plain = gyro_alignment(cal, rec.mag, late, rec.t)
+    fixed = gyro_alignment(cal, rec.mag, late, rec.t, estimate_bias=True)
+    assert fixed.extra["shape_mismatch"] < 0.01 < plain.extra["shape_mismatch"]

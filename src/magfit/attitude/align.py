@@ -55,6 +55,7 @@ __all__ = [
     "align_calibration",
     "dot_product_alignment",
     "down_vectors",
+    "estimate_gyro_bias_and_offset",
     "gyro_alignment",
     "gyro_calibration",
     "static_mask",
@@ -338,6 +339,8 @@ def gyro_calibration(
     *,
     lag_s: float = 0.5,
     field_strength: float = 1.0,
+    gyro_bias: np.ndarray | None = None,
+    time_offset_s: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     r"""Full ``W`` (with its rotation to the gyro frame) and ``o`` from gyro rates (§4.6.2).
 
@@ -358,6 +361,11 @@ def gyro_calibration(
         Lag ``ℓ`` in seconds (0.3–1 s; the spec's prototype: 0.5 s).
     field_strength : float
         Target mean ``|W (y − o)|``.
+    gyro_bias : ndarray, shape (3,), optional
+        Subtracted from ``gyr`` (rad/s).
+    time_offset_s : float
+        The gyro's clock minus the magnetometer's: rates are taken at ``t + time_offset_s``
+        (linear interpolation).
 
     Returns
     -------
@@ -379,6 +387,31 @@ def gyro_calibration(
         raise InputError("`t` must be strictly increasing for the gyro form")
     if not lag_s > 0:
         raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
+    a = _gyro_system(mag, _corrected(gyr, t, gyro_bias, time_offset_s), t, lag_s)
+    mu, scale, n, a = a
+    _, _, vt = np.linalg.svd(a, full_matrices=False)
+    x = vt[-1]
+    w_u = x[:9].reshape(3, 3)
+    c_u = x[9:]
+    if np.linalg.det(w_u) < 0:
+        w_u, c_u = -w_u, -c_u
+    o_u = np.linalg.solve(w_u, c_u)
+    offset = mu + scale * o_u
+    matrix = w_u / scale
+    mean_norm = float(np.mean(np.linalg.norm((mag - offset) @ matrix.T, axis=1)))
+    return offset, matrix * (field_strength / mean_norm), n
+
+
+def _corrected(gyr: np.ndarray, t: np.ndarray, bias, offset_s: float) -> np.ndarray:
+    """Rates minus ``bias``, resampled at ``t + offset_s`` (edges held)."""
+    g = gyr if bias is None else gyr - np.asarray(bias, dtype=float)
+    if offset_s:
+        g = np.column_stack([np.interp(t + offset_s, t, g[:, i]) for i in range(3)])
+    return g
+
+
+def _gyro_system(mag: np.ndarray, gyr: np.ndarray, t: np.ndarray, lag_s: float):
+    """Pre-conditioning, pair count and the (3n, 12) homogeneous system of the gyro form."""
     orient = _integrate(gyr, t)
     j = np.searchsorted(t, t + lag_s)
     k = np.nonzero(j < len(t))[0]
@@ -395,17 +428,66 @@ def gyro_calibration(
         a[:, i, 3 * i : 3 * i + 3] += uj
         a[:, i, 0:9] -= (phi[:, i, :, None] * uk[:, None, :]).reshape(n, 9)
     a[:, :, 9:12] = -(np.eye(3) - phi)
-    _, _, vt = np.linalg.svd(a.reshape(-1, 12), full_matrices=False)
-    x = vt[-1]
-    w_u = x[:9].reshape(3, 3)
-    c_u = x[9:]
-    if np.linalg.det(w_u) < 0:
-        w_u, c_u = -w_u, -c_u
-    o_u = np.linalg.solve(w_u, c_u)
-    offset = mu + scale * o_u
-    matrix = w_u / scale
-    mean_norm = float(np.mean(np.linalg.norm((mag - offset) @ matrix.T, axis=1)))
-    return offset, matrix * (field_strength / mean_norm), n
+    return mu, scale, n, a.reshape(-1, 12)
+
+
+def estimate_gyro_bias_and_offset(
+    mag: np.ndarray,
+    gyr: np.ndarray,
+    t: np.ndarray,
+    *,
+    lag_s: float = 0.5,
+    max_offset_s: float = 0.1,
+) -> tuple[np.ndarray, float, dict]:
+    r"""Gyro bias and time offset that make the gyro form consistent (§4.6.2).
+
+    Minimises the relative residual of the homogeneous gyro system,
+    ``σ₁₂²/Σσᵢ²`` (its smallest singular value squared over the total), jointly over the
+    bias (3, rad/s) and the time offset (s, within ``±max_offset_s``): with a bias or a
+    timing error the integrated rotations ``Φ_k`` do not carry ``W y_k`` into
+    ``W y_{k+ℓ}``, whatever ``W``. L-BFGS-B (numerical gradient) from zero.
+
+    Returns
+    -------
+    bias : ndarray, shape (3,)
+    time_offset_s : float
+    info : dict
+        ``residual_before``, ``residual_after`` (the relative residual), ``evaluations``.
+    """
+    from scipy.optimize import minimize
+
+    mag = as_mag_array(mag)
+    gyr = as_mag_array(gyr, "gyr")
+    t = np.asarray(t, dtype=float)
+    rate = float(np.sqrt(np.mean(gyr * gyr))) or 1.0
+
+    def cost(p: np.ndarray) -> float:
+        off = float(np.clip(p[3], -1.0, 1.0)) * max_offset_s
+        _, _, _, a = _gyro_system(mag, _corrected(gyr, t, p[:3] * 0.05 * rate, off), t, lag_s)
+        lam = np.linalg.eigvalsh(a.T @ a)  # σᵢ² of the system, ascending
+        return float(max(lam[0], 0.0) / np.sum(lam))
+
+    before = cost(np.zeros(4))
+    res = minimize(
+        lambda p: cost(p) / before,
+        np.zeros(4),
+        method="L-BFGS-B",
+        bounds=[(-20.0, 20.0)] * 3 + [(-1.0, 1.0)],
+        options={"maxfun": 150, "eps": 1e-4},
+    )
+    res.fun = float(res.fun) * before
+    p = res.x
+    bias = p[:3] * 0.05 * rate
+    offset = float(np.clip(p[3], -1.0, 1.0)) * max_offset_s
+    return (
+        bias,
+        offset,
+        {
+            "residual_before": before,
+            "residual_after": float(res.fun),
+            "evaluations": int(res.nfev),
+        },
+    )
 
 
 def gyro_alignment(
@@ -415,8 +497,13 @@ def gyro_alignment(
     t: np.ndarray,
     *,
     lag_s: float = 0.5,
+    estimate_bias: bool = False,
 ) -> Alignment:
     r"""Rotation ``R`` with ``R W ≈ W_gyro`` (Procrustes) from :func:`gyro_calibration`.
+
+    With ``estimate_bias`` the gyro bias and time offset are first estimated jointly
+    (:func:`estimate_gyro_bias_and_offset`, a few seconds) and removed; ``extra`` then
+    holds ``gyro_bias``, ``time_offset_s`` and the system residual before and after.
 
     Parameters
     ----------
@@ -436,10 +523,20 @@ def gyro_alignment(
         solution and ``calibration``.
     """
     w_ref = calibration.soft_iron_matrix
+    bias, offset, info = None, 0.0, {}
+    if estimate_bias:
+        bias, offset, info = estimate_gyro_bias_and_offset(mag, gyr, t, lag_s=lag_s)
+        info = {**info, "gyro_bias": bias.tolist(), "time_offset_s": offset}
     results = []
     for lag in (lag_s, 0.5 * lag_s):
         _, w_g, n = gyro_calibration(
-            mag, gyr, t, lag_s=lag, field_strength=calibration.field_strength
+            mag,
+            gyr,
+            t,
+            lag_s=lag,
+            field_strength=calibration.field_strength,
+            gyro_bias=bias,
+            time_offset_s=offset,
         )
         u, _, vt = np.linalg.svd(w_g @ np.linalg.inv(w_ref))
         rot = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
@@ -455,7 +552,7 @@ def gyro_alignment(
         diversity=math.nan,
         n_used=n,
         source="gyro",
-        extra={"shape_mismatch": mismatch, "lag_s": float(lag_s)},
+        extra={"shape_mismatch": mismatch, "lag_s": float(lag_s), **info},
     )
 
 
