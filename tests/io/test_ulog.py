@@ -12,6 +12,7 @@ pyulog's own reader and writer.
 from __future__ import annotations
 
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ from magfit.core.errors import InputError, MagfitWarning
 
 pytest.importorskip("pyulog")
 
-from magfit.io.ulog import read_ulog
+from magfit.io.ulog import read_ulog, truncated_bytes
 
 MAG_FMT = (
     "sensor_mag:uint64_t timestamp;uint64_t timestamp_sample;uint32_t device_id;"
@@ -170,3 +171,22 @@ def test_missing_pyulog_is_one_clear_error(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "pyulog", None)
     with pytest.raises(MagfitError, match=r"pip install 'magfit\[ulog\]'"):
         read_ulog(tmp_path / "x.ulg")
+
+
+def test_complete_log_has_no_truncation(ulog_file):
+    path, _ = ulog_file
+    assert truncated_bytes(path) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MagfitWarning)
+        read_ulog(path)
+
+
+@pytest.mark.parametrize("cut", [1, 2, 5])
+def test_truncated_log_warns(tmp_path, ulog_file, cut):
+    path, _ = ulog_file
+    short = tmp_path / "short.ulg"
+    short.write_bytes(path.read_bytes()[:-cut])
+    assert truncated_bytes(short) > 0
+    with pytest.warns(MagfitWarning, match="truncated"):
+        rec = read_ulog(short, use_imu=False)
+    assert len(rec) >= len(RAW_G) - 1

@@ -14,23 +14,47 @@ Through the optional dependency `pyulog <https://pypi.org/project/pyulog/>`_
 
 Time is ``timestamp_sample`` where the topic has it, else ``timestamp`` (µs since boot),
 in seconds from the first magnetometer sample. Rows outside the IMU's time span are
-dropped with a :class:`~magfit.core.errors.MagfitWarning`.
+dropped with a :class:`~magfit.core.errors.MagfitWarning`. A truncated file (its last
+message cut short, as when logging stops at a power loss) or one pyulog flags as corrupt
+is read as far as it goes, with a :class:`~magfit.core.errors.MagfitWarning`.
 """
 
 from __future__ import annotations
 
 import os
+import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from magfit.core.errors import InputError, MagfitError
+from magfit.core.errors import InputError, MagfitError, MagfitWarning
+from magfit.core.files import message_text
 from magfit.core.recording import Recording
 from magfit.io.ros import interpolate_onto, keep_rows
 
-__all__ = ["read_ulog"]
+__all__ = ["read_ulog", "truncated_bytes"]
 
 _TOPICS = ("sensor_mag", "sensor_accel", "sensor_gyro")
+
+
+_HEADER_BYTES = 16  # "ULog" magic, version, timestamp
+
+
+def truncated_bytes(path: str | os.PathLike) -> int:
+    r"""Bytes missing from the last message of a ULog file (0 when it ends on a message).
+
+    Every message after the 16-byte file header is ``uint16 size, uint8 type, payload``
+    (ULog specification), so walking the sizes finds where the file was cut.
+    """
+    data = Path(path).read_bytes()
+    pos, end = _HEADER_BYTES, len(data)
+    unpack = struct.Struct("<H").unpack_from
+    while pos + 3 <= end:
+        pos += 3 + unpack(data, pos)[0]
+    if pos == end:
+        return 0
+    return pos - end if pos > end else 3 - (end - pos)
 
 
 def _xyz(dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -89,7 +113,15 @@ def read_ulog(
     try:
         ulog = ULog(str(p), message_name_filter_list=list(_TOPICS))
     except Exception as exc:  # pyulog raises ULogException, struct.error, ...
-        raise InputError(f"{source}: not a valid ULog file ({exc})") from None
+        raise InputError(f"{source}: not a valid ULog file ({message_text(exc)})") from None
+    missing = truncated_bytes(p)
+    if missing or getattr(ulog, "file_corruption", False):
+        what = f"truncated ({missing} bytes of its last message missing)" if missing else "corrupt"
+        warnings.warn(
+            f"{message_text(source)}: the log is {what}; read up to the damage",
+            MagfitWarning,
+            stacklevel=2,
+        )
     found = {(d.name, d.multi_id): d for d in ulog.data_list}
     mags = sorted(i for n, i in found if n == "sensor_mag")
     if not mags:
