@@ -13,7 +13,8 @@ inclination given; ``nofield``: neither) it reports, for ``auto``:
   (confusion table) and the predicted-to-measured ratio of the predicted heading error.
 
 Run: ``python benchmarks/bench_generalisation.py [--scenarios 200] [--seeds 0 1]
-[--workers 2] [--quick]`` (``--quick``: 20 scenarios, one seed). Prints one JSON document.
+[--workers 2] [--quick]`` (``--quick``: 20 scenarios, one seed). Prints one JSON document;
+``--markdown run.json`` prints the tables of docs/model-choice.md from a saved run.
 """
 
 from __future__ import annotations
@@ -108,6 +109,48 @@ def summarise(results: list[dict], mode: str) -> dict:
     }
 
 
+def markdown(doc: dict) -> str:
+    r"""The docs/model-choice.md tables from a JSON document of this script."""
+    lines = [
+        "| seed | mode | ≤ 1.25×+0.1° | ≤ 2×+0.5° | ≤ 1.5×+0.2° | regret p50 / p90 (°) "
+        "| auto/oracle p10 / p50 / p90 | failed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    conf = []
+    for seed, entry in doc["by_seed"].items():
+        for mode in ("field", "nofield"):
+            m = entry[mode]
+            rg, ro = m["regret_deg"], m["ratio_to_oracle"]
+            lines.append(
+                f"| {seed} | {mode} | {100 * m['share_within_1.25x+0.1']:.1f} % "
+                f"| {100 * m['share_within_2x+0.5']:.1f} % "
+                f"| {100 * m['share_within_1.5x+0.2']:.1f} % "
+                f"| {rg['median']:.2f} / {rg['p90']:.2f} "
+                f"| {ro['p10']:.2f} / {ro['median']:.2f} / {ro['p90']:.2f} "
+                f"| {m['auto_failed']} |"
+            )
+            c = m["verdict_confusion"]
+            cells = " | ".join(
+                "/".join(str(c.get(v, {}).get(k, 0)) for k in ("<=1.5", "<=3", ">3"))
+                for v in ("good", "poor", "insufficient")
+            )
+            pr = m["predicted_over_measured"]
+            conf.append(
+                f"| {seed} | {mode} | {cells} | {m['good_when_measured_above_3deg']} "
+                f"| {m['good_when_eligible'] or 0:.2f} ({m['eligible_for_good']}) "
+                f"| {pr.get('median', float('nan')):.2f} "
+                f"| {100 * (m['predicted_within_factor_2'] or 0):.0f} % |"
+            )
+    lines += [
+        "",
+        "| seed | mode | good (≤1.5° / ≤3° / >3°) | poor | insufficient | good but >3° "
+        "| good when eligible | predicted/measured p50 | within ×2 |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *conf,
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=200)
@@ -115,7 +158,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="20 scenarios, seed 0")
     ap.add_argument("--raw", action="store_true", help="include every scenario's numbers")
+    ap.add_argument("--markdown", metavar="JSON", help="print the docs tables of a saved run")
     args = ap.parse_args(argv)
+    if args.markdown:
+        with open(args.markdown, encoding="utf-8") as fh:
+            sys.stdout.write(markdown(json.load(fh)))
+        return 0
     if args.quick:
         args.scenarios, args.seeds = 20, [args.seeds[0]]
     t0 = time.perf_counter()

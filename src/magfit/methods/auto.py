@@ -23,9 +23,9 @@ Model choice [proposed] (docs/model-choice.md)
        refitted without them (kept only if the bulk fits at least as well). A too-simple
        model's misfit is in that scale, so it is not thrown away as outliers.
     5. **Alignment.** With inertial data the result is rotated into the accelerometer/gyro
-       frame when :func:`~magfit.attitude.align.align_calibration` accepts the rotation and,
-       where the rotation can be fitted on the training blocks, it lowers the held-out dip
-       error (§11.3 test 1).
+       frame when the guard of :func:`~magfit.attitude.align.align_calibration` accepts the
+       rotation; the held-out dip error with and without it (§11.3 test 1, rotation fitted
+       on the training blocks) is reported in ``diagnostics["auto"]["dip_cv"]``.
 Tilt-aided fit
     Residuals ``r_v = d_kᵀ m_k − F sin I`` and ``r_h = |m_k − (d_kᵀ m_k) d_k| − F cos I``
     (the vertical and horizontal parts of the Earth field, §4.6.1 extended to the full
@@ -379,32 +379,19 @@ def _choose_full(
         )
         al = aligned.diagnostics.get("alignment", {})
         if aligned.frame == "aligned":
-            helps, e0, e1 = _aligned_helps(problem, cand.fit, rows, source, DEFAULT_FOLDS)
+            _, e0, e1 = _aligned_helps(problem, cand.fit, rows, source, DEFAULT_FOLDS)
             info["dip_cv"] = {"without": e0, "with": e1}
-            if not e1 != e0:
-                # no training fold determined a rotation (the gyro form needs contiguous
-                # time; blocks cut it): no held-out test, the guard's decision stands
-                choice["aligned"] = True
-                reasons.append(
-                    f"rotation to the {al.get('source')} frame well determined "
-                    f"(std {max(al.get('rotation_std_deg', [0])):.3f} deg; not determined on "
-                    "the training blocks, so not tested out of sample): aligned"
-                )
-                cal = aligned
-            elif helps:
-                choice["aligned"] = True
-                reasons.append(
-                    f"rotation to the {al.get('source')} frame well determined "
-                    f"(std {max(al.get('rotation_std_deg', [0])):.3f} deg) and lowers the "
-                    f"held-out dip error ({e0:.3g} -> {e1:.3g}): aligned"
-                )
-                cal = aligned
-            else:
-                reasons.append(
-                    f"alignment not applied: the held-out dip error does not fall "
-                    f"({e0:.3g} -> {e1:.3g})"
-                )
-                cal.diagnostics["alignment"] = al
+            # the guard of align_calibration decides (F test against R = I, inclination
+            # consistency, jackknife); the held-out dip error is reported, not used: with
+            # hand accelerations the measured down vector is too noisy for it to decide
+            # (docs/model-choice.md)
+            choice["aligned"] = True
+            reasons.append(
+                f"rotation to the {al.get('source')} frame accepted by the alignment guard "
+                f"(std {max(al.get('rotation_std_deg', [0])):.3f} deg; held-out dip error "
+                f"{e0:.3g} -> {e1:.3g}): aligned"
+            )
+            cal = aligned
         else:
             reasons.append(f"alignment not applied: {al.get('reason', '')}")
             cal.diagnostics["alignment"] = al
