@@ -245,6 +245,8 @@ def predicted_error(
 #: factor of 2 (benchmarks/bench_verdict.py): a "good" calibration then stays within 3°.
 DEFAULT_TARGET_DEG = 1.5
 
+_UNSET: Any = object()  # "compute the reference ellipsoid here"
+
 #: Spread (1σ) of log(raw radius / model intensity) on an undisturbed site (field_mismatch).
 FIELD_LOG_SIGMA = 0.15
 
@@ -370,7 +372,13 @@ def _algebraic_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | Non
         return None
     u = (mag - mu) / s
     a = quadric_design(u, columns=range(9))
-    theta, *_ = np.linalg.lstsq(a, np.ones(len(u)), rcond=None)
+    gram = a.T @ a
+    rhs = a.sum(axis=0)
+    lam = np.linalg.eigvalsh(gram)
+    if lam[0] > 1e-10 * lam[-1]:  # normal equations on pre-conditioned data (§2.2)
+        theta = np.linalg.solve(gram, rhs)
+    else:
+        theta, *_ = np.linalg.lstsq(a, np.ones(len(u)), rcond=None)
     a_q, lin = quadric_parts(theta)
     offset_u, w_u, _, message = quadric_to_ellipsoid(a_q, lin, -1.0)
     if message or not np.all(np.isfinite(w_u)):
@@ -443,6 +451,7 @@ def predict_heading_error(
     *,
     inclination: float,
     noise: float | None = None,
+    reference: Any = _UNSET,
 ) -> dict:
     r"""Predicted random-attitude heading RMSE and its three terms (degrees).
 
@@ -469,6 +478,8 @@ def predict_heading_error(
         Radians.
     noise : float, optional
         Known per-axis raw noise σ.
+    reference : (ndarray, ndarray) or None, optional
+        :func:`reference_ellipsoid` of ``mag`` when already computed.
 
     Returns
     -------
@@ -481,7 +492,7 @@ def predict_heading_error(
     radius = f / float(np.linalg.det(spd_part(w))) ** (1.0 / 3.0)
     r_model = _distance_residual(o, w / f, mag)
     rms_model = float(np.sqrt(np.mean(r_model * r_model)))
-    ref = reference_ellipsoid(mag)
+    ref = reference_ellipsoid(mag) if reference is _UNSET else reference
     rms_ref = rms_model
     e2 = 0.0
     if ref is not None:
@@ -539,7 +550,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(d[0::2].tolist(), d[1::2].tolist(), strict=True))
 
 
-def not_rotated(mag: np.ndarray, radius: float | None = None) -> str:
+def not_rotated(mag: np.ndarray, radius: float | None = None, reference: Any = _UNSET) -> str:
     r"""Reason why ``mag`` shows no rotation of the sensor, or ``""``.
 
     Two tests: (1) the largest variance of the samples is not significantly above the
@@ -549,14 +560,15 @@ def not_rotated(mag: np.ndarray, radius: float | None = None) -> str:
     attitude plus noise, or noise alone; (2) with a fitted raw radius,
     the samples span less than 10° of direction.
     """
-    from scipy.stats import f as f_dist
+    from scipy.special import fdtri  # F quantile; scipy.stats takes ~1 s to import
 
     n = len(mag)
     sigma = difference_noise(mag)
     lam = float(np.linalg.eigvalsh(np.cov(mag.T))[-1]) if n > 1 else 0.0
     if n >= 3:
-        limit = float(f_dist.ppf(1.0 - FALSE_ALARM, n - 1, n - 2))
-        ref = reference_ellipsoid(mag) if n >= 10 else None
+        limit = float(fdtri(n - 1, n - 2, 1.0 - FALSE_ALARM))
+        ref = reference_ellipsoid(mag) if reference is _UNSET else reference
+        ref = ref if n >= 10 else None
         surface = False
         if ref is not None:
             r = _distance_residual(ref[0], ref[1], mag)
@@ -630,7 +642,10 @@ def dead_axes(mag: np.ndarray) -> list[str]:
 
 
 def disturbance_events(
-    calibration: Calibration, mag: np.ndarray, t: np.ndarray | None = None
+    calibration: Calibration,
+    mag: np.ndarray,
+    t: np.ndarray | None = None,
+    reference: Any = _UNSET,
 ) -> list[tuple[float, float]]:
     r"""Time ranges of residual bursts: runs of successive samples beyond 4 robust σ.
 
@@ -649,7 +664,7 @@ def disturbance_events(
     list of (float, float)
         ``(start, end)`` in seconds of ``t`` (sample indices when ``t`` is ``None``).
     """
-    ref = reference_ellipsoid(mag)
+    ref = reference_ellipsoid(mag) if reference is _UNSET else reference
     if ref is not None:
         r = _distance_residual(ref[0], ref[1], mag)
     else:
@@ -807,7 +822,8 @@ def assess(
     )
     valid = bool(calibration.success and finite)
     radius = _raw_radius(calibration) if valid else None
-    for reason in (not_rotated(mag, radius), *clipped_axes(mag), *dead_axes(mag)):
+    ref = reference_ellipsoid(mag) if len(mag) >= 10 else None
+    for reason in (not_rotated(mag, radius, ref), *clipped_axes(mag), *dead_axes(mag)):
         if reason:
             fail(reason)
     if valid and expected_field is not None:
@@ -856,7 +872,7 @@ def assess(
         if metrics[name] > th[name]:
             tip(f"{name.replace('_percent', '')} {metrics[name]:.1f} % > {th[name]} %: {text}")
     t = data.t if isinstance(data, Recording) else None
-    events = disturbance_events(calibration, mag, t)
+    events = disturbance_events(calibration, mag, t, ref)
     metrics["disturbance_events"] = [list(e) for e in events]
     if events:
         unit = "s" if t is not None else "samples"
@@ -873,7 +889,7 @@ def assess(
     metrics["inclination_deg"] = math.degrees(inc)
     metrics["inclination_source"] = source
     try:
-        parts = predict_heading_error(calibration, mag, inclination=inc, noise=noise)
+        parts = predict_heading_error(calibration, mag, inclination=inc, noise=noise, reference=ref)
     except (InputError, np.linalg.LinAlgError) as exc:
         parts = {"total": math.inf, "error": str(exc)}
     metrics["predicted_heading_error_terms_deg"] = parts

@@ -576,7 +576,7 @@ def _guard(a: Alignment) -> str:
     ``max(INCLINATION_MOVE_DEG, 3σ_I)``: a spurious rotation trades inclination for
     rotation and breaks this relation.
     """
-    from scipy.stats import f as f_dist
+    from scipy.special import fdtri  # F quantile; scipy.stats takes ~1 s to import
 
     ss0, ss1 = a.extra["ss_identity"], a.extra["ss_rotated"]
     n_eff = float(a.n_used)
@@ -586,7 +586,7 @@ def _guard(a: Alignment) -> str:
             f"{ss1:.4g} vs {ss0:.4g} at R = I)"
         )
     stat = ((ss0 - ss1) / 3.0) / (ss1 / max(n_eff - 4.0, 1.0)) if ss1 > 0 else math.inf
-    limit = float(f_dist.ppf(1.0 - GUARD_ALPHA, 3, max(n_eff - 4.0, 1.0)))
+    limit = float(fdtri(3, max(n_eff - 4.0, 1.0), 1.0 - GUARD_ALPHA))
     if not stat > limit:
         return (
             f"the rotation does not lower the dot-product residual significantly "
