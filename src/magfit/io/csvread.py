@@ -25,15 +25,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
-import numpy as np
-
 from magfit.core.errors import InputError
 from magfit.core.files import STDIO, message_text
 
 __all__ = ["DEFAULT_LIMITS", "CsvStream", "Limits", "open_csv"]
 
 _MIB = 1 << 20
-_BLOCK = 1 << 20  # bytes read from the source at a time
+_BLOCK = 4 << 20  # bytes read from the source at a time
 _GZIP_MAGIC = b"\x1f\x8b"
 
 
@@ -117,22 +115,35 @@ class _Capped(io.RawIOBase):
                     f"({self._total} bytes from {packed}; Limits.max_gzip_ratio): refused as a "
                     "possible decompression bomb"
                 )
-        newlines = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
-        if newlines.size == 0:
-            longest, start = self._run + len(chunk), 0
-            self._run = longest
-        else:
-            gaps = np.diff(newlines, prepend=-1) - 1
-            gaps[0] += self._run
-            i = int(np.argmax(gaps))
-            longest, start = int(gaps[i]), (0 if i == 0 else int(newlines[i - 1]) + 1)
-            self._run = len(chunk) - int(newlines[-1]) - 1
+        longest, start = self._longest_line(chunk)
         if longest > lim.max_line_bytes:
             shown = chunk[start : start + 80].decode("utf-8", "replace")
             self._fail(
                 f"a line longer than {lim.max_line_bytes} bytes (Limits.max_line_bytes), "
                 f"starting {message_text(shown)!r}"
             )
+
+    def _longest_line(self, chunk: bytes) -> tuple[int, int]:
+        """Length of a line over the limit in ``chunk`` (or of some line) and its start.
+
+        Exact for every line longer than the limit: such a line contains a whole aligned
+        window of half the limit with no newline, and only those windows are measured.
+        """
+        first = chunk.find(b"\n")
+        if first == -1:
+            self._run += len(chunk)
+            return self._run, 0
+        longest, start = self._run + first, 0
+        last = chunk.rfind(b"\n")
+        window = max(self._limits.max_line_bytes // 2, 1)
+        for i in range(first + 1, last, window):
+            if chunk.find(b"\n", i, min(i + window, last)) == -1:
+                begin = chunk.rfind(b"\n", 0, i) + 1
+                end = chunk.find(b"\n", i)
+                if end - begin > longest:
+                    longest, start = end - begin, begin
+        self._run = len(chunk) - last - 1
+        return longest, start
 
     def _next_block(self) -> bytes:
         try:
@@ -141,6 +152,8 @@ class _Capped(io.RawIOBase):
             raise InputError(f"{self._name}: corrupt gzip data ({message_text(exc)})") from None
         if chunk:
             self._check(chunk)
+        elif self._run > self._limits.max_line_bytes:  # the last line, without a newline
+            self._fail(f"a line longer than {self._limits.max_line_bytes} bytes at the end")
         return chunk
 
     def readinto(self, buffer: Any) -> int:
@@ -264,17 +277,18 @@ class CsvStream:
         import pandas as pd
 
         names = self.header()
-        kwargs: dict[str, Any] = {"dtype": str, "keep_default_na": False} if as_text else {}
+        kwargs: dict[str, Any] = {}
+        if as_text:  # cells as written, but without the blanks after a comma
+            kwargs = {"dtype": str, "keep_default_na": False, "skipinitialspace": True}
         if usecols is not None:
             kwargs["usecols"] = usecols
-        text = io.TextIOWrapper(io.BufferedReader(self._reader), encoding="utf-8", newline="")
         rows = 0
         try:
             reader = pd.read_csv(
-                text,
+                io.BufferedReader(self._reader, _BLOCK),
                 header=None,
                 names=names,
-                skipinitialspace=True,
+                encoding="utf-8",
                 chunksize=self.limits.chunk_rows,
                 **kwargs,
             )
