@@ -1,21 +1,9 @@
-"""Readers and writers of recordings: CSV tables, ROS bags, PX4 ULog, the known datasets."""
+"""Readers and writers of recordings: CSV tables, ROS bags, PX4 ULog, the known datasets.
 
-from magfit.io.tables import (
-    apply_to_csv,
-    parse_columns,
-    read_any,
-    read_csv,
-    read_table,
-    recording_from_frame,
-    write_csv,
-)
+The names are those of :mod:`magfit.io.tables` (declared once, in its ``__all__``).
+"""
 
-__all__ = [
-    "apply_to_csv",
-    "parse_columns",
-    "read_any",
-    "read_csv",
-    "read_table",
-    "recording_from_frame",
-    "write_csv",
-]
+from magfit.io import tables as _tables
+from magfit.io.tables import *  # noqa: F403 - re-exports exactly tables.__all__
+
+__all__ = list(_tables.__all__)
