@@ -117,7 +117,18 @@ def _large(folder: str, rows: int, repeat: int, seed: int) -> dict:
         "magfit_read_s": round(med("magfit", "read_s"), 2),
         "magfit_fit_s": round(med("magfit", "fit_s"), 2),
         "pandas_read_s": round(med("pandas", "read_s"), 2),
-        "read_time_ratio": round(med("magfit", "read_s") / med("pandas", "read_s"), 3),
+        # each repeat runs pandas then magfit back to back: the median of the pairs' ratios
+        "read_time_ratio": round(
+            statistics.median(
+                m["read_s"] / p["read_s"]
+                for m, p in zip(runs["magfit"], runs["pandas"], strict=True)
+            ),
+            3,
+        ),
+        "read_time_ratios": [
+            round(m["read_s"] / p["read_s"], 3)
+            for m, p in zip(runs["magfit"], runs["pandas"], strict=True)
+        ],
         "magfit_peak_above_imports_mb": round(med("magfit", "peak_above_imports") / 2**20, 1),
         "pandas_peak_above_imports_mb": round(med("pandas", "peak_above_imports") / 2**20, 1),
         "memory_ratio_to_numeric": round(med("magfit", "peak_above_imports") / numeric, 3),

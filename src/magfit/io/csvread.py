@@ -177,6 +177,19 @@ class _Capped(io.RawIOBase):
         self._pending = rest
         return line + sep
 
+    def prefetch(self) -> None:
+        """Read ahead past the ratio allowance (gzip only), so a bomb is refused before parsing."""
+        if self._raw is None:
+            return
+        parts, size = [self._pending], len(self._pending)
+        while self._total <= self._limits.ratio_allowance:
+            block = self._next_block()
+            if not block:
+                break
+            parts.append(block)
+            size += len(block)
+        self._pending = b"".join(parts)
+
     def close(self) -> None:
         try:
             stdin = sys.stdin.buffer if sys.stdin is not None else None
@@ -277,6 +290,7 @@ class CsvStream:
         import pandas as pd
 
         names = self.header()
+        self._reader.prefetch()
         kwargs: dict[str, Any] = {}
         if as_text:  # cells as written, but without the blanks after a comma
             kwargs = {"dtype": str, "keep_default_na": False, "skipinitialspace": True}
