@@ -131,11 +131,13 @@ def test_ctrl_c_stops_quickly_without_partial_file(tmp_path):
     assert out.read_bytes() == b""
 
 
-def test_calibration_json_is_byte_identical_across_runs(capsys, tmp_path, csv_file):
+@pytest.mark.parametrize("method", ["robust-quadric", "auto"])
+def test_calibration_json_is_byte_identical_across_runs(capsys, tmp_path, csv_file, method):
+    """The whole `fit -o` pipeline (fit, quality assessment, JSON); de: tests/methods."""
     texts = []
     for i in range(2):
         path = tmp_path / f"cal{i}.json"
-        assert main(["fit", str(csv_file), "--method", "de", "-o", str(path)]) == 0
+        assert main(["fit", str(csv_file), "--method", method, "-o", str(path)]) == 0
         texts.append(path.read_bytes())
     assert texts[0] == texts[1]
 
