@@ -165,3 +165,13 @@ def test_interrupted_write_leaves_no_partial_file(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         atomic_write_text(target, "x" * 1000)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_dash_calibration_is_stdin(cal_file):
+    res = subprocess.run(
+        [sys.executable, "-m", "magfit", "export", "-", "--format", "matlab"],
+        stdin=open(cal_file, "rb"),
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0 and "expmfs = " in res.stdout, res.stderr

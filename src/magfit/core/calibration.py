@@ -37,15 +37,15 @@ import math
 import numbers
 import os
 import re
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from magfit.core.errors import FormatVersionError, InputError, UnitMismatchError
-from magfit.core.files import atomic_write_text, message_text
+from magfit.core.files import STDIO, atomic_write_text, message_text
 from magfit.core.recording import masked_rows
 
 __all__ = [
@@ -973,7 +973,8 @@ class Calibration:
         Parameters
         ----------
         path : str or os.PathLike
-            File written by :meth:`to_json` (UTF-8, at most ``MAX_JSON_BYTES``).
+            File written by :meth:`to_json` (UTF-8, at most ``MAX_JSON_BYTES``); ``"-"``
+            reads standard input.
 
         Returns
         -------
@@ -991,10 +992,14 @@ class Calibration:
             hint = " (this looks like JSON text: use Calibration.from_json_text)"
             path_text = repr(path.lstrip()[:30]) + "..."
         else:
-            path_text = str(path)
+            path_text = message_text(os.fspath(path), 200)
         try:
-            with open(path, "rb") as handle:
-                raw = handle.read(MAX_JSON_BYTES + 1)
+            if os.fspath(path) == STDIO:  # "-": standard input
+                path_text = "<stdin>"
+                raw = sys.stdin.buffer.read(MAX_JSON_BYTES + 1)
+            else:
+                with open(path, "rb") as handle:
+                    raw = handle.read(MAX_JSON_BYTES + 1)
         except FileNotFoundError:
             raise InputError(f"calibration file not found: {path_text}{hint}") from None
         except OSError as exc:
@@ -1006,4 +1011,4 @@ class Calibration:
             text = raw.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise InputError(f"calibration file {path_text} is not UTF-8: {exc.reason}") from None
-        return cls.from_dict(_parse_json_text(text, f"calibration file {Path(path)}"))
+        return cls.from_dict(_parse_json_text(text, f"calibration file {path_text}"))
