@@ -56,7 +56,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from magfit.analysis.diagnostics import predicted_error
-from magfit.attitude.align import align_calibration, down_vectors
+from magfit.attitude.align import down_vectors
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import MagfitWarning
@@ -222,15 +222,7 @@ def _aligned_helps(
         if not cal.success:
             return False, math.nan, math.nan
         sub = _sub(problem, rows[train])
-        al = align_calibration(
-            cal,
-            sub.mag,
-            acc=sub.acc,
-            gyr=sub.gyr,
-            t=sub.t,
-            inclination=problem.inclination,
-            source=source,
-        )
+        al = sub.align_calibration(cal, source=source)
         for c, out in ((cal, without), (al, with_)):
             m = c.apply(sub.mag)
             m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
@@ -368,15 +360,7 @@ def _choose_full(
         return cal
     if align and problem.acc is not None and key != "identity":
         sub = _sub(problem, rows)
-        aligned = align_calibration(
-            cal,
-            sub.mag,
-            acc=sub.acc,
-            gyr=sub.gyr,
-            t=sub.t,
-            inclination=problem.inclination,
-            source=source,
-        )
+        aligned = sub.align_calibration(cal, source=source)
         al = aligned.diagnostics.get("alignment", {})
         if aligned.frame == "aligned":
             _, e0, e1 = _aligned_helps(problem, cand.fit, rows, source, DEFAULT_FOLDS)
