@@ -1,6 +1,6 @@
 """Contract suite: every registered method (keys and aliases) obeys the same rules.
 
-STYLE.md "Tests": recover the simulated truth within a stated tolerance, reject bad
+Every method must recover the simulated truth within a stated tolerance, reject bad
 shapes and NaN, be deterministic, be invariant to sample order, be equivariant to
 translation and scaling of the raw data, survive a JSON round trip. The data come from
 ``tests/helpers.py`` (the model equation written out directly), not from magfit.studies.simulate.

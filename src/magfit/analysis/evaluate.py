@@ -1,6 +1,6 @@
 r"""Heading accuracy of a calibration on test recordings with a reference orientation.
 
-Metrics (``DESIGN.md`` "Metrics", docs/theory.md §5):
+Metrics (docs/contracts.md "Metrics", docs/theory.md §5):
 
 ``heading_rmse_deg`` — the paper's metric
     Tilt from the accelerometer, field from the calibration, heading of the body forward
@@ -104,7 +104,7 @@ class Evaluation:
     azimuth_error_deg: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
 
     def to_dict(self) -> dict:
-        """The ``DESIGN.md`` ``evaluate --json`` entry (non-finite values as ``None``)."""
+        """The ``evaluate --json`` entry of docs/contracts.md (non-finite values as ``None``)."""
 
         def num(x: float) -> float | None:
             return float(x) if math.isfinite(x) else None

@@ -79,7 +79,7 @@ class EarthField:
     decimal_year: float
 
     def to_dict(self) -> dict:
-        """The ``magfit field --json`` document (``DESIGN.md`` contract)."""
+        """The ``magfit field --json`` document (docs/contracts.md)."""
         return {
             "field_strength_nT": self.field_strength_nT,
             "inclination_deg": self.inclination_deg,

@@ -1,4 +1,4 @@
-r"""Exit codes of the ``magfit`` command (contract in ``DESIGN.md`` "Command line").
+r"""Exit codes of the ``magfit`` command (contract: docs/contracts.md "Command line").
 
 ``EXIT_OK`` (0) success; ``EXIT_FAILED`` (1) the work ran but its result is a failure
 (``fit``: ``success`` is false; ``compare``: every fit failed); ``EXIT_USAGE`` (2) bad

@@ -1,4 +1,4 @@
-r"""Command line: ``magfit COMMAND ...`` (contract in ``DESIGN.md`` "Command line").
+r"""Command line: ``magfit COMMAND ...`` (contract: docs/contracts.md "Command line").
 
 This module parses, dispatches and turns errors into exit codes; it holds no logic of a
 command. The arguments are declared in :mod:`magfit.cli.parser`; each command is run by

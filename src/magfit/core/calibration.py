@@ -24,7 +24,7 @@ A :class:`Calibration` checks itself when it is built (:meth:`Calibration.valida
 every problem raises :class:`~magfit.core.errors.InputError` with a one-line message that
 names the field.
 
-The JSON form (``format_version`` 1) is a stable contract, see ``DESIGN.md``. It is read
+The JSON form (``format_version`` 1) is a stable contract, see docs/contracts.md. It is read
 strictly by :meth:`Calibration.from_dict`, :meth:`Calibration.from_json` (a path) and
 :meth:`Calibration.from_json_text` (a JSON document as a string).
 """

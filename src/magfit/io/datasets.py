@@ -19,7 +19,7 @@ xio           uT      x        enu    +1       deg/s  none
 ============  ======  =======  =====  =======  =====  =========================================
 
 "gravity" is the sign to pass as ``gravity_sign``: +1 when the accelerometer reports
-specific force (a level device at rest reads +g on its up axis, ``DESIGN.md``), −1 when it
+specific force (a level device at rest reads +g on its up axis, docs/contracts.md), −1 when it
 reports the gravity vector (sunsided's MPU6050 driver, CK-Explorer). ``ref_valid`` comes
 from the files (BROAD writes ``nan`` quaternions where the optical reference is missing and
 marks them ``ref_valid = 0``; Tyrex marks rows without a Qualisys frame within 20 ms).

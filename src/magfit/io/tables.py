@@ -1,4 +1,4 @@
-r"""Reading and writing recordings as CSV (plain or gzip), per ``DESIGN.md`` "Data files".
+r"""Reading and writing recordings as CSV (plain or gzip), per docs/contracts.md "Data files".
 
 One header row. Default columns: ``t``, ``mx,my,mz``, ``ax,ay,az``, ``gx,gy,gz``,
 ``qw,qx,qy,qz``, ``ref_valid``; other names are mapped with the ``*_columns`` arguments,
@@ -339,7 +339,7 @@ def _frame_to_bytes(frame, path: str | os.PathLike) -> bytes:
 
 
 def write_csv(recording: Recording, path: str | os.PathLike, *, precision: int = 9) -> None:
-    """Write a recording in the DESIGN schema (atomic; ``.gz`` suffix compresses)."""
+    """Write a recording in the schema of docs/contracts.md (atomic; ``.gz`` suffix compresses)."""
     import pandas as pd
 
     cols: dict[str, np.ndarray] = {}

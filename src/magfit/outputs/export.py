@@ -1,6 +1,6 @@
 r"""Export a calibration into the formats firmware and tools read.
 
-magfit's model (``DESIGN.md``, docs/theory.md §0):
+magfit's model (docs/contracts.md "Conventions", docs/theory.md §0):
 
 .. math:: m = W\,(y - o)
 

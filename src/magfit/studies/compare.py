@@ -21,7 +21,7 @@ Metrics per test file (docs/theory.md §5, via :func:`magfit.analysis.evaluate.e
   ``heading_sd_deg``, ``heading_turn_deg``) to check against a described motion, and
   ``None`` for the RMSEs.
 
-Design ([proposed], ``DESIGN.md`` "Command line", ``compare --json``): the calibration is
+Design ([proposed], docs/contracts.md, ``compare --json``): the calibration is
 fitted with ``field_strength = 1`` (heading uses only the direction, docs/theory.md
 §2.3); ``fit_range`` selects the fit window of the calibration file and ``test_range``
 the evaluation window of every test file, so one recording can provide both (BROAD's
@@ -165,7 +165,7 @@ class MethodResult:
         return f"{self.method} ({', '.join(self.aliases)})" if self.aliases else self.method
 
     def to_dict(self) -> dict:
-        """JSON-ready dictionary, keys per ``DESIGN.md`` plus extras."""
+        """JSON-ready dictionary, keys per docs/contracts.md plus extras."""
         cal = self.calibration
         return {
             "method": self.method,

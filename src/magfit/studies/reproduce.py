@@ -567,7 +567,7 @@ def reproduce(
     -------
     dict
         ``{"table", "planar", "conclusions", "runs", "seed", "methods", "failures",
-        "metric", "unavailable"}`` (see ``DESIGN.md``); headings in degrees.
+        "metric", "unavailable"}`` (see docs/contracts.md); headings in degrees.
     """
     if runs is None:
         runs = _QUICK_RUNS if quick else _DEFAULT_RUNS
