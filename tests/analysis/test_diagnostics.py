@@ -269,3 +269,25 @@ def test_cli_fit_prints_the_prediction_and_exits_1_on_a_still_sensor(tmp_path, c
     with pytest.raises(SystemExit) as exc:
         main(["fit", str(good), "--target-deg", "0"])
     assert exc.value.code == 2
+
+
+def test_judge_records_quality_and_fails_a_sensor_that_was_not_rotated():
+    from magfit.analysis.diagnostics import judge
+
+    rng = np.random.default_rng(5)
+    still = np.array([200.0, -40.0, 310.0]) + rng.normal(scale=1.0, size=(400, 3))
+    cal = magfit.fit(still, "sphere")  # noise about one attitude: a sphere "fits"
+    assert cal.success
+    judged, quality = judge(cal, still)
+    assert quality.failures and not judged.success
+    assert judged.message == "; ".join(quality.failures)
+    assert judged.diagnostics["quality"]["verdict"] == quality.verdict
+    assert cal.success  # the input result is not modified
+
+    good = ellipsoid_data(2000, noise=1.0, seed=4)
+    fitted = magfit.fit(good, "quadric")
+    judged, quality = judge(fitted, good)
+    assert judged.success and not quality.failures
+    assert judged.diagnostics["quality"]["predicted_heading_error_deg"] == pytest.approx(
+        quality.predicted_heading_error_deg
+    )

@@ -256,7 +256,7 @@ def test_tyrex_hand_tumbling_not_worse(data_dir):
     assert e_a.heading_rmse_deg <= e_q.heading_rmse_deg + 1e-9
     # a naive DP on every (dynamic) sample is worse: the gates are what protect the user
     naive = dot_product_alignment(quad.apply(calib.mag), down_vectors(calib.acc))
-    worse = quad._replace(soft_iron_matrix=naive.rotation @ quad.soft_iron_matrix)
+    worse = quad.replace(soft_iron_matrix=naive.rotation @ quad.soft_iron_matrix)
     assert evaluate(worse, test, world="enu", forward="y").azimuth_rmse_deg > e_q.azimuth_rmse_deg
 
 

@@ -306,7 +306,7 @@ def test_paper_b_keeps_the_iterate_but_reports_it_not_converged():
 def test_fsolve_status_rejects_an_iterate_worse_than_its_start():
     y = ellipsoid_data(500, noise=2.0)
     good = magfit.fit(y, "nls-full")
-    start = good._replace(hard_iron_offset=good.hard_iron_offset + 30.0)
+    start = good.replace(hard_iron_offset=good.hard_iron_offset + 30.0)
     assert nls.fsolve_status(good, start, y, "squared", "accept").success
     worse = nls.fsolve_status(start, good, y, "squared", "accept")
     assert not worse.success and "worse than its start" in worse.message

@@ -75,6 +75,7 @@ __all__ = [
     "field_mismatch",
     "heading_difference_deg",
     "hemisphere_shares",
+    "judge",
     "motioncal_metrics",
     "not_rotated",
     "planarity_index",
@@ -227,7 +228,7 @@ def predicted_error(
     _, s = precondition(mag)
     if not s > 0:
         return math.inf
-    scaled = calibration._replace(
+    scaled = calibration.replace(
         hard_iron_offset=calibration.hard_iron_offset / s,
         soft_iron_matrix=calibration.soft_iron_matrix * s,
     )
@@ -512,7 +513,7 @@ def predict_heading_error(
         param = math.inf
     try:
         _, s = precondition(mag)
-        scaled = calibration._replace(
+        scaled = calibration.replace(
             hard_iron_offset=calibration.hard_iron_offset / s,
             soft_iron_matrix=calibration.soft_iron_matrix * s,
         )
@@ -902,3 +903,37 @@ def assess(
     else:
         reasons.append(f"predicted heading error {pred:.2f}° ≤ target {target:g}°")
     return done(pred)
+
+
+def judge(
+    calibration: Calibration, data: Any, **assess_options: Any
+) -> tuple[Calibration, Quality]:
+    r"""Assess ``calibration`` and record the verdict in it; hard failures fail it.
+
+    This is what ``magfit fit`` does after fitting (docs/verdict.md): the quality goes to
+    ``diagnostics["quality"]`` (:meth:`Quality.to_dict`), and a hard failure (never
+    rotated, field far from the site's, clipping, a dead axis, disturbance events) turns a
+    successful result into a failed one whose ``message`` lists the failures.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        A fit of ``data``.
+    data : array_like, shape (N, 3), or Recording
+        The samples it was fitted on.
+    **assess_options
+        Keywords of :func:`assess` (``inclination``, ``target_deg``, ``expected_field``, …).
+
+    Returns
+    -------
+    calibration : Calibration
+        A new result with ``diagnostics["quality"]``; ``success`` false after a hard failure.
+    quality : Quality
+        The assessment itself.
+    """
+    quality = assess(calibration, data, **assess_options)
+    judged = calibration.replace()
+    if quality.failures and judged.success:
+        judged = judged.replace(success=False, message="; ".join(quality.failures))
+    judged.diagnostics["quality"] = quality.to_dict()
+    return judged, quality

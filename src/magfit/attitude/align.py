@@ -770,7 +770,7 @@ def align_calibration(
     if al.reason:
         return _keep(calibration, al, al.reason)
     al.applied = True
-    out = calibration._replace(
+    out = calibration.replace(
         soft_iron_matrix=al.rotation @ calibration.soft_iron_matrix, frame="aligned"
     )
     out.diagnostics["alignment"] = al.to_dict()
@@ -786,7 +786,7 @@ def _gyro_or_none(calibration, mag, gyr, t, lag_s) -> Alignment | None:
 
 
 def _keep(calibration: Calibration, al: Alignment | None, reason: str) -> Calibration:
-    out = calibration._replace()
+    out = calibration.replace()
     note = f"alignment not applied: {reason}"
     out.message = f"{out.message}; {note}" if out.message else note
     info = al.to_dict() if al is not None else {"applied": False}

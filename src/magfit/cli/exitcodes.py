@@ -7,8 +7,10 @@ usage or bad input, reported in one line on standard error.
 
 from __future__ import annotations
 
-__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE"]
+__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PIPE", "EXIT_USAGE"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 #: Interrupted by the user (Ctrl-C), as shells report SIGINT.
 EXIT_INTERRUPTED = 130
+#: Standard output was closed by its reader (SIGPIPE), as shells report it.
+EXIT_PIPE = 141

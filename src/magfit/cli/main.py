@@ -25,15 +25,13 @@ import warnings
 from collections.abc import Sequence
 from typing import TextIO
 
-from magfit.cli.exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from magfit.cli.exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE, EXIT_USAGE
 from magfit.cli.parser import build_parser
 from magfit.core.errors import MagfitError, MagfitWarning
 from magfit.core.files import check_not_input, message_text, protect_inputs
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "build_parser", "main"]
 
-#: Exit code after a broken pipe on standard output (128 + SIGPIPE).
-EXIT_PIPE = 141
 #: Longest message printed (characters, after escaping).
 _MAX_MESSAGE = 2000
 #: Argument names that hold input files of a command.

@@ -764,7 +764,7 @@ class Calibration:
             raise InputError(
                 f"`soft_iron_matrix` is singular: cannot convert it to {frame!r}"
             ) from None
-        return self._replace(soft_iron_matrix=matrix, frame=frame)
+        return self.replace(soft_iron_matrix=matrix, frame=frame)
 
     def rotation_to(self, other: Calibration) -> np.ndarray:
         r"""Rotation ``R`` with ``W_other ≈ R W_self`` (orthogonal Procrustes).
@@ -819,13 +819,24 @@ class Calibration:
                 f"`field_strength` must be a finite number > 0, got {field_strength!r:.40}"
             )
         factor = float(field_strength) / self.field_strength  # > 0: validated on construction
-        return self._replace(
+        return self.replace(
             soft_iron_matrix=self.soft_iron_matrix * factor,
             field_strength=float(field_strength),
             residual_rms=self.residual_rms * factor,
         )
 
-    def _replace(self, **changes: Any) -> Calibration:
+    def replace(self, **changes: Any) -> Calibration:
+        r"""A new, validated calibration with ``changes`` applied (options, diagnostics copied).
+
+        Parameters
+        ----------
+        **changes
+            Field values to replace, e.g. ``success=False, message="…"``.
+
+        Returns
+        -------
+        Calibration
+        """
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         values["options"] = dict(self.options)
         values["diagnostics"] = dict(self.diagnostics)

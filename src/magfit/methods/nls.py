@@ -303,14 +303,14 @@ def fsolve_status(
     scale = cal.field_strength ** (4 if residual == "squared" else 2)
     worse = not final_cost <= start_cost * (1.0 + 1e-6) + 1e-20 * scale
     if converged and not worse:
-        return cal._replace(diagnostics=diagnostics)
+        return cal.replace(diagnostics=diagnostics)
     diagnostics["fsolve_last_iterate"] = True
     why = "did not converge" if not converged else ""
     if worse:
         why += (" and " if why else "") + (
             f"ended worse than its start (cost {final_cost:.4g} > {start_cost:.4g})"
         )
-    return cal._replace(
+    return cal.replace(
         success=False,
         message=f"not converged: the fsolve-like iterate {why}; its numbers are kept for "
         "`reproduce` only",

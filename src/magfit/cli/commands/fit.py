@@ -1,8 +1,8 @@
 r"""``magfit fit``: fit a calibration to a recording, judge it and print or write it.
 
-The quality verdict of :func:`magfit.analysis.diagnostics.assess` is stored under
-``diagnostics["quality"]`` of the written calibration (the command line's contract; the
-library's :func:`magfit.fit` stays cheap and does not assess).
+:func:`magfit.analysis.diagnostics.judge` stores the quality verdict under
+``diagnostics["quality"]`` and fails the result on a hard failure (the library's
+:func:`magfit.fit` stays cheap and does not assess).
 
 A failed fit (exit 1) never writes ``-o``: an existing calibration there stays as it was
 (docs/inputs.md "Outputs"); ``--json`` still prints the failed result.
@@ -14,7 +14,7 @@ import argparse
 import contextlib
 import sys
 
-from magfit.analysis.diagnostics import assess
+from magfit.analysis.diagnostics import judge
 from magfit.attitude.field import NT_PER_UNIT
 from magfit.cli.common import field_choice, fmt_vec, options, read_recording
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
@@ -90,16 +90,13 @@ def run(args: argparse.Namespace) -> int:
     expected = None
     if choice.earth is not None and args.field_strength is None and rec.unit in NT_PER_UNIT:
         expected = choice.field_strength
-    quality = assess(
+    cal, quality = judge(
         cal,
         rec,
         inclination=choice.inclination,
         target_deg=args.target_deg,
         expected_field=expected,
     )
-    if quality.failures and cal.success:  # hard failures: no success, exit 1
-        cal = cal._replace(success=False, message="; ".join(quality.failures))
-    cal.diagnostics["quality"] = quality.to_dict()
     written = bool(args.output) and cal.success
     if written:
         cal.to_json(args.output)
