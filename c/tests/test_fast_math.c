@@ -12,24 +12,12 @@
 #include <string.h>
 
 #include "magfit.h"
+#include "check.h"
 
 #ifndef __FAST_MATH__
 #error "test_fast_math.c must be compiled with -ffast-math"
 #endif
 
-static int failures = 0;
-static int checks = 0;
-
-#define CHECK(cond, ...)                                                                   \
-    do {                                                                                   \
-        checks++;                                                                          \
-        if (!(cond)) {                                                                     \
-            failures++;                                                                    \
-            printf("FAIL %s:%d: ", __FILE__, __LINE__);                                    \
-            printf(__VA_ARGS__);                                                           \
-            printf("\n");                                                                  \
-        }                                                                                  \
-    } while (0)
 
 /* IEEE-754 special values from their bit patterns. */
 #ifdef MAGFIT_USE_DOUBLE
@@ -204,7 +192,5 @@ int main(void)
     test_accumulator();
     test_settings();
     test_gate_apply_heading();
-    printf("%s: %d checks, %d failures (fast-math, magfit_real = %s)\n", failures ? "FAILED" : "OK",
-           checks, failures, sizeof(magfit_real) == 4 ? "float" : "double");
-    return failures ? 1 : 0;
+    return check_report("fast-math, ");
 }

@@ -10,6 +10,7 @@
 #include <string.h>
 
 #include "magfit.h"
+#include "check.h"
 #ifdef MAGFIT_INTERNAL_H
 #error "magfit.h must not include the internal header magfit_internal.h"
 #endif
@@ -24,19 +25,6 @@
 #define HEADING_TOL 2e-6
 #endif
 
-static int failures = 0;
-static int checks = 0;
-
-#define CHECK(cond, ...)                                                                   \
-    do {                                                                                   \
-        checks++;                                                                          \
-        if (!(cond)) {                                                                     \
-            failures++;                                                                    \
-            printf("FAIL %s:%d: ", __FILE__, __LINE__);                                    \
-            printf(__VA_ARGS__);                                                           \
-            printf("\n");                                                                  \
-        }                                                                                  \
-    } while (0)
 
 static magfit_real R(double x) { return (magfit_real)x; }
 
@@ -539,7 +527,5 @@ int main(void)
     test_weight_limit();
     test_planar_nxp10();
     test_gate();
-    printf("%s: %d checks, %d failures (magfit_real = %s)\n", failures ? "FAILED" : "OK", checks,
-           failures, sizeof(magfit_real) == 4 ? "float" : "double");
-    return failures ? 1 : 0;
+    return check_report("");
 }
