@@ -90,17 +90,6 @@ def read_table(path: str | os.PathLike, *, as_text: bool = False, limits: Limits
     return parts[0] if len(parts) == 1 else pd.concat(parts)
 
 
-def _looks_headerless(columns: Sequence[str]) -> bool:
-    def numeric(name: str) -> bool:
-        try:
-            float(name.split(".")[0] if name.count(".") > 1 else name)
-            return True
-        except ValueError:
-            return False
-
-    return len(columns) > 0 and all(numeric(c) for c in columns)
-
-
 def _numeric(frame, names: Sequence[str], source: str) -> np.ndarray:
     import pandas as pd
 

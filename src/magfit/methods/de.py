@@ -49,7 +49,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from magfit.core.calibration import Calibration, spd_part
-from magfit.core.errors import InputError
 from magfit.core.linear import quadric_design
 from magfit.core.numeric import symmetric_matrix
 from magfit.methods.lsq import full_jacobian, full_residual, normalise, solve
@@ -221,22 +220,16 @@ class _Cost:
         return cost
 
 
-def _check_int(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise InputError(f"option `{name}` must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 OPTIONS = (
     Option("seed", 0, int, "seed of the search (same seed, same result)", low=0),
-    Option("popsize", 10, int, "population = popsize × 9 members", low=1, unit="× 9 members"),
+    Option("popsize", 10, int, "population = popsize × 9 members", low=2, unit="× 9 members"),
     Option("maxiter", 100, int, "maximum number of generations", low=1, unit="generations"),
     Option(
         "residual",
         "distance",
         str,
         "|D(y−b)| − F or its squared form (eq. B1)",
-        choices=("distance", "squared"),
+        choices=_RESIDUALS,
     ),
     Option("polish", True, bool, "polish the best member by Levenberg–Marquardt"),
 )
@@ -280,17 +273,7 @@ def fit_de(
     -------
     Calibration
         Frame ``"spd"``; diagnostics as in the module docstring.
-
-    Raises
-    ------
-    InputError
-        A negative ``seed``, ``popsize`` < 2, ``maxiter`` < 1, an unknown ``residual``.
     """
-    seed = _check_int("seed", seed, 0)
-    popsize = _check_int("popsize", popsize, 2)
-    maxiter = _check_int("maxiter", maxiter, 1)
-    if residual not in _RESIDUALS:
-        raise InputError(f"option `residual` must be 'distance' or 'squared', got {residual!r}")
     squared = residual == "squared"
     norm = normalise(problem)
     u = norm.u

@@ -57,9 +57,9 @@ Also here
     (:func:`initial_guess`, §3.2.4), Method B's full-matrix model (:func:`full_residual`,
     :func:`full_jacobian`, §3.2.3) and its exact compression (:func:`design_r`), the
     rotation gauge rows (:func:`gauge_rows`), the 12-parameter fit shared by B and C′
-    (:func:`fit_full_normalised`), failure results (:func:`failed_fit`,
-    :func:`never_raises`) and the option checks :func:`check_choice` and
-    :func:`check_positive`.
+    (:func:`fit_full_normalised`), and failure results (:func:`failed_fit`,
+    :func:`never_raises`). Options are validated by their declarations
+    (:mod:`magfit.methods.options`), not here.
 """
 
 from __future__ import annotations
@@ -96,8 +96,6 @@ __all__ = [
     "DataRows",
     "LsqResult",
     "Normalised",
-    "check_choice",
-    "check_positive",
     "compressed_problem",
     "data_rows",
     "design_r",
@@ -153,36 +151,6 @@ ROBUST_KEYS = (
 DOWNWEIGHT_WEIGHT = 0.1
 #: Cap on the number of down-weighted sample indices listed in the diagnostics.
 MAX_LISTED = 10000
-
-
-# ---------------------------------------------------------------------- option checks
-def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
-    """Validate a string option; raise :class:`InputError` naming it."""
-    if not isinstance(value, str) or value not in choices:
-        valid = ", ".join(repr(c) for c in choices)
-        raise InputError(f"option `{name}` must be one of {valid}, got {value!r}")
-    return value
-
-
-def check_positive(name: str, value: Any, *, integer: bool = False) -> None:
-    """Validate a positive numeric option; raise :class:`InputError` naming it."""
-    ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
-    if ok:
-        ok = math.isfinite(float(value)) and float(value) > 0
-    if ok and integer:
-        ok = float(value).is_integer()
-    if not ok:
-        kind = "a positive integer" if integer else "a positive number"
-        raise InputError(f"option `{name}` must be {kind}, got {value!r}")
-
-
-def _check_common(residual: str, init: str, loss: str, f_scale: Any, tol: Any, max_nfev: Any):
-    check_choice("residual", residual, RESIDUALS)
-    check_choice("init", init, INITS)
-    check_choice("loss", loss, LOSSES)
-    check_positive("f_scale", f_scale)
-    check_positive("tol", tol)
-    check_positive("max_nfev", max_nfev, integer=True)
 
 
 # ---------------------------------------------------------------------- robust weights

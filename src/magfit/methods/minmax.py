@@ -36,13 +36,12 @@ Status: the method is the common practice of hobbyist libraries [confirmed as pr
 
 from __future__ import annotations
 
-import math
 import warnings
 
 import numpy as np
 
 from magfit.core.calibration import Calibration
-from magfit.core.errors import InputError, MagfitWarning
+from magfit.core.errors import MagfitWarning
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
@@ -127,14 +126,7 @@ def fit_minmax(problem: FitProblem, *, scale: bool, percentile: float) -> Calibr
         Frame ``"spd"``. ``diagnostics``: ``axis_radius`` (raw units), ``axis_low``,
         ``axis_high``, ``extreme_gap_deg``, ``extremes_visited``, ``relative_residual``,
         ``model_misfit``, ``iterations`` = 0.
-
-    Raises
-    ------
-    InputError
-        ``percentile`` outside [0, 50).
     """
-    if not (math.isfinite(percentile) and 0.0 <= percentile < 50.0):
-        raise InputError(f"option `percentile` must be in [0, 50), got {percentile!r}")
     mag = problem.mag
     if percentile > 0:
         low, high = np.percentile(mag, [percentile, 100.0 - percentile], axis=0)

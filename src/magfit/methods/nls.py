@@ -88,6 +88,7 @@ import numpy as np
 from magfit.core.calibration import Calibration, lower_triangular_part
 from magfit.methods.lsq import (
     FULL_BASIS,
+    GAUGES,
     INITS,
     LOSSES,
     RESIDUALS,
@@ -245,7 +246,7 @@ GAUGE = Option(
     "pin",
     str,
     "pin the rotation gauge of W to the start, or leave it free",
-    choices=("pin", "free"),
+    choices=GAUGES,
 )
 #: What to do at the evaluation limit: fail, or accept the last iterate as fsolve does.
 ON_LIMIT = Option(

@@ -117,6 +117,23 @@ class Option:
                 text += " " + " and ".join(parts)
         return text + (" or null" if self.nullable else "")
 
+    def checked(self, value: Any, owner: str) -> Any:
+        """``value`` in the option's type; :class:`InputError` naming ``owner`` if it is invalid.
+
+        Parameters
+        ----------
+        value : object
+            The value given.
+        owner : str
+            Who takes the option, for the message (e.g. ``"method 'rls'"``).
+        """
+        try:
+            return self.coerce(value)
+        except ValueError:
+            raise InputError(
+                f"option {self.name!r} of {owner} must be {self.domain()}, got {value!r}"
+            ) from None
+
     def coerce(self, value: Any) -> Any:
         """Return ``value`` converted to the option's type; raise ``ValueError`` if invalid."""
         if value is None:
@@ -186,13 +203,7 @@ def validate(declared: Iterable[Option], given: Mapping[str, Any], method: str) 
         if name not in given:
             merged[name] = opt.default
             continue
-        value = given[name]
-        try:
-            merged[name] = opt.coerce(value)
-        except ValueError:
-            raise InputError(
-                f"option {name!r} of method {method!r} must be {opt.domain()}, got {value!r}"
-            ) from None
+        merged[name] = opt.checked(given[name], f"method {method!r}")
         if opt.check is not None:
             problem = opt.check(merged[name])
             if problem:

@@ -69,7 +69,9 @@ def test_check_forgetting_accepts_the_half_open_interval(good):
     "bad", [0.0, 0, -0.1, 1.0 + 1e-12, float("inf"), float("nan"), True, "0.9", None]
 )
 def test_check_forgetting_rejects_the_rest_naming_the_option(bad):
-    with pytest.raises(InputError, match=r"option `forgetting` must be in \(0, 1\]"):
+    with pytest.raises(
+        InputError, match=r"option 'forgetting' of the calibrator must be a number > 0 and <= 1"
+    ):
         check_forgetting(bad)
 
 

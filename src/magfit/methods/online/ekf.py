@@ -82,7 +82,6 @@ from magfit.core.linear import (
 from magfit.core.numeric import SYM_PAIRS, calibrated_norms
 from magfit.methods.online.streaming import (
     _Streaming,
-    check_count,
     check_nonnegative,
     run_batch,
 )
@@ -699,7 +698,6 @@ def fit_ekf(
         Negative ``noise``/``process_noise``, ``passes`` < 1, ``warmup`` < 9.
     """
     noise = noise_fraction
-    passes = check_count("passes", passes)
     centre, radius = reference_sphere(problem.mag)
     calibrator = _BlockEKF(
         problem.field_strength,

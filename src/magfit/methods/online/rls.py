@@ -118,14 +118,6 @@ def rls_update(
     return theta, cov
 
 
-def check_forgetting(value: float) -> float:
-    """Validate the forgetting factor λ ∈ (0, 1]; raise :class:`InputError` naming it."""
-    ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
-    if not (ok and math.isfinite(float(value)) and 0.0 < float(value) <= 1.0):
-        raise InputError(f"option `forgetting` must be in (0, 1], got {value!r}")
-    return float(value)
-
-
 OPTIONS = (
     Option(
         "forgetting",
@@ -138,6 +130,11 @@ OPTIONS = (
     ),
     Option("gating", False, bool, "direction-binned gating against dwell bias"),
 )
+
+
+def check_forgetting(value: float, owner: str = "the calibrator") -> float:
+    """Validate the forgetting factor λ ∈ (0, 1] (the ``forgetting`` option of ``rls``)."""
+    return OPTIONS[0].checked(value, owner)
 
 
 #: Condition number below which RLS's first samples count as determining all coefficients.
@@ -453,7 +450,6 @@ def fit_rls(problem: FitProblem, *, forgetting: float, gating: bool) -> Calibrat
     InputError
         ``forgetting`` outside (0, 1].
     """
-    forgetting = check_forgetting(forgetting)
     if gating:
         mu, scale = reference_sphere(problem.mag)
     else:

@@ -36,6 +36,7 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import DegenerateDataError, InputError, MagfitWarning
+from magfit.methods.options import Option
 
 __all__ = [
     "Progress",
@@ -57,20 +58,14 @@ MIN_WARMUP_CAP = 5000
 _CHECK_EVERY = 10
 
 
-def check_nonnegative(name: str, value: float) -> float:
-    """Validate a finite non-negative option; raise :class:`InputError` naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise InputError(f"option `{name}` must be a non-negative number, got {value!r}")
-    if not (math.isfinite(float(value)) and float(value) >= 0):
-        raise InputError(f"option `{name}` must be a non-negative number, got {value!r}")
-    return float(value)
+def check_nonnegative(name: str, value: float, owner: str = "the calibrator") -> float:
+    """Validate a finite non-negative number; raise :class:`InputError` naming it."""
+    return Option(name, 0.0, float, name, low=0.0).checked(value, owner)
 
 
-def check_count(name: str, value: int, low: int = 1) -> int:
-    """Validate an integer option ``>= low``; raise :class:`InputError` naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise InputError(f"option `{name}` must be an integer >= {low}, got {value!r}")
-    return int(value)
+def check_count(name: str, value: int, low: int = 1, owner: str = "the calibrator") -> int:
+    """Validate an integer ``>= low``; raise :class:`InputError` naming it."""
+    return Option(name, low, int, name, low=low).checked(value, owner)
 
 
 @dataclass(frozen=True)
