@@ -15,7 +15,18 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[2] / "src" / "magfit"
 #: Bottom to top.
-LAYERS = ("core", "io", "attitude", "analysis", "methods", "studies", "outputs", "cli")
+LAYERS = (
+    "core",
+    "io",
+    "attitude",
+    "analysis",
+    "methods",
+    "studies",
+    "outputs",
+    "live",
+    "batch",
+    "cli",
+)
 #: Third-party modules that may be imported inside a function: optional extras, or heavy
 #: modules a command needs only sometimes (start-up time).
 LOCAL_OK = {
