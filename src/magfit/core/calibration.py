@@ -46,6 +46,7 @@ import numpy as np
 
 from magfit.core.errors import FormatVersionError, InputError, UnitMismatchError
 from magfit.core.files import STDIO, atomic_write_text, message_text
+from magfit.core.interference import Interference, check_terms, remove_interference
 from magfit.core.recording import masked_rows
 
 __all__ = [
@@ -221,6 +222,10 @@ def _nan_norm(a: np.ndarray) -> float:
     return float(np.linalg.norm(np.where(np.isnan(a), 0.0, a)))
 
 
+def _pair_norm(a: np.ndarray, b: np.ndarray) -> float:
+    return max(_nan_norm(a), _nan_norm(b))
+
+
 # ---------------------------------------------------------------------- JSON readers
 def _json_number(value: Any, name: str, *, nullable: bool = False) -> float:
     """A JSON number (not a bool, not a string) of magnitude ≤ 1e100; ``null`` → NaN."""
@@ -277,6 +282,16 @@ def _json_bool(value: Any, name: str) -> bool:
     return bool(value)
 
 
+def _json_interference(value: Any, name: str) -> tuple[Interference, ...]:
+    if not isinstance(value, list) or len(value) > 64:
+        raise InputError(f"`{name}` must be a list of at most 64 terms, got {_type_name(value)}")
+    terms = [Interference.from_dict(v, f"{name}[{i}]") for i, v in enumerate(value)]
+    for i, term in enumerate(terms):
+        for j, v in enumerate(term.vector):
+            _json_number(float(v), f"{name}[{i}].vector[{j}]")
+    return check_terms(terms)
+
+
 #: How :meth:`Calibration.from_dict` reads each optional key (missing → the class default).
 _JSON_FIELDS: dict[str, Callable[[Any, str], Any]] = {
     "method": _text,
@@ -289,6 +304,7 @@ _JSON_FIELDS: dict[str, Callable[[Any, str], Any]] = {
     "success": _json_bool,
     "message": _text,
     "diagnostics": _mapping,
+    "interference": _json_interference,
 }
 
 _STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
@@ -413,6 +429,10 @@ class Calibration:
         Why a fit failed, or notes on a successful one.
     diagnostics : dict
         Method- and data-specific numbers (condition number, iterations, coverage, ...).
+    interference : tuple of Interference
+        Terms ``k_j x_j(t − Δt_j)`` subtracted from the raw sample before the offset:
+        ``m = W (y − o − Σ_j k_j x_j(t − Δt_j))`` (:mod:`magfit.core.interference`).
+        Empty (the default) for a calibration without them.
 
     Raises
     ------
@@ -463,6 +483,7 @@ class Calibration:
     success: bool = True
     message: str = ""
     diagnostics: dict = field(default_factory=dict)
+    interference: tuple[Interference, ...] = ()
 
     def __post_init__(self) -> None:
         self.validate()
@@ -509,6 +530,7 @@ class Calibration:
             )
         if not isinstance(self.success, (bool, np.bool_)):
             raise InputError(f"`success` must be a bool, got {_type_name(self.success)}")
+        self.interference = check_terms(self.interference)
         self.hard_iron_offset = offset
         self.soft_iron_matrix = matrix
         self.field_strength = float(strength)
@@ -601,15 +623,27 @@ class Calibration:
         spectral = max(np.linalg.norm(np.nan_to_num(w), 2) for w in (wa, wb))
         semi_axis = self.field_strength / spectral if spectral > 0 else 0.0
         o_scale = max(_nan_norm(oa), _nan_norm(ob), semi_axis)
+        ka, kb = self.interference, other.interference
+        if [(k.source, k.column) for k in ka] != [(k.source, k.column) for k in kb]:
+            return False
         return (
             _close(fa, fb, max(float(fa[0]), float(fb[0])), rtol, atol)
             and _close(wa, wb, w_scale, rtol, atol)
             and _close(oa, ob, o_scale, rtol, atol)
+            and all(
+                _close(a.vector, b.vector, _pair_norm(a.vector, b.vector), rtol, atol)
+                and abs(a.delay_s - b.delay_s) <= atol + rtol * max(a.delay_s, b.delay_s)
+                for a, b in zip(ka, kb, strict=True)
+            )
         )
 
     # ------------------------------------------------------------------ applying
     def apply(self, mag: Any, unit: str | None = None) -> np.ndarray:
-        r"""Calibrate raw samples: ``m = W (y − o)``.
+        r"""Calibrate raw samples: ``m = W (y − o − Σ_j k_j x_j(t − Δt_j))``.
+
+        Without :attr:`interference` terms this is ``m = W (y − o)``. With them, ``mag``
+        must be a :class:`~magfit.Recording` whose ``extra`` holds every column the terms
+        multiply (and ``t`` for a delayed term); a bare array is refused.
 
         Parameters
         ----------
@@ -633,11 +667,18 @@ class Calibration:
         UnitMismatchError
             ``unit`` and :attr:`unit` are both known and differ.
         InputError
-            ``mag`` is not numeric or not of shape (N, 3) or (3,).
+            ``mag`` is not numeric or not of shape (N, 3) or (3,); with interference
+            terms, ``mag`` is not a recording or lacks a column they need.
         """
         if hasattr(mag, "mag") and hasattr(mag, "unit"):
             unit = unit if unit is not None else mag.unit
-            mag = mag.mag
+            mag = remove_interference(self.interference, mag).mag
+        elif self.interference:
+            columns = ", ".join(k.column for k in self.interference)
+            raise InputError(
+                f"the calibration corrects interference from the column(s) {columns}: apply it "
+                "to a recording that has them, not to bare samples"
+            )
         if unit is not None and self.unit is not None and unit != self.unit:
             raise UnitMismatchError(
                 f"calibration was fitted on data in {self.unit!r} but the data are in {unit!r}"
@@ -825,6 +866,10 @@ class Calibration:
             residual_rms=self.residual_rms * factor,
         )
 
+    def without_interference(self) -> Calibration:
+        r"""A copy without :attr:`interference` terms: the bare model ``m = W (y − o)``."""
+        return self.replace(interference=())
+
     def replace(self, **changes: Any) -> Calibration:
         r"""A new, validated calibration with ``changes`` applied (options, diagnostics copied).
 
@@ -851,9 +896,10 @@ class Calibration:
         -------
         dict
             Keys ``format_version``, every field name; arrays as nested lists, NaN and
-            infinities as ``None``.
+            infinities as ``None``. ``interference`` only when there are terms (so a
+            calibration without them is written as before).
         """
-        return {
+        out = {
             "format_version": FORMAT_VERSION,
             "method": self.method,
             "options": _jsonable(self.options),
@@ -868,6 +914,9 @@ class Calibration:
             "message": self.message,
             "diagnostics": _jsonable(self.diagnostics),
         }
+        if self.interference:
+            out["interference"] = [term.to_dict() for term in self.interference]
+        return out
 
     def to_json(self, path: str | os.PathLike | None = None, *, indent: int | None = 2) -> str:
         r"""Serialise to JSON text; also write it atomically to ``path`` when given.
