@@ -114,9 +114,14 @@ class Recording:
     unit : str, optional
         Unit label of ``mag``.
     extra : dict of str to ndarray
-        Further numeric columns (e.g. a device's own offset estimate), each shape (N,).
+        Further numeric columns (e.g. a device's own offset estimate, ``current``,
+        ``throttle``), each shape (N,); or numbers of shape () that describe the whole
+        recording (a log reader's ``device_id`` and ``instance``), kept by :meth:`select`.
     source : str
         Where the data came from (a path), for messages.
+    stream : str
+        The log stream the magnetometer rows came from (a ULog topic such as
+        ``"sensor_mag"``, a DataFlash message such as ``"MAG"``); empty for tables.
     """
 
     mag: np.ndarray
@@ -128,6 +133,7 @@ class Recording:
     unit: str | None = None
     extra: dict = field(default_factory=dict)
     source: str = ""
+    stream: str = ""
 
     def __post_init__(self) -> None:
         self.mag = np.asarray(self.mag, dtype=float)
@@ -163,7 +169,7 @@ class Recording:
             gyr=pick(self.gyr),
             quat=pick(self.quat),
             ref_valid=pick(self.ref_valid),
-            extra={k: v[idx] for k, v in self.extra.items()},
+            extra={k: v if v.ndim == 0 else v[idx] for k, v in self.extra.items()},
         )
 
     def time_slice(self, time_range: str | tuple | None) -> Recording:

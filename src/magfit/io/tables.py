@@ -343,7 +343,8 @@ def write_csv(recording: Recording, path: str | os.PathLike, *, precision: int =
             cols[c] = values
     if recording.ref_valid is not None:
         cols["ref_valid"] = recording.ref_valid.astype(int)
-    cols.update(recording.extra)
+    n = len(recording)
+    cols.update({k: np.full(n, v) if v.ndim == 0 else v for k, v in recording.extra.items()})
     frame = pd.DataFrame(cols)
     fmt = f"%.{precision}g"
     text = frame.to_csv(index=False, float_format=fmt, lineterminator="\n")

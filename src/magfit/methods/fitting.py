@@ -18,7 +18,10 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.numeric import calibrated_norms
+from magfit.core.recording import Recording
 from magfit.core.threads import single_threaded
+from magfit.io.tables import recording_from_frame
+from magfit.methods.compensation import fit_compensated
 from magfit.methods.problem import FitProblem, build_problem, check_problem
 from magfit.methods.registry import MethodSpec, call, check_options, resolve
 
@@ -37,6 +40,7 @@ def fit(
     reference_magnitude: Any = None,
     align: bool | str | None = None,
     options: Mapping[str, Any] | None = None,
+    compensate: str | None = None,
     **method_options: Any,
 ) -> Calibration:
     r"""Fit a calibration ``m = W (y − o)`` to raw magnetometer samples.
@@ -67,6 +71,11 @@ def fit(
     options : mapping, optional
         Method options (see ``magfit methods`` or docs/methods.md), validated against the
         method's declarations before any work.
+    compensate : str, optional
+        Fit interference terms as well (:mod:`magfit.methods.compensation`):
+        ``"current"``, ``"throttle"``, ``"current:COLUMN"``, ``"throttle:COLUMN[,…]"`` or
+        ``"throttle:motors"``. ``data`` must then be a recording (or DataFrame) with those
+        columns; the result's :attr:`~Calibration.interference` holds the terms.
     **method_options
         Method options given as keywords, merged with ``options`` (a name given in both
         is refused). No method option shares a name with a keyword of ``fit``.
@@ -75,7 +84,9 @@ def fit(
     -------
     Calibration
         ``success`` is ``False`` (with a ``message``) when the solver ran but produced no
-        valid calibration (e.g. a hyperboloid, a reflection).
+        valid calibration (e.g. a hyperboloid, a reflection). A recording that carries
+        ``extra["device_id"]`` or ``extra["instance"]`` (a log reader's) gives
+        ``diagnostics["device"] = {"id", "instance", "source"}``.
 
     Raises
     ------
@@ -95,6 +106,25 @@ def fit(
     >>> np.round(cal.hard_iron_offset, 6)
     array([10., -5.,  3.])
     """
+    if compensate is not None:
+        rec = _as_recording(data, unit)
+
+        def base_fit(recording: Recording) -> Calibration:
+            return fit(
+                recording,
+                method,
+                field_strength=field_strength,
+                unit=unit,
+                acc=acc,
+                gyr=gyr,
+                inclination=inclination,
+                reference_magnitude=reference_magnitude,
+                align=align,
+                options=options,
+                **method_options,
+            )
+
+        return fit_compensated(rec, compensate, base_fit)
     spec, preset = resolve(method)
     given = dict(options or {})
     both = sorted(set(given) & set(method_options))
@@ -126,7 +156,34 @@ def fit(
             and "alignment" not in cal.diagnostics
         ):
             cal = problem.align_calibration(cal, "auto" if align is True else align)
+    if isinstance(data, Recording):
+        _record_device(cal, data)
     return cal
+
+
+def _as_recording(data: Any, unit: str | None) -> Recording:
+    if isinstance(data, Recording):
+        return data
+    if hasattr(data, "columns") and hasattr(data, "to_numpy"):
+        return recording_from_frame(data, unit=unit)
+    raise InputError(
+        "`compensate` needs a recording or DataFrame with the current/throttle columns, "
+        "not bare samples"
+    )
+
+
+def _record_device(cal: Calibration, rec: Recording) -> None:
+    """``diagnostics["device"]`` from a log reader's ``device_id``/``instance``."""
+
+    def number(key: str) -> int | None:
+        value = rec.extra.get(key)
+        if value is None or value.ndim != 0 or not np.isfinite(value):
+            return None
+        return int(value)
+
+    ident, instance = number("device_id"), number("instance")
+    if ident is not None or instance is not None:
+        cal.diagnostics["device"] = {"id": ident, "instance": instance, "source": rec.stream}
 
 
 def _finish(
