@@ -103,16 +103,13 @@ def _check(fmt: str, text: str) -> None:
         assert not any(line.strip() in ("%{", "%}") for line in text.splitlines())
     elif fmt == "ros":
         doc = yaml.safe_load(text)
-        params = doc["/**"]["ros__parameters"]["magnetometer_calibration"]
+        params = doc["/**"]["ros__parameters"]
         assert set(doc) == {"/**"}
         assert set(params) == {
-            "model",
-            "frame",
-            "input_unit",
-            "output_unit",
-            "hard_iron_offset",
-            "soft_iron_matrix",
-            "field_strength",
+            "initial_mag_bias_x",
+            "initial_mag_bias_y",
+            "initial_mag_bias_z",
+            "initial_mag_scaling_matrix",
         }
 
 
@@ -144,7 +141,11 @@ def test_hostile_header_compiles(tmp_path, fmt):
     payload = "\n".join(PAYLOADS)
     text = export_calibration(_cal(method=payload, message=payload, reasons=PAYLOADS), fmt)
     path = tmp_path / "cal.h"
-    prelude = "typedef float FusionMatrix[9];\ntypedef float FusionVector[3];\n"
+    prelude = (  # the unions of Fusion/FusionMath.h
+        "typedef union { float array[9]; struct { float xx, xy, xz, yx, yy, yz, zx, zy, zz; }"
+        " element; } FusionMatrix;\n"
+        "typedef union { float array[3]; struct { float x, y, z; } axis; } FusionVector;\n"
+    )
     path.write_text((prelude if fmt == "fusion" else "") + text)
     res = subprocess.run(
         ["gcc", "-std=c99", "-Wall", "-Werror", "-fsyntax-only", "-x", "c", str(path)],

@@ -84,9 +84,13 @@ def _floats(text: str) -> np.ndarray:
 
 
 def _apply_fusion(text: str, raw: np.ndarray) -> np.ndarray:
-    s = _floats(re.search(r"FusionMatrix softIronMatrix = \{(.*?)\};", text).group(1))
-    h = _floats(re.search(r"FusionVector hardIronOffset = \{(.*?)\};", text).group(1))
-    # FusionMatrixMultiply: x = xx*v.x + xy*v.y + xz*v.z, ... (row-major elements)
+    body = re.search(r"FusionMatrix softIronMatrix = \{\.element = \{(.*?)\}\};", text).group(1)
+    el = dict(re.findall(r"\.(\w+) = ([-+0-9.e]+)f", body))
+    s = np.array([float(el[a + b]) for a in "xyz" for b in "xyz"])
+    body = re.search(r"FusionVector hardIronOffset = \{\.axis = \{(.*?)\}\};", text).group(1)
+    ax = dict(re.findall(r"\.(\w+) = ([-+0-9.e]+)f", body))
+    h = np.array([float(ax[a]) for a in "xyz"])
+    # v1.2: FusionModelMagnetic = FusionMatrixMultiply(S, u - h), S row-major
     return (raw - h) @ s.reshape(3, 3).T
 
 
@@ -99,10 +103,11 @@ def _apply_matlab(text: str, d: np.ndarray) -> np.ndarray:
 
 def _apply_ros(text: str, y: np.ndarray) -> tuple[np.ndarray, dict]:
     yaml = pytest.importorskip("yaml")
-    doc = yaml.safe_load(text)["/**"]["ros__parameters"]["magnetometer_calibration"]
-    w = np.array(doc["soft_iron_matrix"]).reshape(3, 3)
-    o = np.array(doc["hard_iron_offset"])
-    return (y - o) @ w.T, doc
+    doc = yaml.safe_load(text)["/**"]["ros__parameters"]
+    # magnetometer_pipeline bias_remover.cpp: field = lastScale * (field - lastBias)
+    s = np.array(doc["initial_mag_scaling_matrix"]).reshape(3, 3)
+    bias = np.array([doc[f"initial_mag_bias_{a}"] for a in "xyz"])
+    return (y - bias) @ s.T, doc
 
 
 # ------------------------------------------------------------------ exactness per format
@@ -175,11 +180,10 @@ def test_ros_yaml(unit, fs):
     cal = magfit.fit(raw, "quadric", field_strength=fs, unit=unit)
     text = export_calibration(cal, "ros")
     y = raw * 1e-6 if unit == "uT" else raw  # MagneticField carries tesla
-    out, doc = _apply_ros(text, y)
+    out, _ = _apply_ros(text, y)
     factor = 1e-6 if (unit == "uT" and fs != 1.0) else 1.0
     assert _rel(out, cal.apply(raw) * factor) < 1e-6
-    assert doc["input_unit"] == ("T" if unit == "uT" else "LSB")
-    assert doc["field_strength"] == pytest.approx(fs * factor)
+    assert ("converted from uT to tesla" in text) == (unit == "uT")
 
 
 def test_json_round_trip():
@@ -231,22 +235,6 @@ def test_c_header_compiles_and_matches(tmp_path):
 
 
 # ------------------------------------------------------------------ what cannot be expressed
-def test_aligned_rotation_needs_approximate():
-    cal = _aligned()
-    for fmt in ("ardupilot", "px4"):
-        with pytest.raises(InputError, match=r"symmetric.*--approximate"):
-            export_calibration(cal, fmt)
-    text = export_calibration(cal, "ardupilot", approximate=True)
-    assert "APPROXIMATE" in text
-    dropped = float(re.search(r"rotation of ([0-9.]+) deg", text).group(1))
-    assert dropped == pytest.approx(np.degrees(np.linalg.norm([0.1, -0.2, 0.05])), abs=1e-4)
-    spd = cal.as_frame("spd")
-    radius = abs(np.linalg.det(cal.soft_iron_matrix)) ** (-1 / 3)
-    assert _rel(_apply_ardupilot(text, RAW_MG), spd.apply(RAW_MG) * radius) < 1e-6
-    text = export_calibration(cal, "px4", approximate=True)
-    assert _rel(_apply_px4(text, RAW_MG * 1e-3), spd.apply(RAW_MG) * radius * 1e-3) < 1e-6
-
-
 def test_sensor_frame_exports_its_spd_representative():
     cal = _fitted("mG", field_strength=F_MG).as_frame("sensor")
     text = export_calibration(cal, "ardupilot")
@@ -340,17 +328,26 @@ def test_cli_export(tmp_path, capsys):
     assert main(["export", str(cal_path), "--format", "json"]) == 0
     assert json.loads(capsys.readouterr().out)["format_version"] == 1
     aligned = tmp_path / "aligned.json"
-    _aligned().to_json(aligned)
-    assert main(["export", str(aligned), "--format", "px4"]) == 2
-    assert "--approximate" in capsys.readouterr().err
-    assert main(["export", str(aligned), "--format", "px4", "--approximate"]) == 0
-    assert "APPROXIMATE" in capsys.readouterr().out
+    _aligned().to_json(aligned)  # a 13 deg rotation: custom angles
+    assert main(["export", str(aligned), "--format", "px4"]) == 0
+    assert "CAL_MAG0_ROT\t100\t6" in capsys.readouterr().out
+    assert main(["export", str(aligned), "--format", "px4", "--approximate"]) == 2
+    assert "ros-madgwick" in capsys.readouterr().err
     assert main(["export", str(cal_path), "--format", "c-header", "--name", "imu_mag"]) == 0
     assert "imu_mag_apply" in capsys.readouterr().out
 
 
 def test_every_format_is_covered():
-    assert set(FORMATS) == {"json", "c-header", "fusion", "ardupilot", "px4", "matlab", "ros"}
+    assert set(FORMATS) == {
+        "json",
+        "c-header",
+        "fusion",
+        "ardupilot",
+        "px4",
+        "matlab",
+        "ros",
+        "ros-madgwick",
+    }
 
 
 def test_real_recording_through_flight_stack_equations(data_dir):

@@ -260,8 +260,10 @@ def _add_export(sub: _Sub) -> None:
         help="write a calibration for firmware or another tool",
         description="Formats: json (magfit's own), c-header (C99 header with an apply "
         "function), fusion (x-io Fusion softIronMatrix/hardIronOffset), ardupilot "
-        "(.parm COMPASS_OFS/DIA/ODI/SCALE, milligauss), px4 (.params CAL_MAGn_*, gauss), "
-        "matlab (magcal A, b: C = (D - b) A), ros (ROS 2 parameter YAML, tesla).",
+        "(.parm COMPASS_OFS/DIA/ODI/SCALE/ORIENT/MOT, milligauss), px4 (.params CAL_MAGn_*, "
+        "gauss), matlab (magcal A, b: C = (D - b) A), ros (magnetometer_pipeline bias "
+        "remover: initial_mag_bias_*, initial_mag_scaling_matrix, tesla), ros-madgwick "
+        "(imu_filter_madgwick mag_bias_x/y/z, hard iron only).",
     )
     p.add_argument("calibration", metavar="CAL.json")
     p.add_argument("--format", required=True, choices=FORMATS, help="target format")
@@ -269,7 +271,7 @@ def _add_export(sub: _Sub) -> None:
     p.add_argument(
         "--approximate",
         action="store_true",
-        help="ardupilot/px4: export the symmetric part of a rotated ('aligned') matrix",
+        help="ros-madgwick: export the offset even though the matrix is dropped",
     )
     p.add_argument(
         "--field-strength",
@@ -283,7 +285,15 @@ def _add_export(sub: _Sub) -> None:
         help="export a failed fit or one judged 'insufficient' (the header says so)",
     )
     p.add_argument(
-        "--instance", type=count(0), default=0, help="ardupilot/px4: compass index (default 0)"
+        "--instance",
+        type=count(0),
+        help="ardupilot/px4: compass index (default: the logged instance, else 0)",
+    )
+    p.add_argument(
+        "--fusion-version",
+        choices=("1.2", "1.1", "1.0"),
+        default="1.2",
+        help="fusion: 1.2 and later apply S (u - h); 1.0/1.1 apply S u - h (default 1.2)",
     )
 
 

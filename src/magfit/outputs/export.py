@@ -15,61 +15,99 @@ independently written copy of the target's equation):
     C99 header: offset and matrix as initialiser macros plus a ``static inline`` apply
     function, ``float`` by default, ``double`` with ``-D<NAME>_USE_DOUBLE``.
 ``fusion``
-    x-io Fusion ``FusionModelMagnetic(u, softIronMatrix, hardIronOffset) = S (u − h)``
-    [confirmed from ``Fusion/FusionModel.h``]: ``S = W`` (row-major), ``h = o``.
+    x-io Fusion v1.2 and later: ``FusionModelMagnetic(u, softIronMatrix, hardIronOffset)
+    = S (u − h)`` [confirmed from ``Fusion/FusionModel.h``; ``FusionCalibrationMagnetic``
+    in ``FusionCalibration.h`` is the same]: ``S = W`` (row-major), ``h = o``. Before v1.2
+    Fusion computed ``S u − h``; ``fusion_version="1.0"`` writes ``h' = W o`` for that form,
+    so both give ``W (u − o)``. Literals carry ``f`` and initialisers are fully braced
+    (designated ``.element``/``.axis`` members, valid for both layouts of ``FusionMatrix``).
 ``ardupilot``
-    ``.parm`` file. ``AP_Compass_Backend::correct_field`` [confirmed] computes
-    ``mag += COMPASS_OFS``; ``mag *= COMPASS_SCALE`` (only when
-    ``1/1.5 ≤ SCALE ≤ 1.5``); ``mag = M · mag`` with ``M`` symmetric, diagonal
+    ``.parm`` file. ``AP_Compass_Backend::accumulate_sample`` rotates the sample into the
+    body frame first (``rotate_field``: ``COMPASS_ORIENT``, external compasses only), then
+    ``correct_field`` [confirmed] computes ``mag += COMPASS_OFS``; ``mag *= COMPASS_SCALE``
+    (only when ``1/1.5 ≤ SCALE ≤ 1.5``); ``mag = M · mag`` with ``M`` symmetric, diagonal
     ``COMPASS_DIA_X/Y/Z`` and off-diagonal ``COMPASS_ODI_X = M01``, ``_Y = M02``,
-    ``_Z = M12``. Hence ``Hc = SCALE · M · (raw + ofs)``: ``ofs = −o`` and
-    ``SCALE · M = W``, all in milligauss (``COMPASS_OFS_*`` are documented in mGauss).
+    ``_Z = M12``; then ``mag += COMPASS_MOT · x`` (``x`` = throttle 0–1 or current in A,
+    ``COMPASS_MOTCT`` 1 or 2), after the matrix. Hence
+    ``Hc = SCALE · M · (E y + OFS) + MOT x`` with ``E`` the orientation: ``OFS = −E o``,
+    ``SCALE · M = E P Eᵀ``, ``MOT = −E P k``, all in milligauss.
 ``px4``
     QGroundControl ``.params`` file. ``Magnetometer::Correct`` [confirmed] computes
-    ``R · (S · (raw − offset))`` with ``S`` symmetric: diagonal ``CAL_MAG0_XSCALE/Y/Z``,
-    ``CAL_MAG0_XODIAG = S01``, ``YODIAG = S02``, ``ZODIAG = S12``; ``CAL_MAG0_XOFF/Y/Z``
-    in gauss (``sensor_mag`` is in gauss). ``R`` is the board rotation ``CAL_MAG0_ROT``,
-    which is not part of the calibration and is left alone.
+    ``R · (S · ((raw + p · COMP) − offset))`` with ``S`` symmetric: diagonal
+    ``CAL_MAGn_XSCALE/Y/Z``, ``CAL_MAGn_XODIAG = S01``, ``YODIAG = S02``, ``ZODIAG = S12``;
+    ``CAL_MAGn_XOFF/Y/Z`` and ``XCOMP/Y/Z`` in gauss (``sensor_mag`` is in gauss); ``p``
+    the throttle (0–1, ``CAL_MAG_COMP_TYP`` 1) or the battery current in **kA**
+    (``VehicleMagnetometer``: ``current_a * 0.001``, type 2). ``R`` is ``CAL_MAGn_ROT``
+    (enum) or, with the value 100, ``CAL_MAGn_ROLL/PITCH/YAW``: ``S = P``, ``OFF = o``,
+    ``COMP = −k`` (per throttle) or ``−1000 k`` (per kA).
 ``matlab``
     MATLAB ``magcal`` convention with row vectors [confirmed, MATLAB documentation]:
     ``C = (D − b) A``, so ``A = Wᵀ`` and ``b = oᵀ``; ``expmfs`` = ``field_strength``.
 ``ros``
-    ROS 2 parameter YAML (``/**: ros__parameters:``) holding ``o`` and ``W`` (row-major)
-    in SI units: ``sensor_msgs/MagneticField`` carries tesla, so ``y`` and ``o`` are
-    converted to tesla when the unit label is physical. ROS has no standard calibration
-    message; the equation ``m = W (y − o)`` is written into the file.
+    ROS 2 parameter YAML (``/**: ros__parameters:``) for ``magnetometer_pipeline``'s
+    ``magnetometer_bias_remover`` (the ``compass`` stack) [confirmed from its
+    ``bias_remover.cpp``]: ``field = S (field − bias)`` with ``initial_mag_bias_x/y/z``
+    (tesla, ``sensor_msgs/MagneticField``) and ``initial_mag_scaling_matrix`` (9,
+    row-major): ``bias = o``, ``S = W`` (per tesla when normalised).
+``ros-madgwick``
+    ROS parameter YAML for ``imu_filter_madgwick`` [confirmed]: ``mag_bias_x/y/z``
+    (tesla) are subtracted, nothing else: only ``o`` can be expressed, so a matrix that
+    turns directions (any real soft iron) needs ``approximate=True``, and the file states
+    the largest direction error dropped.
 
-Two formats cannot express every calibration [proposed handling]:
+The mounting orientation (ArduPilot/PX4) [proposed handling]:
 
-* ArduPilot and PX4 hold only a **symmetric** matrix. Frames ``"sensor"`` and ``"full"``
-  carry no physical rotation (magnitude data fix ``W`` only up to ``R W``,
-  docs/theory.md §2), so their symmetric representative ``"spd"`` is exported, with a
-  comment saying so. An ``"aligned"`` matrix (rotation fixed by inertial data) that is
-  not symmetric raises :class:`~magfit.core.errors.InputError`; ``approximate=True`` exports
-  its SPD part and states the rotation that is dropped.
+* Frames ``"sensor"``, ``"full"`` and ``"spd"`` carry no physical rotation (magnitude data
+  fix ``W`` only up to ``R W``, docs/theory.md §2): their symmetric representative
+  ``P`` is exported and the orientation parameter is not written.
+* An ``"aligned"`` calibration ``W = R P`` (``R`` from inertial data, e.g.
+  :func:`magfit.attitude.orientation.oriented_calibration`) carries the mounting ``R``.
+  Within :data:`~magfit.attitude.orientation.SNAP_DEG` (2°) of an enum value ``E`` the
+  export writes ``COMPASS_ORIENT`` / ``CAL_MAGn_ROT`` and drops ``R Eᵀ`` (the header says
+  how many degrees); otherwise it writes the custom orientation (ArduPilot
+  ``ROTATION_CUSTOM_1``/``_2`` with ``CUST_ROT1_*``/``CUST_ROT2_*`` for compasses 1 and 2;
+  PX4 ``100`` with ``CAL_MAGn_ROLL/PITCH/YAW``), and refuses, with the angle to the
+  nearest enum, where none is left (ArduPilot's third compass).
 * Both flight stacks work in physical units (ArduPilot milligauss, PX4 gauss), so a
   calibration whose unit label is missing or ``"LSB"`` raises InputError. Their output is
   physical too: a calibration with ``field_strength`` 1.0 (normalised) is rescaled to the
   raw ellipsoid's geometric-mean radius ``|det W|^{-1/3}`` (a uniform scale, heading is
   unchanged), unless ``field_strength=`` gives the local field in the calibration's unit.
+* Interference terms (:attr:`Calibration.interference`): one term, ``current`` or
+  ``throttle`` (per-motor terms have no parameter here); the firmware applies it without
+  the fitted delay, which the header states. ``diagnostics["device"]["id"]`` becomes
+  ``COMPASS_DEV_ID`` / ``CAL_MAGn_ID`` and its ``"instance"`` the default ``instance``.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 
 import numpy as np
 
+from magfit.attitude.align import polar_rotation
+from magfit.attitude.autopilot_enums import (
+    CUSTOM,
+    enum_matrix,
+    euler_deg,
+    euler_matrix,
+    nearest_enum,
+)
+from magfit.attitude.orientation import SNAP_DEG
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.files import atomic_write_text
+from magfit.core.grid import COVERAGE_GRID
+from magfit.core.interference import Interference
 from magfit.core.version import __version__
 from magfit.outputs import escape
-from magfit.outputs.formats import FORMATS
+from magfit.outputs.formats import FORMATS, FUSION_VERSIONS
 
 __all__ = [
     "FORMATS",
+    "FUSION_VERSIONS",
     "UNIT_IN_GAUSS",
     "export_calibration",
     "to_gauss_factor",
@@ -83,7 +121,11 @@ UNIT_IN_GAUSS = {"G": 1.0, "mG": 1e-3, "uT": 1e-2, "nT": 1e-5}
 _ARDUPILOT_SCALE_RANGE = (1.0 / 1.5, 1.5)  # COMPASS_MIN/MAX_SCALE_FACTOR
 _SYMMETRY_TOL = 1e-9
 #: Formats that go to firmware or a tool: gated on the fit's success and quality verdict.
-GATED = ("c-header", "fusion", "ardupilot", "px4", "matlab", "ros")
+GATED = ("c-header", "fusion", "ardupilot", "px4", "matlab", "ros", "ros-madgwick")
+#: An interference column of one motor (``motor1`` ...): no ArduPilot/PX4 parameter here.
+_PER_MOTOR = re.compile(r"motor\d+\Z")
+#: ``ros-madgwick`` is exact when dropping the matrix turns no direction by more (degrees).
+_MADGWICK_EXACT_DEG = 1e-6
 
 
 def to_gauss_factor(unit: str | None, what: str = "calibration") -> float:
@@ -113,38 +155,124 @@ def _is_normalised(cal: Calibration) -> bool:
     return cal.field_strength == 1.0
 
 
-def _rotation_angle_deg(matrix: np.ndarray) -> float:
-    """Angle of the rotation ``R`` in the polar decomposition ``W = R P``; degrees."""
-    rot = matrix @ np.linalg.inv(spd_part(matrix))
-    cos = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
-    return math.degrees(math.acos(cos))
+def _frame_rotation(cal: Calibration) -> tuple[np.ndarray | None, np.ndarray, str]:
+    r"""``(R, P, note)`` with ``W = R P``; ``R`` is ``None`` when the frame has no rotation.
 
-
-def _symmetric_matrix(cal: Calibration, target: str, approximate: bool) -> tuple[np.ndarray, str]:
-    """A symmetric ``W`` for ArduPilot/PX4 and a note on how it was obtained."""
+    Frames other than ``"aligned"`` carry no physical rotation: ``P`` is their SPD
+    representative (the note says so when the matrix was not symmetric already).
+    """
     w = cal.soft_iron_matrix
+    p = spd_part(w)
+    if cal.frame == "aligned":
+        return polar_rotation(w), p, ""
     scale = float(np.max(np.abs(w)))
     if np.max(np.abs(w - w.T)) <= _SYMMETRY_TOL * scale:
-        return 0.5 * (w + w.T), ""
-    if cal.frame in ("sensor", "full"):
-        note = (
-            f"matrix converted from frame {cal.frame!r} to its symmetric representative "
-            "'spd' (same ellipsoid; magnitude data fix W only up to a rotation)"
-        )
-        return spd_part(w), note
-    angle = _rotation_angle_deg(w)
-    if not approximate:
-        raise InputError(
-            f"{target} holds only a symmetric soft-iron matrix; this calibration "
-            f"(frame {cal.frame!r}) includes a {angle:.3g}° rotation that {target} cannot "
-            "express. Pass --approximate (approximate=True) to export the symmetric "
-            "positive definite part and drop the rotation"
-        )
+        return None, 0.5 * (w + w.T), ""
     note = (
-        f"APPROXIMATE: exported the SPD part of the {cal.frame!r} matrix; a rotation of "
-        f"{angle:.6g} deg is dropped, so headings differ from magfit's by up to that angle"
+        f"matrix converted from frame {cal.frame!r} to its symmetric representative "
+        "'spd' (same ellipsoid; magnitude data fix W only up to a rotation)"
     )
-    return spd_part(w), note
+    return None, p, note
+
+
+def _orientation_params(
+    cal: Calibration, target: str, instance: int
+) -> tuple[np.ndarray, np.ndarray, list[tuple[str, float | int]], list[str]]:
+    r"""``(E, P, params, notes)``: the rotation the firmware applies, the symmetric matrix,
+    the orientation parameters to write and the comment lines (see the module docstring).
+    """
+    rot, p, note = _frame_rotation(cal)
+    notes = [note] if note else []
+    if rot is None:
+        return np.eye(3), p, [], notes
+    match = nearest_enum(target, rot)
+    name = "COMPASS_ORIENT" + ("" if instance == 0 else str(instance + 1))
+    if target == "px4":
+        name = f"CAL_MAG{instance}_ROT"
+    where = (
+        "COMPASS_ORIENT applies to an external compass (COMPASS_EXTERNAL 1); an internal one "
+        "follows AHRS_ORIENTATION"
+        if target == "ardupilot"
+        else "CAL_MAGn_ROT applies to an external magnetometer; an internal one follows "
+        "SENS_BOARD_ROT"
+    )
+    if match.angle_deg <= SNAP_DEG:
+        e = enum_matrix(target, match.value)
+        notes.append(
+            f"mounting: {name} {match.value} (ROTATION_{match.name}); the fitted rotation is "
+            f"{match.angle_deg:.3f} deg from it (<= {SNAP_DEG:g}), that difference is dropped"
+        )
+        return e, p, [(name, match.value)], [*notes, where]
+    roll, pitch, yaw = euler_deg(rot)
+    angles = f"roll {roll:.3f}, pitch {pitch:.3f}, yaw {yaw:.3f} deg"
+    far = (
+        f"the mounting rotation is {match.angle_deg:.2f} deg from the nearest enum value "
+        f"{match.value} (ROTATION_{match.name}), more than {SNAP_DEG:g} deg"
+    )
+    if target == "ardupilot":
+        slots = CUSTOM["ardupilot"]
+        if instance >= len(slots):
+            raise InputError(
+                f"ArduPilot has {len(slots)} custom rotations (CUST_ROT1, CUST_ROT2), used by "
+                f"this export for compasses 1 and 2; compass {instance + 1}: {far}. Its "
+                f"custom angles would be {angles}"
+            )
+        k = instance + 1
+        params: list[tuple[str, float | int]] = [
+            (name, slots[instance]),
+            ("CUST_ROT_ENABLE", 1),
+            (f"CUST_ROT{k}_ROLL", roll),
+            (f"CUST_ROT{k}_PITCH", pitch),
+            (f"CUST_ROT{k}_YAW", yaw),
+        ]
+        custom = f"ROTATION_CUSTOM_{k} with CUST_ROT{k}_ROLL/PITCH/YAW (firmware 4.3 and later)"
+    else:
+        params = [
+            (name, CUSTOM["px4"][0]),
+            (f"CAL_MAG{instance}_ROLL", roll),
+            (f"CAL_MAG{instance}_PITCH", pitch),
+            (f"CAL_MAG{instance}_YAW", yaw),
+        ]
+        custom = f"ROTATION_CUSTOM with CAL_MAG{instance}_ROLL/PITCH/YAW"
+    notes.append(f"mounting: {far}; written as {custom}: {angles}")
+    return euler_matrix(roll, pitch, yaw), p, params, [*notes, where]
+
+
+def _interference_term(cal: Calibration, target: str) -> Interference | None:
+    r"""The one interference term a flight stack can apply, or ``None``; refuses the rest."""
+    terms = tuple(getattr(cal, "interference", ()) or ())
+    if not terms:
+        return None
+    if len(terms) > 1:
+        cols = ", ".join(t.column for t in terms)
+        raise InputError(
+            f"{target} applies one compensation source; this calibration has "
+            f"{len(terms)} interference terms ({cols}): refit with one --compensate source"
+        )
+    term = terms[0]
+    if _PER_MOTOR.match(term.column):
+        raise InputError(
+            f"the interference term follows the per-motor column {term.column!r}, which "
+            f"{target}'s export does not write (ArduPilot COMPASS_PMOT is not supported): "
+            "refit with --compensate current or throttle"
+        )
+    return term
+
+
+def _device(cal: Calibration) -> dict:
+    dev = cal.diagnostics.get("device")
+    return dev if isinstance(dev, dict) else {}
+
+
+def _device_id(cal: Calibration) -> int | None:
+    r"""The logged device id as the signed 32-bit value both stacks store, or ``None``."""
+    dev_id = _device(cal).get("id")
+    if isinstance(dev_id, bool) or not isinstance(dev_id, (int, np.integer)):
+        return None
+    dev_id = int(dev_id)
+    if not 0 <= dev_id < 2**32:
+        raise InputError(f"device id {dev_id} is not a 32-bit unsigned number")
+    return dev_id - 2**32 if dev_id >= 2**31 else dev_id
 
 
 def _physical_scale(cal: Calibration, field_strength: float | None) -> tuple[float, str]:
@@ -275,98 +403,147 @@ static inline void {low}_apply(const {low}_real raw[3], {low}_real out[3])
 """
 
 
-def _fusion(cal: Calibration) -> str:
+def _flit(v: float) -> str:
+    """A C ``float`` literal (``1.5f``, ``1e-05f``): shortest round-trip decimal + ``f``."""
+    text = _num(v)
+    return text + "f"
+
+
+def _fusion(cal: Calibration, version: str) -> str:
     unit = escape.unit_label(cal.unit)
     head = "\n".join(" * " + escape.c_comment(line) for line in _header_lines(cal, "fusion"))
-    s = ", ".join(_num(v) for v in cal.soft_iron_matrix.ravel())
-    h = ", ".join(_num(v) for v in cal.hard_iron_offset)
+    w, o = cal.soft_iron_matrix, cal.hard_iron_offset
+    legacy = version in ("1.0", "1.1")
+    h = w @ o if legacy else o
+    names = ("xx", "xy", "xz", "yx", "yy", "yz", "zx", "zy", "zz")
+    s = ", ".join(f".{n} = {_flit(v)}" for n, v in zip(names, w.ravel(), strict=True))
+    hv = ", ".join(f".{n} = {_flit(v)}" for n, v in zip("xyz", h, strict=True))
+    out = "normalised" if _is_normalised(cal) else unit
+    if legacy:
+        model = (
+            " * Fusion v1.0/v1.1: FusionCalibrationMagnetic(u, S, h) = S * u - h, so\n"
+            f" * hardIronOffset = W * o (the offset in the output unit, {out}): the result is\n"
+            " * W (u - o). Do NOT use this file with Fusion v1.2 or later (--fusion-version 1.2)."
+        )
+    else:
+        model = (
+            " * Fusion v1.2 and later: FusionModelMagnetic(u, S, h) = S * (u - h);\n"
+            f" * hardIronOffset = o [{unit}]. For Fusion v1.0/v1.1 (S * u - h) export with\n"
+            " * --fusion-version 1.0: this file would turn headings there."
+        )
     return f"""/*
 {head}
  *
- * x-io Fusion: calibrated = FusionModelMagnetic(uncalibrated, softIronMatrix, hardIronOffset)
- *            = softIronMatrix * (uncalibrated - hardIronOffset)
- * softIronMatrix is row-major (xx, xy, xz, yx, ...); hardIronOffset [{unit}].
- * Output magnitude: {_num(cal.field_strength)} ({"normalised" if _is_normalised(cal) else unit}).
+{model}
+ * softIronMatrix is row-major (xx, xy, xz, yx, ...); u in {unit}.
+ * Output magnitude: {_num(cal.field_strength)} ({out}).
  */
-const FusionMatrix softIronMatrix = {{{s}}};
-const FusionVector hardIronOffset = {{{h}}};
+const FusionMatrix softIronMatrix = {{.element = {{{s}}}}};
+const FusionVector hardIronOffset = {{.axis = {{{hv}}}}};
 """
 
 
-def _ardupilot(
-    cal: Calibration, approximate: bool, field_strength: float | None, instance: int
-) -> str:
+def _ardupilot(cal: Calibration, field_strength: float | None, instance: int) -> str:
     k = to_gauss_factor(cal.unit, "ArduPilot export: the calibration") / 1e-3  # → mG
-    matrix, note = _symmetric_matrix(cal, "ArduPilot", approximate)
+    e, p, orient, notes = _orientation_params(cal, "ardupilot", instance)
     factor, scale_note = _physical_scale(cal, field_strength)
-    s_total = matrix * factor
+    s_total = factor * (e @ p @ e.T)
+    s_total = 0.5 * (s_total + s_total.T)
     scale = float(np.mean(np.diag(s_total)))
     lo, hi = _ARDUPILOT_SCALE_RANGE
     if not (lo <= scale <= hi):
         scale = 1.0  # ArduPilot ignores COMPASS_SCALE outside its range: fold it into M
     m = s_total / scale
-    ofs = -cal.hard_iron_offset * k
+    ofs = -(e @ cal.hard_iron_offset) * k
     n = "" if instance == 0 else str(instance + 1)  # COMPASS_OFS_X, COMPASS_OFS2_X, ...
-    ofs_prefix, dia_prefix, odi_prefix = f"COMPASS_OFS{n}", f"COMPASS_DIA{n}", f"COMPASS_ODI{n}"
-    scale_name = f"COMPASS_SCALE{n}"
     lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "ardupilot")]
     lines += [
-        "# ArduPilot AP_Compass_Backend::correct_field:",
-        "#   Hc = SCALE * M * (raw + OFS), M = [[DIA_X, ODI_X, ODI_Y],",
-        "#                                      [ODI_X, DIA_Y, ODI_Z],",
-        "#                                      [ODI_Y, ODI_Z, DIA_Z]]",
-        f"# raw and OFS in milligauss (converted from {cal.unit}: x{k:g}); OFS = -o.",
+        "# ArduPilot: mag = E * raw (rotate_field, E = COMPASS_ORIENT), then correct_field:",
+        "#   Hc = SCALE * M * (mag + OFS) + MOT * x, M = [[DIA_X, ODI_X, ODI_Y],",
+        "#                                              [ODI_X, DIA_Y, ODI_Z],",
+        "#                                              [ODI_Y, ODI_Z, DIA_Z]]",
+        f"# raw and OFS in milligauss (converted from {cal.unit}: x{k:g}); OFS = -E o.",
     ]
-    for extra in (note, scale_note):
-        if extra:
-            lines.append("# " + escape.hash_comment(extra))
+    lines += ["# " + escape.hash_comment(x) for x in (*notes, scale_note) if x]
     if np.any(np.abs(ofs) > 1250):
         lines.append("# NOTE: an offset exceeds COMPASS_OFFS_MAX's default 1250 mGauss")
-    lines += [
-        f"{ofs_prefix}_X,{_num(ofs[0])}",
-        f"{ofs_prefix}_Y,{_num(ofs[1])}",
-        f"{ofs_prefix}_Z,{_num(ofs[2])}",
-        f"{dia_prefix}_X,{_num(m[0, 0])}",
-        f"{dia_prefix}_Y,{_num(m[1, 1])}",
-        f"{dia_prefix}_Z,{_num(m[2, 2])}",
-        f"{odi_prefix}_X,{_num(m[0, 1])}",
-        f"{odi_prefix}_Y,{_num(m[0, 2])}",
-        f"{odi_prefix}_Z,{_num(m[1, 2])}",
-        f"{scale_name},{_num(scale)}",
+    params: list[tuple[str, float | int]] = [
+        *((f"COMPASS_OFS{n}_{a}", ofs[i]) for i, a in enumerate("XYZ")),
+        *((f"COMPASS_DIA{n}_{a}", m[i, i]) for i, a in enumerate("XYZ")),
+        (f"COMPASS_ODI{n}_X", m[0, 1]),
+        (f"COMPASS_ODI{n}_Y", m[0, 2]),
+        (f"COMPASS_ODI{n}_Z", m[1, 2]),
+        (f"COMPASS_SCALE{n}", scale),
+        *orient,
     ]
+    term = _interference_term(cal, "ArduPilot")
+    if term is not None:
+        mot = -factor * (e @ p @ term.vector) * k
+        per = "ampere" if term.source == "current" else "unit throttle (0-1)"
+        lines.append(
+            f"# motor compensation: COMPASS_MOT{n} = -E P k in mG per {per} (added after the "
+            "matrix); COMPASS_MOTCT is shared by all compasses"
+        )
+        if term.delay_s > 0:
+            lines.append(f"# the fitted delay of {term.delay_s:.3f} s is not applied by ArduPilot")
+        params += [(f"COMPASS_MOT{n}_{a}", mot[i]) for i, a in enumerate("XYZ")]
+        params.append(("COMPASS_MOTCT", 2 if term.source == "current" else 1))
+    dev_id = _device_id(cal)
+    if dev_id is not None:
+        params.append((f"COMPASS_DEV_ID{n}", dev_id))
+    lines += [f"{escape.param_name(name)},{_param_value(v)}" for name, v in params]
     return "\n".join(lines) + "\n"
 
 
-def _px4(cal: Calibration, approximate: bool, field_strength: float | None, instance: int) -> str:
+def _param_value(v: float | int) -> str:
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return str(int(v))
+    return _num(v)
+
+
+def _px4(cal: Calibration, field_strength: float | None, instance: int) -> str:
     k = to_gauss_factor(cal.unit, "PX4 export: the calibration")
-    matrix, note = _symmetric_matrix(cal, "PX4", approximate)
+    _, p, orient, notes = _orientation_params(cal, "px4", instance)
     factor, scale_note = _physical_scale(cal, field_strength)
-    s = matrix * factor
+    s = factor * p
     off = cal.hard_iron_offset * k
-    p = f"CAL_MAG{instance}_"
+    c = f"CAL_MAG{instance}_"
     lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "px4")]
     lines += [
-        "# PX4 Magnetometer::Correct: out = ROT * (S * (raw - OFF)),",
+        "# PX4 Magnetometer::Correct: out = ROT * (S * ((raw + p * COMP) - OFF)),",
         "#   S = [[XSCALE, XODIAG, YODIAG], [XODIAG, YSCALE, ZODIAG], [YODIAG, ZODIAG, ZSCALE]]",
-        f"# raw and OFF in gauss (converted from {cal.unit}: x{k:g}). {p}ROT is not changed.",
-        f"# {p}ID must match the magnetometer's device id: set it on the vehicle.",
+        f"# raw, OFF and COMP in gauss (converted from {cal.unit}: x{k:g}).",
     ]
-    for extra in (note, scale_note):
-        if extra:
-            lines.append("# " + escape.hash_comment(extra))
+    lines += ["# " + escape.hash_comment(x) for x in (*notes, scale_note) if x]
+    if not orient:
+        lines.append(f"# {c}ROT is not changed (the calibration carries no mounting rotation).")
+    values: list[tuple[str, float | int, int]] = [
+        *((f"{c}{a}OFF", off[i], 9) for i, a in enumerate("XYZ")),
+        *((f"{c}{a}SCALE", s[i, i], 9) for i, a in enumerate("XYZ")),
+        (f"{c}XODIAG", s[0, 1], 9),
+        (f"{c}YODIAG", s[0, 2], 9),
+        (f"{c}ZODIAG", s[1, 2], 9),
+        *((name, v, 6 if name.endswith("_ROT") else 9) for name, v in orient),
+    ]
+    term = _interference_term(cal, "PX4")
+    if term is not None:
+        per_kilo = 1000.0 if term.source == "current" else 1.0  # p is the current in kA
+        comp = -term.vector * k * per_kilo
+        per = "kA (battery current / 1000)" if term.source == "current" else "unit throttle"
+        lines.append(f"# power compensation: COMP = -k in gauss per {per}, added before OFF")
+        if term.delay_s > 0:
+            lines.append(f"# the fitted delay of {term.delay_s:.3f} s is not applied by PX4")
+        values += [(f"{c}{a}COMP", comp[i], 9) for i, a in enumerate("XYZ")]
+        values.append(("CAL_MAG_COMP_TYP", 2 if term.source == "current" else 1, 6))
+    dev_id = _device_id(cal)
+    if dev_id is not None:
+        values.append((f"{c}ID", dev_id, 6))
+    else:
+        lines.append(f"# {c}ID must match the magnetometer's device id: set it on the vehicle.")
     lines.append("# MAV ID\tCOMPONENT ID\tPARAM NAME\tVALUE\t(TYPE)")
-    values = [
-        ("XOFF", off[0]),
-        ("YOFF", off[1]),
-        ("ZOFF", off[2]),
-        ("XSCALE", s[0, 0]),
-        ("YSCALE", s[1, 1]),
-        ("ZSCALE", s[2, 2]),
-        ("XODIAG", s[0, 1]),
-        ("YODIAG", s[0, 2]),
-        ("ZODIAG", s[1, 2]),
+    lines += [
+        f"1\t1\t{escape.param_name(name)}\t{_param_value(v)}\t{kind}" for name, v, kind in values
     ]
-    lines += [f"1\t1\t{p}{name}\t{_num(v)}\t9" for name, v in values]
     return "\n".join(lines) + "\n"
 
 
@@ -384,40 +561,69 @@ def _matlab(cal: Calibration) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _ros(cal: Calibration) -> str:
-    w = cal.soft_iron_matrix
-    o = cal.hard_iron_offset
-    fs = cal.field_strength
+def _tesla(cal: Calibration) -> tuple[np.ndarray, np.ndarray, str, str]:
+    r"""``(o, W, note, out_unit)`` with ``o`` in tesla when the unit is physical."""
+    w, o = cal.soft_iron_matrix, cal.hard_iron_offset
     if cal.unit in UNIT_IN_GAUSS:
         kt = UNIT_IN_GAUSS[cal.unit] * 1e-4  # tesla per unit
-        o = o * kt
         if _is_normalised(cal):
-            w = w / kt
-            out_unit = "1"
-        else:
-            fs = fs * kt
-            out_unit = "T"
-        in_unit = "T"
-        conv = f"converted from {cal.unit} to tesla (x{kt:g})"
-    else:
-        in_unit = "unknown" if cal.unit is None else escape.unit_label(cal.unit)
-        out_unit = "1" if _is_normalised(cal) else in_unit
-        conv = "no physical unit label: values in the raw unit, not tesla"
+            return o * kt, w / kt, f"converted from {cal.unit} to tesla (x{kt:g})", "1"
+        return o * kt, w, f"converted from {cal.unit} to tesla (x{kt:g})", "T"
+    unit = "raw units" if cal.unit is None else escape.unit_label(cal.unit)
+    return o, w, f"no physical unit label: values in {unit}, not tesla", unit
+
+
+def _ros(cal: Calibration) -> str:
+    o, w, conv, out_unit = _tesla(cal)
     lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "ros")]
     lines += [
-        "# m = W (y - o); y = sensor_msgs/MagneticField.magnetic_field (tesla)",
+        "# magnetometer_pipeline magnetometer_bias_remover (compass stack):",
+        "#   field = initial_mag_scaling_matrix * (field - initial_mag_bias),",
+        "#   field = sensor_msgs/MagneticField.magnetic_field (tesla); matrix row-major",
         "# " + escape.hash_comment(conv),
+        "# " + escape.hash_comment(f"output: {_num(cal.field_strength)} ({out_unit})"),
     ]
     params = {
-        "model": "m = W (y - o)",
-        "frame": cal.frame,
-        "input_unit": in_unit,
-        "output_unit": out_unit,
-        "hard_iron_offset": [float(v) for v in o],
-        "soft_iron_matrix": [float(v) for v in w.ravel()],
-        "field_strength": float(fs),
+        "initial_mag_bias_x": float(o[0]),
+        "initial_mag_bias_y": float(o[1]),
+        "initial_mag_bias_z": float(o[2]),
+        "initial_mag_scaling_matrix": [float(v) for v in w.ravel()],
     }
-    doc = {"/**": {"ros__parameters": {"magnetometer_calibration": params}}}
+    doc = {"/**": {"ros__parameters": params}}
+    return "\n".join(lines) + "\n" + escape.yaml_document(doc)
+
+
+def _direction_error_deg(matrix: np.ndarray) -> float:
+    r"""Largest angle between ``m`` and ``W⁻¹ m`` over the grid's cell centres, degrees:
+    the direction error of using ``y − o`` in place of ``W (y − o)``."""
+    m = COVERAGE_GRID.centres()
+    u = m @ np.linalg.inv(matrix).T
+    cos = np.einsum("ij,ij->i", m, u) / np.linalg.norm(u, axis=1)
+    return math.degrees(float(np.arccos(np.clip(cos, -1.0, 1.0)).max()))
+
+
+def _ros_madgwick(cal: Calibration, approximate: bool) -> str:
+    o, _, conv, _ = _tesla(cal)
+    dropped = _direction_error_deg(cal.soft_iron_matrix)
+    if dropped > _MADGWICK_EXACT_DEG and not approximate:
+        raise InputError(
+            f"imu_filter_madgwick subtracts a hard-iron offset only; dropping this "
+            f"calibration's soft-iron matrix turns field directions by up to {dropped:.3g} "
+            "deg. Pass --approximate (approximate=True) to export the offset anyway, or use "
+            "--format ros (magnetometer_pipeline, full matrix)"
+        )
+    lines = ["# " + escape.hash_comment(line) for line in _header_lines(cal, "ros-madgwick")]
+    lines += [
+        "# imu_filter_madgwick: mag = magnetic_field - mag_bias (hard iron only, tesla)",
+        "# " + escape.hash_comment(conv),
+    ]
+    if dropped > _MADGWICK_EXACT_DEG:
+        lines.append(
+            f"# APPROXIMATE: the soft-iron matrix is dropped; directions err by up to "
+            f"{dropped:.3g} deg"
+        )
+    params = {f"mag_bias_{a}": float(o[i]) for i, a in enumerate("xyz")}
+    doc = {"/**": {"ros__parameters": params}}
     return "\n".join(lines) + "\n" + escape.yaml_document(doc)
 
 
@@ -428,8 +634,9 @@ def export_calibration(
     approximate: bool = False,
     field_strength: float | None = None,
     name: str = "magfit_cal",
-    instance: int = 0,
+    instance: int | None = None,
     force: bool = False,
+    fusion_version: str = "1.2",
 ) -> str:
     r"""Render a calibration in a firmware or tool format.
 
@@ -437,11 +644,11 @@ def export_calibration(
     ----------
     calibration : Calibration
         The result to export.
-    fmt : {"json", "c-header", "fusion", "ardupilot", "px4", "matlab", "ros"}
+    fmt : {"json", "c-header", "fusion", "ardupilot", "px4", "matlab", "ros", "ros-madgwick"}
         Target format; the equations are in the module docstring.
     approximate : bool
-        ArduPilot/PX4 only: export the SPD part of an ``"aligned"`` matrix that is not
-        symmetric instead of raising (the dropped rotation is stated in a comment).
+        ``ros-madgwick`` only: export the hard-iron offset of a calibration whose
+        soft-iron matrix turns directions (the header states by how much).
     field_strength : float, optional
         ArduPilot/PX4 only: local field magnitude in the calibration's unit; the output
         is scaled to it. Default: the calibration's own when physical, else the raw
@@ -449,15 +656,19 @@ def export_calibration(
     name : str
         ``c-header`` only: C identifier prefix (``magfit_cal`` → ``magfit_cal_apply``,
         ``MAGFIT_CAL_H``).
-    instance : int
+    instance : int, optional
         ArduPilot (0..2: ``COMPASS_OFS_X``, ``COMPASS_OFS2_X``, ...) and PX4 (0..3:
-        ``CAL_MAG0_XOFF`` ...) only: which compass the parameters are for.
+        ``CAL_MAG0_XOFF`` ...) only: which compass the parameters are for. Default: the
+        calibration's ``diagnostics["device"]["instance"]``, else 0.
     force : bool
         Formats other than ``json`` refuse a failed fit (``success=False``) and a
         calibration whose ``diagnostics["quality"]["verdict"]`` is ``"insufficient"``;
         ``force=True`` exports them anyway (the header says so). Non-finite parameters and
         ``det W <= 0`` are refused always. Every header states the verdict and the
         predicted heading error ("not assessed" when absent).
+    fusion_version : {"1.2", "1.1", "1.0"}
+        ``fusion`` only: ``"1.2"`` (v1.2 and later, ``S (u − h)``) or the older form
+        ``S u − h`` of v1.0/v1.1.
 
     Returns
     -------
@@ -467,8 +678,8 @@ def export_calibration(
     Raises
     ------
     InputError
-        Unknown format, a unit the target cannot use, a matrix it cannot express, or a
-        calibration refused by the gate (see ``force``).
+        Unknown format, a unit the target cannot use, a matrix or orientation it cannot
+        express, or a calibration refused by the gate (see ``force``).
 
     Examples
     --------
@@ -481,6 +692,10 @@ def export_calibration(
         raise InputError(f"`calibration` must be a Calibration, got {type(calibration).__name__}")
     if fmt not in FORMATS:
         raise InputError(f"Unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}.")
+    if instance is None:
+        logged = _device(calibration).get("instance")
+        ok = isinstance(logged, (int, np.integer)) and not isinstance(logged, bool)
+        instance = int(logged) if ok and fmt in ("ardupilot", "px4") else 0
     top = {"ardupilot": 2, "px4": 3}.get(fmt, 3)
     if not isinstance(instance, int) or isinstance(instance, bool) or not 0 <= instance <= top:
         raise InputError(f"`instance` must be an integer 0..{top} for {fmt}, got {instance!r}")
@@ -489,19 +704,31 @@ def export_calibration(
             f"`field_strength` applies to the ardupilot and px4 formats only, not {fmt!r} "
             "(rescale the calibration itself with Calibration.scaled)"
         )
+    if approximate and fmt != "ros-madgwick":
+        raise InputError(
+            f"`approximate` applies to the ros-madgwick format only, not {fmt!r} (ardupilot "
+            "and px4 write the mounting rotation as an orientation parameter)"
+        )
+    if fusion_version not in FUSION_VERSIONS:
+        raise InputError(
+            f"`fusion_version` must be one of {', '.join(FUSION_VERSIONS)}, got "
+            f"{escape.one_line(fusion_version, 20)}"
+        )
     if fmt == "json":
         return calibration.to_json()
     _gate(calibration, fmt, force)
     if fmt == "c-header":
         return _c_header(calibration, name)
     if fmt == "fusion":
-        return _fusion(calibration)
+        return _fusion(calibration, fusion_version)
     if fmt == "ardupilot":
-        return _ardupilot(calibration, approximate, field_strength, instance)
+        return _ardupilot(calibration, field_strength, instance)
     if fmt == "px4":
-        return _px4(calibration, approximate, field_strength, instance)
+        return _px4(calibration, field_strength, instance)
     if fmt == "matlab":
         return _matlab(calibration)
+    if fmt == "ros-madgwick":
+        return _ros_madgwick(calibration, approximate)
     return _ros(calibration)
 
 

@@ -23,7 +23,15 @@ def run(args: argparse.Namespace) -> int:
         Calibration.from_json(args.calibration),
         args.format,
         args.output,
-        **passed_through(args, "approximate", "field_strength", "name", "instance", "force"),
+        **passed_through(
+            args,
+            "approximate",
+            "field_strength",
+            "name",
+            "instance",
+            "force",
+            "fusion_version",
+        ),
     )
     if args.output and args.output != "-":
         print(f"wrote {message_text(args.output)}", file=sys.stderr)
