@@ -25,8 +25,9 @@ from magfit.core.errors import InputError, MagfitWarning
 from magfit.core.files import atomic_write_bytes, message_text
 from magfit.core.recording import Recording
 from magfit.io.csvread import Limits, open_csv
+from magfit.io.dataflash import read_dataflash, read_dataflash_instances
 from magfit.io.ros import is_rosbag, read_rosbag
-from magfit.io.ulog import read_ulog
+from magfit.io.ulog import read_ulog, read_ulog_instances
 
 __all__ = [
     "DEFAULT_COLUMNS",
@@ -35,6 +36,7 @@ __all__ = [
     "parse_columns",
     "read_any",
     "read_csv",
+    "read_instances",
     "read_table",
     "recording_from_frame",
     "write_csv",
@@ -396,8 +398,9 @@ def read_any(
 
     ``.bag`` (ROS 1), a ROS 2 bag folder (with ``metadata.yaml``), ``.db3`` or ``.mcap``
     → :func:`magfit.io.ros.read_rosbag` (µT); ``.ulg`` → :func:`magfit.io.ulog.read_ulog`
-    (gauss); anything else → :func:`read_csv`. The column options apply to CSV only, the
-    topic options to bags and ``instance`` (the ``sensor_mag`` instance) to ULog.
+    (gauss); ``.bin`` → :func:`magfit.io.dataflash.read_dataflash` (mG, ArduPilot's
+    correction undone); anything else → :func:`read_csv`. The column options apply to CSV
+    only, the topic options to bags and ``instance`` (the compass) to ULog and DataFlash.
 
     Parameters
     ----------
@@ -414,10 +417,12 @@ def read_any(
     """
 
     p = Path(path)
-    is_ulog = p.suffix.lower() == ".ulg"
-    if is_ulog or is_rosbag(p):
-        if is_ulog:
+    suffix = p.suffix.lower()
+    if suffix in (".ulg", ".bin") or is_rosbag(p):
+        if suffix == ".ulg":
             rec = read_ulog(p, instance=instance)
+        elif suffix == ".bin":
+            rec = read_dataflash(p, instance=instance)
         else:
             rec = read_rosbag(p, mag_topic=mag_topic, imu_topic=imu_topic)
         if unit is not None and unit != rec.unit:
@@ -436,3 +441,40 @@ def read_any(
         unit=unit,
         time_range=time_range,
     )
+
+
+def read_instances(path: str | os.PathLike, **kw: Any) -> list[Recording]:
+    r"""Every magnetometer of a file, one recording each.
+
+    A DataFlash ``.bin`` gives one per ``MAG`` instance, a ULog one per ``sensor_mag``
+    instance (each with ``extra["instance"]`` and ``extra["device_id"]`` when the log
+    has it); any other file gives ``[read_any(path, **kw)]``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    **kw
+        As :func:`read_any` (``instance`` is ignored: every instance is read).
+
+    Returns
+    -------
+    list of Recording
+
+    Raises
+    ------
+    InputError
+        As :func:`read_any`.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix in (".bin", ".ulg"):
+        unit, time_range = kw.get("unit"), kw.get("time_range")
+        reader = read_dataflash_instances if suffix == ".bin" else read_ulog_instances
+        recs = reader(Path(path))
+        if unit is not None and any(unit != r.unit for r in recs):
+            raise InputError(
+                f"{message_text(os.fspath(path))}: the log's magnetometer data are in "
+                f"{recs[0].unit!r}; --unit {unit} does not apply"
+            )
+        return [r.time_slice(time_range) for r in recs]
+    kw.pop("instance", None)
+    return [read_any(path, **kw)]

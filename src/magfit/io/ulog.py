@@ -6,11 +6,31 @@ Through the optional dependency `pyulog <https://pypi.org/project/pyulog/>`_
 ``sensor_mag``
     ``x, y, z`` in **gauss** (PX4's uORB definition), kept in gauss: unit label ``"G"``.
     This is the driver output before PX4's own calibration (``CAL_MAGn_*``), which is
-    what a calibration needs. ``instance`` picks the magnetometer (``multi_id``).
+    what a calibration needs. ``instance`` picks the magnetometer (``multi_id``); its
+    ``device_id`` becomes ``extra["device_id"]`` (the value of ``CAL_MAGn_ID``).
+``vehicle_magnetometer`` (the fallback)
+    When ``sensor_mag`` is absent or logged too slowly and this topic is not: PX4's
+    calibrated field ``v = R S (y + p c − o)`` (``calibration::Magnetometer::Correct``:
+    ``o`` = ``CAL_MAGn_{X,Y,Z}OFF``, ``S`` the symmetric matrix of ``CAL_MAGn_{X,Y,Z}SCALE``
+    and ``CAL_MAGn_{X,Y,Z}ODIAG``, ``c`` = ``CAL_MAGn_{X,Y,Z}COMP`` times the power ``p``,
+    ``R`` the rotation), inverted with the logged parameters of the slot whose
+    ``CAL_MAGn_ID`` is the topic's ``device_id`` (``CAL_MAG_PRIME`` in logs without it):
+    ``y = S⁻¹ Rᵀ v + o``. Refused, with the reason, when ``R`` is not the identity
+    (``CAL_MAGn_ROT``, ``SENS_BOARD_ROT`` or ``SENS_BOARD_{X,Y,Z}_OFF`` set) or a power
+    compensation was active (``CAL_MAG_COMP_TYP`` with non-zero ``COMP``).
+``battery_status`` (instance 0), ``actuator_controls_0``, ``actuator_motors`` (optional)
+    ``current_a`` → the column ``current`` (A); the throttle control (index 3) →
+    ``throttle``; ``control[i]`` → ``motor<i+1>`` (0–1), interpolated onto the samples.
 ``sensor_accel``, ``sensor_gyro`` (optional)
     m/s² (specific force, FRD: a level vehicle at rest reads about −9.8 on z, +g on its
     up axis as magfit expects) and rad/s, interpolated linearly onto the magnetometer
     time line; ``imu_instance`` picks which.
+
+A magnetometer stream below 10 Hz is refused (:mod:`magfit.io.lograte`) with the
+``SDLOG_PROFILE`` bits that log it faster (PX4's logger: bit 2 thermal calibration and
+bit 6 sensor comparison log ``sensor_mag`` at 10 Hz, bit 11 high-rate sensors (newer
+firmware) at its full rate; bit 1 estimator replay logs ``vehicle_magnetometer`` at its
+full rate).
 
 Time is ``timestamp_sample`` where the topic has it, else ``timestamp`` (µs since boot),
 in seconds from the first magnetometer sample. Rows outside the IMU's time span are
@@ -31,11 +51,32 @@ import numpy as np
 from magfit.core.errors import InputError, MagfitError, MagfitWarning
 from magfit.core.files import message_text
 from magfit.core.recording import Recording
+from magfit.io.lograte import MIN_RATE_HZ, check_log_rate, log_rate_hz
 from magfit.io.ros import interpolate_onto, keep_rows
 
-__all__ = ["read_ulog", "truncated_bytes"]
+__all__ = [
+    "RATE_ADVICE",
+    "invert_vehicle_magnetometer",
+    "read_ulog",
+    "read_ulog_instances",
+    "truncated_bytes",
+]
 
-_TOPICS = ("sensor_mag", "sensor_accel", "sensor_gyro")
+_TOPICS = (
+    "sensor_mag",
+    "vehicle_magnetometer",
+    "sensor_accel",
+    "sensor_gyro",
+    "battery_status",
+    "actuator_controls_0",
+    "actuator_motors",
+)
+#: What to set when the magnetometer is logged too slowly.
+RATE_ADVICE = (
+    "set SDLOG_PROFILE bit 6 (sensor comparison, add 64: sensor_mag at 10 Hz) or, on newer "
+    "PX4, bit 11 (high-rate sensors, add 2048: sensor_mag at full rate), then log a "
+    "calibration dance (see docs/drones.md)"
+)
 
 
 _HEADER_BYTES = 16  # "ULog" magic, version, timestamp
@@ -64,48 +105,113 @@ def _xyz(dataset) -> tuple[np.ndarray, np.ndarray]:
     return t, np.column_stack([np.asarray(data[k], dtype=float) for k in ("x", "y", "z")])
 
 
-def read_ulog(
-    path: str | os.PathLike,
-    instance: int = 0,
-    *,
-    imu_instance: int = 0,
-    use_imu: bool = True,
-) -> Recording:
-    r"""Read the magnetometer (and accelerometer/gyro) of a PX4 ULog file.
+def _params(ulog) -> dict:
+    """Parameters at the start of the log (changes in flight are not applied)."""
+    return dict(getattr(ulog, "initial_parameters", {}) or {})
+
+
+def invert_vehicle_magnetometer(
+    v: np.ndarray, params: dict, device_id: int | None, source: str
+) -> tuple[np.ndarray, int]:
+    r"""Raw ``sensor_mag`` values from PX4's calibrated ``vehicle_magnetometer``.
 
     Parameters
     ----------
-    path : str or path-like
-        ``.ulg`` file.
-    instance : int
-        ``sensor_mag`` instance (``multi_id``), 0 for the first magnetometer.
-    imu_instance : int
-        ``sensor_accel``/``sensor_gyro`` instance.
-    use_imu : bool
-        ``False`` ignores the accelerometer and gyro.
+    v : ndarray, shape (N, 3)
+        ``magnetometer_ga`` (gauss).
+    params : dict
+        The log's parameters.
+    device_id : int or None
+        The topic's ``device_id`` (``None``: ``CAL_MAG_PRIME``).
+    source : str
+        File, for messages.
 
     Returns
     -------
-    Recording
-        ``mag`` in gauss (unit ``"G"``), ``t`` in s from the first sample, ``acc``
-        (m/s²) and ``gyr`` (rad/s) when logged.
+    (ndarray, int)
+        ``y = S⁻¹ v + o`` (gauss, shape (N, 3)) and the calibration slot used.
 
     Raises
     ------
     InputError
-        Missing or invalid file, no ``sensor_mag`` (instance), no data.
-    MagfitError
-        pyulog is not installed.
+        No slot for the device, a rotation or power compensation that cannot be undone,
+        or a singular matrix.
     """
+    if device_id is None:
+        device_id = int(params.get("CAL_MAG_PRIME", 0) or 0)
+    slots = [n for n in range(4) if int(params.get(f"CAL_MAG{n}_ID", 0) or 0) == device_id]
+    if not device_id or not slots:
+        raise InputError(
+            f"{source}: vehicle_magnetometer's device {device_id} has no CAL_MAGn_ID slot in the "
+            "log's parameters: it cannot be turned back into raw samples"
+        )
+    n = slots[0]
+    rot = int(params.get(f"CAL_MAG{n}_ROT", 0) or 0)
+    board = int(params.get("SENS_BOARD_ROT", 0) or 0)
+    level = [float(params.get(f"SENS_BOARD_{a}_OFF", 0.0) or 0.0) for a in "XYZ"]
+    if (rot if rot >= 0 else board) != 0 or any(level):
+        raise InputError(
+            f"{source}: vehicle_magnetometer is rotated (CAL_MAG{n}_ROT={rot}, SENS_BOARD_ROT="
+            f"{board}, SENS_BOARD_X/Y/Z_OFF={level[0]:g}/{level[1]:g}/{level[2]:g} deg), which "
+            f"magfit does not undo; {RATE_ADVICE}"
+        )
+    comp = [float(params.get(f"CAL_MAG{n}_{a}COMP", 0.0) or 0.0) for a in "XYZ"]
+    if int(params.get("CAL_MAG_COMP_TYP", 0) or 0) != 0 and any(comp):
+        raise InputError(
+            f"{source}: vehicle_magnetometer includes PX4's power compensation (CAL_MAG_COMP_TYP, "
+            f"CAL_MAG{n}_X/Y/ZCOMP), which magfit does not undo; {RATE_ADVICE}"
+        )
+    offset = np.array([float(params.get(f"CAL_MAG{n}_{a}OFF", 0.0) or 0.0) for a in "XYZ"])
+    diag = [float(params.get(f"CAL_MAG{n}_{a}SCALE", 1.0) or 1.0) for a in "XYZ"]
+    odiag = [float(params.get(f"CAL_MAG{n}_{a}ODIAG", 0.0) or 0.0) for a in "XYZ"]
+    scale = np.array(
+        [
+            [diag[0], odiag[0], odiag[1]],
+            [odiag[0], diag[1], odiag[2]],
+            [odiag[1], odiag[2], diag[2]],
+        ]
+    )
+    if not abs(np.linalg.det(scale)) > 1e-9:
+        raise InputError(f"{source}: CAL_MAG{n}_*SCALE/ODIAG form a singular matrix")
+    return np.linalg.solve(scale, np.asarray(v, float).T).T + offset, n
+
+
+def _columns(found: dict, t: np.ndarray) -> dict[str, np.ndarray]:
+    """``current``, ``throttle`` and ``motor<k>`` interpolated onto ``t``."""
+    out: dict[str, np.ndarray] = {}
+
+    def column(topic: str, key: str) -> np.ndarray | None:
+        data = found[(topic, 0)].data
+        if key not in data:
+            return None
+        values = np.asarray(data[key], dtype=float)
+        ts = np.asarray(data["timestamp"], dtype=float) * 1e-6
+        keep = np.isfinite(values)
+        if keep.sum() < 2:
+            return None
+        return interpolate_onto(t, ts[keep], values[keep][:, None])[:, 0]
+
+    if ("battery_status", 0) in found and (c := column("battery_status", "current_a")) is not None:
+        out["current"] = c
+    if ("actuator_controls_0", 0) in found:
+        throttle = column("actuator_controls_0", "control[3]")
+        if throttle is not None:
+            out["throttle"] = throttle
+    if ("actuator_motors", 0) in found:
+        for i in range(12):
+            m = column("actuator_motors", f"control[{i}]")
+            if m is not None:
+                out[f"motor{i + 1}"] = m
+    return out
+
+
+def _open(path: str | os.PathLike):
     try:
         from pyulog import ULog
     except ImportError:
         raise MagfitError(
             "reading ULog files needs the optional package pyulog: pip install 'magfit[ulog]'"
         ) from None
-    for name, value in (("instance", instance), ("imu_instance", imu_instance)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise InputError(f"`{name}` must be a non-negative integer, got {value!r}")
     p = Path(path)
     source = str(path)
     if not p.is_file():
@@ -120,33 +226,155 @@ def read_ulog(
         warnings.warn(
             f"{message_text(source)}: the log is {what}; read up to the damage",
             MagfitWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    found = {(d.name, d.multi_id): d for d in ulog.data_list}
+    return ulog, source
+
+
+def _magnetometer(
+    ulog, found: dict, instance: int, source: str, min_rate_hz: float
+) -> tuple[np.ndarray, np.ndarray, int | None, str]:
+    """Times, raw samples (gauss), device id and topic of magnetometer ``instance``."""
     mags = sorted(i for n, i in found if n == "sensor_mag")
-    if not mags:
+    vehicle = ("vehicle_magnetometer", instance) in found
+    if not mags and not vehicle:
         raise InputError(f"{source}: no sensor_mag topic in the log")
-    if ("sensor_mag", instance) not in found:
+    if ("sensor_mag", instance) not in found and not vehicle:
         raise InputError(
             f"{source}: no sensor_mag instance {instance}; instances: {', '.join(map(str, mags))}"
         )
-    t, mag = _xyz(found[("sensor_mag", instance)])
-    if len(t) == 0:
-        raise InputError(f"{source}: sensor_mag instance {instance} has no samples")
+    rates = []
+    if ("sensor_mag", instance) in found:
+        dataset = found[("sensor_mag", instance)]
+        t, mag = _xyz(dataset)
+        if len(t) == 0:
+            raise InputError(f"{source}: sensor_mag instance {instance} has no samples")
+        rate = log_rate_hz(t)
+        ids = dataset.data.get("device_id")
+        device = int(ids[0]) if ids is not None and len(ids) else None
+        if rate >= min_rate_hz or not vehicle:
+            check_log_rate(t, source, f"sensor_mag instance {instance}", RATE_ADVICE, min_rate_hz)
+            return t, mag, device, "sensor_mag"
+        rates.append(f"sensor_mag {rate:.3g} Hz ({len(t)} samples)")
+    data = found[("vehicle_magnetometer", instance)].data
+    tkey = "timestamp_sample" if "timestamp_sample" in data else "timestamp"
+    t = np.asarray(data[tkey], dtype=float) * 1e-6
+    v = np.column_stack([np.asarray(data[f"magnetometer_ga[{i}]"], float) for i in range(3)])
+    rate = log_rate_hz(t)
+    if rate < min_rate_hz:
+        rates.append(f"vehicle_magnetometer {rate:.3g} Hz ({len(t)} samples)")
+        raise InputError(
+            f"{source}: magnetometer {instance} is logged too slowly for a calibration "
+            f"({'; '.join(rates)}; at least {min_rate_hz:g} Hz needed): {RATE_ADVICE}"
+        )
+    ids = data.get("device_id")
+    device = int(ids[0]) if ids is not None and len(ids) else None
+    mag, _ = invert_vehicle_magnetometer(v, _params(ulog), device, source)
+    if device is None:
+        device = int(_params(ulog).get("CAL_MAG_PRIME", 0) or 0) or None
+    return t, mag, device, "vehicle_magnetometer"
+
+
+def _recording(
+    ulog,
+    found: dict,
+    instance: int,
+    imu_instance: int,
+    use_imu: bool,
+    min_rate_hz: float,
+    source: str,
+) -> Recording:
+    t, mag, device, topic = _magnetometer(ulog, found, instance, source, min_rate_hz)
     order = np.argsort(t, kind="stable")
     t, mag = t[order], mag[order]
     imu = {}
     if use_imu:
-        for topic in ("sensor_accel", "sensor_gyro"):
-            if (topic, imu_instance) in found:
-                imu[topic] = _xyz(found[(topic, imu_instance)])
+        for name in ("sensor_accel", "sensor_gyro"):
+            if (name, imu_instance) in found:
+                imu[name] = _xyz(found[(name, imu_instance)])
     if imu:
         lo = max(ts.min() for ts, _ in imu.values())
         hi = min(ts.max() for ts, _ in imu.values())
         inside = (t >= lo) & (t <= hi)
         if not np.any(inside):
-            raise InputError(f"{source}: the IMU's time span does not overlap sensor_mag's")
-        t, mag = keep_rows(source, inside, "sensor_mag samples outside the IMU's time span", t, mag)
+            raise InputError(f"{source}: the IMU's time span does not overlap {topic}'s")
+        t, mag = keep_rows(source, inside, f"{topic} samples outside the IMU's time span", t, mag)
     acc = interpolate_onto(t, *imu["sensor_accel"]) if "sensor_accel" in imu else None
     gyr = interpolate_onto(t, *imu["sensor_gyro"]) if "sensor_gyro" in imu else None
-    return Recording(mag=mag, t=t - t[0], acc=acc, gyr=gyr, unit="G", source=source)
+    extra = _columns(found, t)
+    extra["instance"] = np.array(float(instance))
+    if device is not None:
+        extra["device_id"] = np.array(float(device))
+    return Recording(
+        mag=mag, t=t - t[0], acc=acc, gyr=gyr, unit="G", extra=extra, source=source, stream=topic
+    )
+
+
+def _check_instances(**values: object) -> None:
+    for name, value in values.items():
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise InputError(f"`{name}` must be a non-negative integer, got {value!r}")
+
+
+def read_ulog(
+    path: str | os.PathLike,
+    instance: int = 0,
+    *,
+    imu_instance: int = 0,
+    use_imu: bool = True,
+    min_rate_hz: float = MIN_RATE_HZ,
+) -> Recording:
+    r"""Read the magnetometer (and accelerometer/gyro) of a PX4 ULog file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.ulg`` file.
+    instance : int
+        ``sensor_mag`` instance (``multi_id``), 0 for the first magnetometer.
+    imu_instance : int
+        ``sensor_accel``/``sensor_gyro`` instance.
+    use_imu : bool
+        ``False`` ignores the accelerometer and gyro.
+    min_rate_hz : float
+        Refuse a magnetometer stream slower than this (Hz; 0 accepts any rate).
+
+    Returns
+    -------
+    Recording
+        ``mag`` in gauss (unit ``"G"``), ``t`` in s from the first sample, ``acc``
+        (m/s²) and ``gyr`` (rad/s) when logged, the columns of the module docstring,
+        ``extra["instance"]``, ``extra["device_id"]`` when known, ``stream`` the topic.
+
+    Raises
+    ------
+    InputError
+        Missing or invalid file, no ``sensor_mag`` (instance), no data, a stream below
+        ``min_rate_hz`` (naming the ``SDLOG_PROFILE`` bits to set).
+    MagfitError
+        pyulog is not installed.
+    """
+    _check_instances(instance=instance, imu_instance=imu_instance)
+    ulog, source = _open(path)
+    found = {(d.name, d.multi_id): d for d in ulog.data_list}
+    return _recording(ulog, found, instance, imu_instance, use_imu, min_rate_hz, source)
+
+
+def read_ulog_instances(
+    path: str | os.PathLike,
+    *,
+    imu_instance: int = 0,
+    use_imu: bool = True,
+    min_rate_hz: float = MIN_RATE_HZ,
+) -> list[Recording]:
+    r"""Every magnetometer of a ULog file (``sensor_mag`` instances, else
+    ``vehicle_magnetometer`` ones), one recording each (see :func:`read_ulog`)."""
+    _check_instances(imu_instance=imu_instance)
+    ulog, source = _open(path)
+    found = {(d.name, d.multi_id): d for d in ulog.data_list}
+    ids = sorted(i for n, i in found if n == "sensor_mag") or sorted(
+        i for n, i in found if n == "vehicle_magnetometer"
+    )
+    if not ids:
+        raise InputError(f"{source}: no sensor_mag topic in the log")
+    return [_recording(ulog, found, i, imu_instance, use_imu, min_rate_hz, source) for i in ids]
