@@ -22,8 +22,8 @@ from magfit.core.errors import InputError
 
 pytest.importorskip("pymavlink")
 
-from magfit.io.dataflash import read_dataflash, read_dataflash_instances  # noqa: E402
-from magfit.io.tables import read_any, read_instances  # noqa: E402
+from magfit.io.dataflash import read_dataflash, read_dataflash_instances
+from magfit.io.tables import read_any, read_instances
 
 _STRUCT = {"Q": "Q", "B": "B", "h": "h", "I": "I", "f": "f", "N": "16s", "Z": "64s", "n": "4s"}
 _FORMATS = {
@@ -52,9 +52,7 @@ class DataflashWriter:
 
     def _fmt(self, kind: int, name: str, fmt: str, cols: str) -> None:
         length = 3 + struct.calcsize(_layout(fmt))
-        body = struct.pack(
-            "<BB4s16s64s", kind, length, name.encode(), fmt.encode(), cols.encode()
-        )
+        body = struct.pack("<BB4s16s64s", kind, length, name.encode(), fmt.encode(), cols.encode())
         self.out += bytes([0xA3, 0x95, 128]) + body
 
     def write(self, name: str, *values) -> None:
@@ -67,9 +65,7 @@ class DataflashWriter:
 def ardupilot_correct(raw, ofs, dia, odi, scale, motor):
     if not any(dia):  # correct_field: zero diagonals are set to 1 first
         dia = [1.0, 1.0, 1.0]
-    m = np.array(
-        [[dia[0], odi[0], odi[1]], [odi[0], dia[1], odi[2]], [odi[1], odi[2], dia[2]]]
-    )
+    m = np.array([[dia[0], odi[0], odi[1]], [odi[0], dia[1], odi[2]], [odi[1], odi[2], dia[2]]])
     out = []
     for r, mot in zip(raw, motor, strict=True):
         v = np.asarray(r, float) + ofs
@@ -87,7 +83,9 @@ DEV_IDS = {"": 97539, "2": 131874}
 
 
 def _write_log(path, n=400, rate=50.0, raws=None, motor=None, throttle=None, current=None):
-    raws = raws if raws is not None else {0: ellipsoid_data(n, seed=1), 1: ellipsoid_data(n, seed=2)}
+    raws = (
+        raws if raws is not None else {0: ellipsoid_data(n, seed=1), 1: ellipsoid_data(n, seed=2)}
+    )
     w = DataflashWriter()
     for suffix, values in PARAMS.items():
         for axis, a in enumerate("XYZ"):
@@ -113,7 +111,7 @@ def _write_log(path, n=400, rate=50.0, raws=None, motor=None, throttle=None, cur
         thr = 0.0 if throttle is None else float(throttle[k])
         w.write("CTUN", t, thr, thr)
         w.write("BAT", t, 0, 16.0, 0.0 if current is None else float(current[k]))
-        pwm = int(round(1000 + 1000 * thr))
+        pwm = round(1000 + 1000 * thr)
         w.write("RCOU", t, pwm, pwm, pwm, pwm)
         for inst in raws:
             p = PARAMS[("", "2")[inst]]
@@ -123,8 +121,8 @@ def _write_log(path, n=400, rate=50.0, raws=None, motor=None, throttle=None, cur
                 t,
                 inst,
                 *[int(v) for v in logged[inst][k]],
-                *[int(round(v)) for v in p["ofs"]],
-                *[int(round(v)) for v in mot],
+                *[round(v) for v in p["ofs"]],
+                *[round(v) for v in mot],
                 1,
                 t,
             )
@@ -136,7 +134,7 @@ def test_pymavlink_reads_the_written_log_back(tmp_path):
     from pymavlink import DFReader
 
     path = tmp_path / "log.bin"
-    raws, t_us = _write_log(path, n=20)
+    _raws, t_us = _write_log(path, n=20)
     reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
     mags = []
     while (msg := reader.recv_match(type=["MAG"])) is not None:
@@ -163,7 +161,7 @@ def test_reader_undoes_ardupilot_correction(tmp_path):
 
 def test_read_instances_and_fit_device_ids(tmp_path):
     path = tmp_path / "log.bin"
-    raws, _ = _write_log(path)
+    _raws, _ = _write_log(path)
     recs = read_instances(path)
     assert [int(r.extra["instance"]) for r in recs] == [0, 1]
     cal = magfit.fit(recs[1], "quadric", field_strength=F_MG)

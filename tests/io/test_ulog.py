@@ -190,3 +190,155 @@ def test_truncated_log_warns(tmp_path, ulog_file, cut):
     with pytest.warns(MagfitWarning, match="truncated"):
         rec = read_ulog(short, use_imu=False)
     assert len(rec) >= len(RAW_G) - 1
+
+
+# ---------------------------------------------------------------------- drone logs
+VMAG_FMT = (
+    "vehicle_magnetometer:uint64_t timestamp;uint64_t timestamp_sample;uint32_t device_id;"
+    "float[3] magnetometer_ga;uint8_t calibration_count;uint8_t[3] _padding0;"
+)
+
+
+def _param(name: str, value) -> bytes:
+    kind = "int32_t" if isinstance(value, int) else "float"
+    key = f"{kind} {name}".encode()
+    data = struct.pack("<i" if kind == "int32_t" else "<f", value)
+    return _msg("P", struct.pack("<B", len(key)) + key + data)
+
+
+def _write_drone_ulog(path, *, t_mag, raw, t_vmag=None, vmag=None, params=None, device=4242):
+    """sensor_mag (device id ``device``) and optionally vehicle_magnetometer, with params."""
+    out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 1_000_000))
+    out += _msg("B", bytes(8) + bytes(8) + bytes(24))
+    out += _msg("F", MAG_FMT.encode())
+    out += _msg("F", VMAG_FMT.encode())
+    for name, value in (params or {}).items():
+        out += _param(name, value)
+    out += _msg("A", struct.pack("<BH", 0, 0) + b"sensor_mag")
+    if vmag is not None:
+        out += _msg("A", struct.pack("<BH", 0, 1) + b"vehicle_magnetometer")
+    rows = []
+    for t, (x, y, z) in zip(t_mag, raw, strict=True):
+        body = struct.pack("<QQIffff", t, t, device, x, y, z, 25.0) + struct.pack("<IB", 0, 1)
+        rows.append((t, _msg("D", struct.pack("<H", 0) + body)))
+    if vmag is not None:
+        for t, (x, y, z) in zip(t_vmag, vmag, strict=True):
+            body = struct.pack("<QQIfffB", t, t, device, x, y, z, 1)
+            rows.append((t, _msg("D", struct.pack("<H", 1) + body)))
+    for _, data in sorted(rows, key=lambda r: r[0]):
+        out += data
+    path.write_bytes(bytes(out))
+
+
+# an independent copy of PX4's calibration::Magnetometer::Correct, R = I, no power term
+def px4_correct(raw, offset, diag, odiag):
+    s = np.array(
+        [
+            [diag[0], odiag[0], odiag[1]],
+            [odiag[0], diag[1], odiag[2]],
+            [odiag[1], odiag[2], diag[2]],
+        ]
+    )
+    return np.array([s @ (np.asarray(r, float) - offset) for r in raw])
+
+
+CAL = {
+    "CAL_MAG0_ID": 4242,
+    "CAL_MAG0_ROT": 0,
+    "CAL_MAG0_XOFF": 0.12,
+    "CAL_MAG0_YOFF": -0.05,
+    "CAL_MAG0_ZOFF": 0.31,
+    "CAL_MAG0_XSCALE": 1.04,
+    "CAL_MAG0_YSCALE": 0.97,
+    "CAL_MAG0_ZSCALE": 1.01,
+    "CAL_MAG0_XODIAG": 0.02,
+    "CAL_MAG0_YODIAG": -0.01,
+    "CAL_MAG0_ZODIAG": 0.015,
+    "SENS_BOARD_ROT": 0,
+}
+
+
+def test_device_id_instance_and_stream(ulog_file):
+    path, _ = ulog_file
+    rec = read_ulog(path)
+    assert int(rec.extra["device_id"]) == 0x10000 and int(rec.extra["instance"]) == 0
+    assert rec.stream == "sensor_mag"
+    cal = magfit.fit(rec, "quadric")
+    assert cal.diagnostics["device"] == {"id": 0x10000, "instance": 0, "source": "sensor_mag"}
+    from magfit.io.tables import read_instances
+
+    recs = read_instances(path)
+    assert [int(r.extra["instance"]) for r in recs] == [0, 1]
+
+
+def test_low_rate_is_refused_naming_sdlog_profile(tmp_path):
+    path = tmp_path / "slow.ulg"
+    t = 1_000_000 + np.arange(40, dtype=np.int64) * 500_000  # 2 Hz
+    _write_drone_ulog(path, t_mag=t, raw=RAW_G[:40])
+    with pytest.raises(InputError, match=r"2 Hz \(40 samples in 20 s\).*SDLOG_PROFILE bit 6"):
+        read_ulog(path)
+    assert len(read_ulog(path, min_rate_hz=0)) == 40
+
+
+def test_vehicle_magnetometer_fallback_inverts_cal_mag(tmp_path):
+    offset = np.array([CAL[f"CAL_MAG0_{a}OFF"] for a in "XYZ"])
+    diag = [CAL[f"CAL_MAG0_{a}SCALE"] for a in "XYZ"]
+    odiag = [CAL[f"CAL_MAG0_{a}ODIAG"] for a in "XYZ"]
+    n = len(RAW_G)
+    t_fast = 1_000_000 + np.arange(n, dtype=np.int64) * 20_000  # 50 Hz
+    vmag = px4_correct(RAW_G, offset, diag, odiag).astype(np.float32)
+    path = tmp_path / "fallback.ulg"
+    t_slow = 1_000_000 + np.arange(6, dtype=np.int64) * 1_000_000
+    _write_drone_ulog(path, t_mag=t_slow, raw=RAW_G[:6], t_vmag=t_fast, vmag=vmag, params=CAL)
+    rec = read_ulog(path)
+    assert rec.stream == "vehicle_magnetometer" and len(rec) == n
+    np.testing.assert_allclose(rec.mag, RAW_G, atol=2e-6)  # float32 storage
+    assert int(rec.extra["device_id"]) == 4242
+    rotated = dict(CAL, SENS_BOARD_ROT=4, CAL_MAG0_ROT=-1)
+    bad = tmp_path / "rotated.ulg"
+    _write_drone_ulog(bad, t_mag=t_slow, raw=RAW_G[:6], t_vmag=t_fast, vmag=vmag, params=rotated)
+    with pytest.raises(InputError, match="SENS_BOARD_ROT=4"):
+        read_ulog(bad)
+    orphan = tmp_path / "orphan.ulg"
+    _write_drone_ulog(
+        orphan, t_mag=t_slow, raw=RAW_G[:6], t_vmag=t_fast, vmag=vmag, params=CAL, device=7
+    )
+    with pytest.raises(InputError, match="device 7 has no CAL_MAGn_ID slot"):
+        read_ulog(orphan)
+
+
+def test_real_px4_logs(data_dir):
+    folder = data_dir / "px4-ulog"
+    if not (folder / "sample_log_small.ulg").is_file():
+        pytest.skip("px4-ulog sample logs not present")
+    from pyulog import ULog
+
+    from magfit.io.lograte import check_log_rate
+    from magfit.io.ulog import RATE_ADVICE
+
+    # PX4 1.11: the driver calibrated sensor_mag; no raw samples can be had
+    small = folder / "sample_log_small.ulg"
+    with pytest.raises(InputError, match=r"PX4 1\.11, whose magnetometer drivers apply CAL_MAGn"):
+        read_ulog(small)
+    with pytest.raises(InputError, match=r"PX4 1\.11"):
+        read_ulog(small, instance=1, min_rate_hz=0)
+    # PX4 1.15 SITL: sensor_mag at 1 Hz is too slow ...
+    events = folder / "sample_px4_events.ulg"
+    log = ULog(str(events), message_name_filter_list=["sensor_mag", "vehicle_magnetometer"])
+    raw = log.get_dataset("sensor_mag")
+    with pytest.raises(InputError, match=r"at 1 Hz \(31 samples in 30 s\).*SDLOG_PROFILE bit 6"):
+        check_log_rate(raw.data["timestamp"] * 1e-6, "log", "sensor_mag 0", RATE_ADVICE)
+    # ... so the 15 Hz vehicle_magnetometer is inverted with the logged CAL_MAG0_*
+    rec = read_ulog(events, use_imu=False)
+    assert rec.stream == "vehicle_magnetometer" and len(rec) == 459
+    assert int(rec.extra["device_id"]) == int(raw.data["device_id"][0])
+    assert int(rec.extra["device_id"]) == log.initial_parameters["CAL_MAG0_ID"]
+    assert {"current", "motor1", "instance"} <= set(rec.extra)
+    # the inverted stream agrees with the raw 1 Hz samples at their times (SITL noise)
+    vmag = log.get_dataset("vehicle_magnetometer")
+    t0 = vmag.data["timestamp_sample"][0] * 1e-6
+    ts = raw.data["timestamp_sample"] * 1e-6 - t0
+    inside = (ts >= 0) & (ts <= rec.t[-1])
+    xyz = np.column_stack([raw.data[k] for k in "xyz"])[inside]
+    back = np.column_stack([np.interp(ts[inside], rec.t, rec.mag[:, j]) for j in range(3)])
+    assert inside.sum() >= 25 and np.max(np.abs(back - xyz)) < 0.03  # 0.48 G field

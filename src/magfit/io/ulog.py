@@ -15,9 +15,10 @@ Through the optional dependency `pyulog <https://pypi.org/project/pyulog/>`_
     and ``CAL_MAGn_{X,Y,Z}ODIAG``, ``c`` = ``CAL_MAGn_{X,Y,Z}COMP`` times the power ``p``,
     ``R`` the rotation), inverted with the logged parameters of the slot whose
     ``CAL_MAGn_ID`` is the topic's ``device_id`` (``CAL_MAG_PRIME`` in logs without it):
-    ``y = S⁻¹ Rᵀ v + o``. Refused, with the reason, when ``R`` is not the identity
-    (``CAL_MAGn_ROT``, ``SENS_BOARD_ROT`` or ``SENS_BOARD_{X,Y,Z}_OFF`` set) or a power
-    compensation was active (``CAL_MAG_COMP_TYP`` with non-zero ``COMP``).
+    ``y = S⁻¹ Rᵀ v + o``, with ``R`` the board level adjustment (``SENS_BOARD_{X,Y,Z}_OFF``,
+    Euler roll, pitch, yaw in degrees, 3-2-1). Refused, with the reason, when the rotation
+    enum is not 0 (``CAL_MAGn_ROT``, or ``SENS_BOARD_ROT`` for an internal magnetometer)
+    or a power compensation was active (``CAL_MAG_COMP_TYP`` with non-zero ``COMP``).
 ``battery_status`` (instance 0), ``actuator_controls_0``, ``actuator_motors`` (optional)
     ``current_a`` → the column ``current`` (A); the throttle control (index 3) →
     ``throttle``; ``control[i]`` → ``motor<i+1>`` (0–1), interpolated onto the samples.
@@ -31,6 +32,11 @@ A magnetometer stream below 10 Hz is refused (:mod:`magfit.io.lograte`) with the
 bit 6 sensor comparison log ``sensor_mag`` at 10 Hz, bit 11 high-rate sensors (newer
 firmware) at its full rate; bit 1 estimator replay logs ``vehicle_magnetometer`` at its
 full rate).
+
+Logs of PX4 before 1.12 are refused unless the magnetometer's ``CAL_MAGn`` offsets are 0
+and scales 1: their drivers applied the calibration before ``sensor_mag`` was logged
+(in the real v1.11.2 sample log ``sensor_mag`` equals ``vehicle_magnetometer`` to
+0.001 G while ``CAL_MAG1_YOFF`` is 0.56 G).
 
 Time is ``timestamp_sample`` where the topic has it, else ``timestamp`` (µs since boot),
 in seconds from the first magnetometer sample. Rows outside the IMU's time span are
@@ -47,6 +53,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from magfit.core.errors import InputError, MagfitError, MagfitWarning
 from magfit.core.files import message_text
@@ -149,12 +156,15 @@ def invert_vehicle_magnetometer(
     rot = int(params.get(f"CAL_MAG{n}_ROT", 0) or 0)
     board = int(params.get("SENS_BOARD_ROT", 0) or 0)
     level = [float(params.get(f"SENS_BOARD_{a}_OFF", 0.0) or 0.0) for a in "XYZ"]
-    if (rot if rot >= 0 else board) != 0 or any(level):
+    enum = rot if rot >= 0 else board  # an internal magnetometer (ROT -1) follows the board
+    if enum != 0:
+        which = f"CAL_MAG{n}_ROT={rot}" if rot >= 0 else f"SENS_BOARD_ROT={board}"
         raise InputError(
-            f"{source}: vehicle_magnetometer is rotated (CAL_MAG{n}_ROT={rot}, SENS_BOARD_ROT="
-            f"{board}, SENS_BOARD_X/Y/Z_OFF={level[0]:g}/{level[1]:g}/{level[2]:g} deg), which "
-            f"magfit does not undo; {RATE_ADVICE}"
+            f"{source}: vehicle_magnetometer is rotated by the enum {which}, which the reader "
+            f"does not undo; {RATE_ADVICE}"
         )
+    # the board level adjustment SENS_BOARD_{X,Y,Z}_OFF: Euler roll, pitch, yaw (3-2-1)
+    level_matrix = Rotation.from_euler("ZYX", level[::-1], degrees=True).as_matrix()
     comp = [float(params.get(f"CAL_MAG{n}_{a}COMP", 0.0) or 0.0) for a in "XYZ"]
     if int(params.get("CAL_MAG_COMP_TYP", 0) or 0) != 0 and any(comp):
         raise InputError(
@@ -173,7 +183,41 @@ def invert_vehicle_magnetometer(
     )
     if not abs(np.linalg.det(scale)) > 1e-9:
         raise InputError(f"{source}: CAL_MAG{n}_*SCALE/ODIAG form a singular matrix")
-    return np.linalg.solve(scale, np.asarray(v, float).T).T + offset, n
+    body = np.asarray(v, float) @ level_matrix  # Rᵀ v, row by row
+    return np.linalg.solve(scale, body.T).T + offset, n
+
+
+def _release(ulog) -> tuple[int, int] | None:
+    """PX4 (major, minor) from ``ver_sw_release`` (0xAABBCCTT), ``None`` when absent."""
+    value = getattr(ulog, "msg_info_dict", {}).get("ver_sw_release")
+    if isinstance(value, str):
+        try:
+            value = int(value, 0)
+        except ValueError:
+            return None
+    if not isinstance(value, int) or value <= 0:
+        return None
+    return (value >> 24) & 0xFF, (value >> 16) & 0xFF
+
+
+def _check_driver_calibration(ulog, device: int | None, source: str) -> None:
+    """Refuse logs of PX4 before 1.12, whose drivers calibrated ``sensor_mag`` themselves."""
+    release = _release(ulog)
+    if release is None or release >= (1, 12):
+        return
+    params = _params(ulog)
+    slots = [n for n in range(4) if device and int(params.get(f"CAL_MAG{n}_ID", 0) or 0) == device]
+    identity = bool(slots) and all(
+        float(params.get(f"CAL_MAG{slots[0]}_{a}OFF", 0.0) or 0.0) == 0.0
+        and float(params.get(f"CAL_MAG{slots[0]}_{a}SCALE", 1.0) or 1.0) == 1.0
+        for a in "XYZ"
+    )
+    if not identity:
+        raise InputError(
+            f"{source}: the log is from PX4 {release[0]}.{release[1]}, whose magnetometer drivers "
+            "apply CAL_MAGn_* before sensor_mag is logged, so neither topic holds raw samples; "
+            "log with PX4 1.12 or newer, or with CAL_MAGn offsets 0 and scales 1"
+        )
 
 
 def _columns(found: dict, t: np.ndarray) -> dict[str, np.ndarray]:
@@ -285,6 +329,7 @@ def _recording(
     source: str,
 ) -> Recording:
     t, mag, device, topic = _magnetometer(ulog, found, instance, source, min_rate_hz)
+    _check_driver_calibration(ulog, device, source)
     order = np.argsort(t, kind="stable")
     t, mag = t[order], mag[order]
     imu = {}
