@@ -206,10 +206,13 @@ def _dp_linear_init(m_hat: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, fl
     return rot, kappa
 
 
-def _dp_solve(m_hat, down, robust):
-    """Best of the SVD initialisation and the identity; returns R, κ, e, w, iterations."""
+def _dp_solve(m_hat, down, robust, starts=()):
+    """Best of the SVD initialisation, the identity and ``starts``; returns R, κ, e, w, its."""
     best = None
-    inits = [(np.eye(3), float(np.mean(np.einsum("ij,ij->i", down, m_hat))))]
+    inits = [
+        (rot, float(np.mean(np.einsum("ij,ij->i", down, m_hat @ rot.T))))
+        for rot in (np.eye(3), *starts)
+    ]
     if len(m_hat) >= 10:
         inits.insert(0, _dp_linear_init(m_hat, down))
     for rot0, kappa0 in inits:
@@ -226,6 +229,7 @@ def dot_product_alignment(
     *,
     robust: bool = True,
     jackknife_blocks: int = 8,
+    starts: tuple[np.ndarray, ...] = (),
 ) -> Alignment:
     r"""Estimate ``R`` and ``κ = sin I`` from ``d_kᵀ R m̂_k = κ`` (eq. DP, §4.6.1).
 
@@ -239,6 +243,9 @@ def dot_product_alignment(
         Huber-reweighted Gauss–Newton (default ``True``).
     jackknife_blocks : int
         Contiguous blocks for the jackknife standard deviation (0 = formal only).
+    starts : tuple of ndarray, shape (3, 3)
+        More starting rotations for Gauss–Newton (the lowest robust cost wins): the linear
+        start needs 10 distinct equations, which a few still holds do not give.
 
     Returns
     -------
@@ -256,7 +263,7 @@ def dot_product_alignment(
         raise InputError(f"`down` has {len(down)} rows but `m_hat` has {len(m_hat)}")
     if len(m_hat) < 4:
         raise InputError(f"dot-product alignment needs at least 4 samples, got {len(m_hat)}")
-    rot, kappa, e, w, its = _dp_solve(m_hat, down, robust)
+    rot, kappa, e, w, its = _dp_solve(m_hat, down, robust, starts)
     v = m_hat @ rot.T
     jac = np.empty((len(e), 4))
     jac[:, :3] = np.cross(v, down)

@@ -48,7 +48,13 @@ from magfit.attitude.align import (
     down_vectors,
     gyro_alignment,
 )
-from magfit.attitude.autopilot_enums import AUTOPILOTS, EnumMatch, euler_deg, nearest_enum
+from magfit.attitude.autopilot_enums import (
+    AUTOPILOTS,
+    EnumMatch,
+    enum_matrix,
+    euler_deg,
+    nearest_enum,
+)
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
@@ -141,6 +147,25 @@ class Orientation:
         }
 
 
+def _starts() -> tuple[np.ndarray, ...]:
+    r"""Gauss–Newton starts: the distinct enum rotations of both autopilots.
+
+    Holds give one equation each, so with fewer than 10 holds the linear start of the
+    dot-product fit is not determined and Gauss–Newton from ``I`` can stop in a local
+    minimum (a simulated 9-hold dance did, at a 4.7° residual). Starting also from the
+    24 right-angle rotations and the 45° ones of the tables spreads the starts over the
+    rotation group; the lowest robust cost wins (``benchmarks/bench_orientation.py``
+    measures the result on random mountings).
+    """
+    mats: list[np.ndarray] = []
+    for name in AUTOPILOTS:
+        for value, *_ in AUTOPILOTS[name]:
+            m = enum_matrix(name, value)
+            if not any(np.allclose(m, k, atol=1e-9) for k in mats):
+                mats.append(m)
+    return tuple(mats)
+
+
 def _static_alignment(
     base: Calibration, mag: np.ndarray, rec: Recording, gravity_sign: float
 ) -> Alignment | None:
@@ -151,7 +176,7 @@ def _static_alignment(
     m_hat = base.apply(mag[idx])
     down = down_vectors(rec.acc[idx], gravity_sign)
     order = np.argsort(rec.t[idx], kind="stable") if rec.t is not None else np.arange(len(idx))
-    al = dot_product_alignment(m_hat[order], down[order])
+    al = dot_product_alignment(m_hat[order], down[order], starts=_starts())
     al.extra["static_fraction"] = len(idx) / len(mag)
     return al
 

@@ -465,6 +465,10 @@ def _ardupilot(cal: Calibration, field_strength: float | None, instance: int) ->
         f"# raw and OFS in milligauss (converted from {cal.unit}: x{k:g}); OFS = -E o.",
     ]
     lines += ["# " + escape.hash_comment(x) for x in (*notes, scale_note) if x]
+    if not orient:
+        lines.append(
+            "# COMPASS_ORIENT is not changed (the calibration carries no mounting rotation)."
+        )
     if np.any(np.abs(ofs) > 1250):
         lines.append("# NOTE: an offset exceeds COMPASS_OFFS_MAX's default 1250 mGauss")
     params: list[tuple[str, float | int]] = [

@@ -1,0 +1,160 @@
+"""Mounting orientation on simulated calibration dances (magfit.studies.simulate).
+
+The mounting ``E`` (sensor → body) is simulated as the sensor model's misalignment
+``h_mag = Eᵀ h_body``. The truth compared with is the rotation factor of the simulator's
+oracle calibration ``W = R P`` (``R = E`` times the sensor's own 0.6° non-symmetric part),
+and the enum expected is ``E``'s, whose matrix the test builds from its own permutation.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import magfit
+from magfit.attitude.autopilot_enums import enum_matrix
+from magfit.attitude.orientation import (
+    MAX_STD_DEG,
+    detect_orientation,
+    oriented_calibration,
+)
+from magfit.core.calibration import spd_part
+from magfit.core.errors import InputError
+from magfit.studies.simulate import (
+    SensorModel,
+    hand_trajectory,
+    random_holds_trajectory,
+    record,
+    yaw_steps_trajectory,
+)
+
+
+def _cube() -> list[np.ndarray]:
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product([1.0, -1.0], repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                out.append(m)
+    return out
+
+
+def _sensor(mount: np.ndarray) -> SensorModel:
+    return SensorModel(misalignment_deg=np.degrees(Rotation.from_matrix(mount.T).as_rotvec()))
+
+
+def _truth(sensor: SensorModel) -> np.ndarray:
+    w = sensor.calibration().soft_iron_matrix
+    return w @ np.linalg.inv(spd_part(w))
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(a @ b.T).magnitude()))
+
+
+@pytest.fixture(scope="module")
+def base_fit():
+    """One magnitude fit: the SPD part does not depend on the mounting (P = spd(R A))."""
+    rng = np.random.default_rng(11)
+    rec = record(hand_trajectory(rng), SensorModel(), rng)
+    return magfit.fit(rec, "quadric")
+
+
+@pytest.mark.parametrize("k", range(24))
+def test_every_right_angle_mount_is_its_enum(base_fit, k):
+    mount = _cube()[k]
+    sensor = _sensor(mount)
+    rng = np.random.default_rng(100 + k)
+    dance = record(random_holds_trajectory(rng), sensor, rng)
+    o = detect_orientation(base_fit, dance)
+    assert o.determined, o.reason
+    assert o.source == "acc"
+    assert _angle(o.rotation, _truth(sensor)) < 0.2
+    assert np.max(o.rotation_std_deg) < MAX_STD_DEG
+    for autopilot in ("ardupilot", "px4"):
+        match = o.nearest[autopilot]
+        np.testing.assert_allclose(enum_matrix(autopilot, match.value), mount, atol=1e-12)
+        assert match.angle_deg < 1.0  # the sensor's own 0.6 deg remains
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_arbitrary_mounts_within_one_degree(base_fit, seed):
+    rng = np.random.default_rng(seed)
+    for mount in Rotation.random(4, random_state=rng).as_matrix():
+        sensor = _sensor(mount)
+        dance = record(random_holds_trajectory(rng), sensor, rng)
+        o = detect_orientation(base_fit, dance)
+        assert o.determined, o.reason
+        truth = _truth(sensor)
+        assert _angle(o.rotation, truth) < 1.0
+        roll, pitch, yaw = o.euler_deg
+        back = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_matrix()
+        assert _angle(back, truth) < 1.0
+        # the reported std is honest: the error is within 4 sigma on each axis
+        err = Rotation.from_matrix(o.rotation @ truth.T).as_rotvec(degrees=True)
+        assert np.all(np.abs(err) < 4 * o.rotation_std_deg + 0.05)
+
+
+def test_gyro_form_on_a_tumbling_dance():
+    mount = _cube()[7]
+    sensor = _sensor(mount)
+    rng = np.random.default_rng(5)
+    rec = record(hand_trajectory(rng), sensor, rng)
+    cal = magfit.fit(rec, "quadric")
+    o = detect_orientation(cal, rec, source="gyro")
+    assert o.source == "gyro" and o.determined, o.reason
+    assert _angle(o.rotation, _truth(sensor)) < 1.0
+    assert np.allclose(
+        Rotation.from_euler(
+            "ZYX", [o.euler_deg[2], o.euler_deg[1], o.euler_deg[0]], degrees=True
+        ).as_matrix(),
+        o.rotation,
+        atol=1e-9,
+    )
+
+
+def test_level_only_holds_are_not_determined(base_fit):
+    rng = np.random.default_rng(3)
+    sensor = _sensor(_cube()[3])
+    dance = record(yaw_steps_trajectory(rng), sensor, rng)  # yaw steps, level
+    o = detect_orientation(base_fit, dance, source="acc")
+    assert not o.determined
+    assert "diversity" in o.reason
+    with pytest.raises(InputError, match="not determined: attitude diversity"):
+        oriented_calibration(base_fit, o)
+
+
+def test_oriented_calibration_gives_body_frame_field(base_fit):
+    mount = Rotation.from_euler("ZYX", [30.0, 10.0, -20.0], degrees=True).as_matrix()
+    sensor = _sensor(mount)
+    rng = np.random.default_rng(8)
+    dance = record(random_holds_trajectory(rng), sensor, rng)
+    o = detect_orientation(base_fit, dance)
+    out = oriented_calibration(base_fit, o)
+    assert out.frame == "aligned"
+    assert out.diagnostics["orientation"]["nearest"]["px4"]["angle_deg"] > 2.0
+    np.testing.assert_allclose(spd_part(out.soft_iron_matrix), spd_part(base_fit.soft_iron_matrix))
+    # the calibrated field points where the oracle's does (body frame), within 1 deg
+    m = out.apply(dance.mag)
+    ref = sensor.calibration().apply(dance.mag)
+    cos = np.einsum("ij,ij->i", m, ref) / np.linalg.norm(m, axis=1) / np.linalg.norm(ref, axis=1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 1.0
+
+
+def test_input_errors(base_fit):
+    rng = np.random.default_rng(0)
+    rec = record(random_holds_trajectory(rng), SensorModel(), rng)
+    bare = magfit.Recording(mag=rec.mag, unit="mG")
+    with pytest.raises(InputError, match="accelerometer columns"):
+        detect_orientation(base_fit, bare)
+    with pytest.raises(InputError, match="source"):
+        detect_orientation(base_fit, rec, source="mag")
+    with pytest.raises(InputError, match="must be a Recording"):
+        detect_orientation(base_fit, rec.mag)
+    failed = base_fit.replace(success=False, message="no coverage")
+    with pytest.raises(InputError, match="no coverage"):
+        detect_orientation(failed, rec)
