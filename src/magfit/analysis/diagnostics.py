@@ -50,6 +50,7 @@ from magfit.analysis.uncertainty import (
 from magfit.core.calibration import Calibration, _jsonable, spd_part
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
+from magfit.core.interference import remove_interference
 from magfit.core.linear import (
     precondition,
     quadric_design,
@@ -920,7 +921,8 @@ def judge(
     calibration : Calibration
         A fit of ``data``.
     data : array_like, shape (N, 3), or Recording
-        The samples it was fitted on.
+        The samples it was fitted on; a recording with the columns of the calibration's
+        interference terms when it has them (they are removed before the assessment).
     **assess_options
         Keywords of :func:`assess` (``inclination``, ``target_deg``, ``expected_field``, …).
 
@@ -931,7 +933,14 @@ def judge(
     quality : Quality
         The assessment itself.
     """
-    quality = assess(calibration, data, **assess_options)
+    if calibration.interference:
+        if not isinstance(data, Recording):
+            raise InputError(
+                "the calibration has interference terms: judge it on the recording with "
+                "their columns, not on bare samples"
+            )
+        data = remove_interference(calibration.interference, data)
+    quality = assess(calibration.without_interference(), data, **assess_options)
     judged = calibration.replace()
     if quality.failures and judged.success:
         judged = judged.replace(success=False, message="; ".join(quality.failures))

@@ -46,6 +46,7 @@ from magfit.attitude.heading import (
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
+from magfit.core.interference import remove_interference
 from magfit.core.recording import Recording
 from magfit.io.tables import read_any
 
@@ -169,7 +170,9 @@ def evaluate(
     Parameters
     ----------
     calibration : Calibration, path to a calibration JSON, or None
-        ``None`` evaluates the raw data ("before calibration").
+        ``None`` evaluates the raw data ("before calibration"). A calibration with
+        interference terms needs their columns in the recording (and ``t`` for a delay);
+        without them it is refused with the reason.
     recording : Recording or path
         Test data with ``mag``; ``quat`` (reference, scalar first, body → world) for the
         heading metrics and ``acc`` for the accelerometer-tilt heading.
@@ -219,6 +222,9 @@ def evaluate(
     shift = 0.0 if declination is None else float(declination)
     cal = _as_calibration(calibration)
     rec = _as_recording(recording).time_slice(time_range)
+    if cal is not None and cal.interference:  # before any row is dropped: delays interpolate
+        rec = remove_interference(cal.interference, rec)
+        cal = cal.without_interference()
     source = rec.source or "recording"
     keep = np.ones(len(rec), dtype=bool)
     if rec.ref_valid is not None and rec.quat is not None:

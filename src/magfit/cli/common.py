@@ -17,7 +17,7 @@ import numpy as np
 from magfit.attitude.field import FieldChoice, choose_field
 from magfit.core.errors import MagfitError
 from magfit.core.recording import Recording
-from magfit.io.tables import read_any
+from magfit.io.tables import read_any, read_instances
 
 __all__ = [
     "field_choice",
@@ -27,6 +27,7 @@ __all__ = [
     "passed_through",
     "print_json",
     "read_recording",
+    "read_recordings",
 ]
 
 
@@ -142,6 +143,37 @@ def read_recording(path: str, args: argparse.Namespace, time_range: str | None =
         imu_topic=getattr(args, "imu_topic", None),
         instance=getattr(args, "mag_instance", 0),
     )
+
+
+def read_recordings(
+    path: str, args: argparse.Namespace, time_range: str | None = None
+) -> list[Recording]:
+    r"""The recordings ``--instance`` selects: every compass for ``all``, else one.
+
+    Parameters
+    ----------
+    path, args, time_range
+        As :func:`read_recording`; ``args.instance`` (``int``, ``"all"`` or ``None``)
+        overrides ``--mag-instance``.
+
+    Returns
+    -------
+    list of Recording
+    """
+    instance = getattr(args, "instance", None)
+    if instance == "all":
+        return read_instances(
+            path,
+            mag_columns=getattr(args, "mag_columns", None),
+            acc_columns=getattr(args, "acc_columns", None),
+            unit=getattr(args, "unit", None),
+            time_range=time_range,
+            mag_topic=getattr(args, "mag_topic", None),
+            imu_topic=getattr(args, "imu_topic", None),
+        )
+    if instance is not None:
+        args.mag_instance = instance
+    return [read_recording(path, args, time_range)]
 
 
 def field_choice(

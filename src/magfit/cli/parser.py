@@ -84,6 +84,21 @@ def count(low: int = 0) -> Callable[[str], int]:
     return parse
 
 
+def _instance(text: str) -> int | str:
+    """``--instance``: a compass index >= 0 or ``all``."""
+    if text == "all":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer >= 0 or 'all', got {text!r}"
+        ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 or 'all', got {text!r}")
+    return value
+
+
 # ---------------------------------------------------------------------- shared groups
 def _add_column_args(p: argparse.ArgumentParser, *, acc: bool = True) -> None:
     """``--mag-columns``, optionally ``--acc-columns``, and ``--unit``."""
@@ -161,6 +176,19 @@ def _add_fit(sub: _Sub) -> None:
         "--progress",
         action="store_true",
         help="online methods (ekf, rls): print the running offset and residual to stderr",
+    )
+    p.add_argument(
+        "--compensate",
+        metavar="current|throttle[:COLUMN]",
+        help="fit compass-motor interference too: current, throttle, SOURCE:COLUMN[,COLUMN...] "
+        "or throttle:motors (per-motor terms); the delay is searched in 0-100 ms",
+    )
+    p.add_argument(
+        "--instance",
+        type=_instance,
+        metavar="N|all",
+        help="drone logs (.bin, .ulg): the compass to fit, or all (one calibration each; "
+        "-o then needs {instance} in its name)",
     )
     _add_column_args(p)
     _add_field_args(p)
@@ -297,6 +325,39 @@ def _add_export(sub: _Sub) -> None:
     )
 
 
+def _add_orient(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "orient",
+        help="the mounting rotation (sensor -> body) from a calibration dance",
+        description="Estimates the rotation of the magnetometer's axes relative to the "
+        "accelerometer's from still holds in several attitudes (or, with --source gyro, "
+        "from a rotating dance), names the nearest ArduPilot COMPASS_ORIENT and PX4 "
+        "CAL_MAGn_ROT values, and with -o writes the calibration in the body frame "
+        "(frame 'aligned'), which the ardupilot and px4 exports turn into orientation "
+        "parameters. Exit code 1 when the data do not determine the rotation.",
+    )
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("data", help="CSV, ROS bag or PX4 ULog with accelerometer (and gyro) data")
+    p.add_argument("-o", "--output", metavar="ORIENTED.json", help="write the oriented fit")
+    p.add_argument(
+        "--source",
+        choices=("auto", "acc", "gyro"),
+        default="auto",
+        help="still holds (acc), gyro rates (gyro) or holds when there are enough (auto)",
+    )
+    p.add_argument(
+        "--gravity-sign",
+        type=float,
+        choices=(1.0, -1.0),
+        default=1.0,
+        help="-1 for accelerometers that report gravity instead of specific force",
+    )
+    p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    _add_column_args(p)
+    _add_log_args(p)
+
+
 def _add_field(sub: _Sub) -> None:
     p = sub.add_parser("field", help="the local geomagnetic field (World Magnetic Model)")
     p.add_argument("--lat", type=float, required=True, help="geodetic latitude, degrees north")
@@ -328,6 +389,7 @@ _ADDERS = {
     "simulate": _add_simulate,
     "reproduce": _add_reproduce,
     "compare": _add_compare,
+    "orient": _add_orient,
     "export": _add_export,
     "field": _add_field,
     "report": _add_report,

@@ -16,6 +16,7 @@ import gzip
 import os
 import warnings
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -366,6 +367,9 @@ def apply_to_csv(
 ) -> int:
     """Calibrate the magnetometer columns of ``src`` into ``dst``; other columns unchanged.
 
+    A calibration with interference terms needs their columns (and ``t`` for a delay) in
+    ``src``; without them it is refused with the reason.
+
     Every other cell is copied as text, so values keep their exact spelling. Rows with
     non-finite magnetometer values stay, calibrated to ``nan``. The output is written
     atomically. Returns the number of rows.
@@ -373,7 +377,17 @@ def apply_to_csv(
     frame = read_table(src, as_text=True)
     cols = parse_columns(mag_columns, 3, "mag columns") or DEFAULT_COLUMNS["mag"]
     rec = recording_from_frame(frame, mag_columns=cols, source=str(src), drop_nonfinite=False)
-    calibrated = calibration.apply(rec.mag, unit=unit)
+    needed = [k.column for k in calibration.interference]
+    if needed:  # the cells were read as text: convert the columns the terms multiply
+        lacking = [c for c in needed if c not in frame.columns]
+        if lacking:
+            raise InputError(
+                f"{message_text(os.fspath(src))} lacks the column(s) {', '.join(lacking)} that "
+                "the calibration's interference terms multiply"
+            )
+        columns = _numeric(frame, needed, message_text(os.fspath(src)))
+        rec = replace(rec, extra={c: columns[:, i] for i, c in enumerate(needed)})
+    calibrated = calibration.apply(rec, unit=unit)
     for i, c in enumerate(cols):
         frame[c] = [f"{v:.9g}" for v in calibrated[:, i]]
     atomic_write_bytes(dst, _frame_to_bytes(frame, dst))

@@ -31,7 +31,8 @@ Reported under ``diagnostics["compensation"]``: the source and columns, the dela
 its interval, each ``k`` with its standard error and the χ² test of ``k = 0`` (3 degrees
 of freedom per term, 95 %: 7.81), the interference as ArduPilot states it (the field at
 full current — the largest current in the data — or at full throttle, in % of the Earth
-field), and the current-correlated residual before and after: the RMS of the part of
+field: ``100 |W k| x_full / F``, the interference calibrated like the field), and the
+current-correlated residual before and after: the RMS of the part of
 the magnitude residual explained by the regressors ``x_j m̂_i`` (the linearisation of the
 model in ``k``), for the calibration fitted without and with compensation.
 """
@@ -242,8 +243,9 @@ def correlated_residual(residual: np.ndarray, directions: np.ndarray, x: np.ndar
     """
     x = x - x.mean(axis=0)
     design = (x[:, :, None] * directions[:, None, :]).reshape(len(x), -1)
-    design = np.column_stack([design, directions])  # a constant offset error is not "correlated"
-    coef, *_ = np.linalg.lstsq(design, residual - residual.mean(), rcond=None)
+    # a constant or an offset error (directions alone) is not "correlated": fitted, not counted
+    design = np.column_stack([design, directions, np.ones(len(x))])
+    coef, *_ = np.linalg.lstsq(design, residual, rcond=None)
     explained = design[:, : x.shape[1] * 3] @ coef[: x.shape[1] * 3]
     return float(np.sqrt(np.mean(explained * explained)))
 
@@ -376,7 +378,6 @@ def fit_compensated(
     final = final.replace(interference=terms)
 
     # the report: ArduPilot's percentage, the k = 0 test and the correlated residual
-    raw_radius = field / abs(float(np.linalg.det(final.soft_iron_matrix))) ** (1.0 / 3.0)
     dirs0, res0 = _directions_and_residual(start, mag)
     dirs1, res1 = _directions_and_residual(final, corrected.mag)
     before = correlated_residual(res0, dirs0, xd)
@@ -400,9 +401,9 @@ def fit_compensated(
                 "significant": bool(chi2 > CHI2_3_95),
                 "full_scale": full,
                 "percent_of_field_at_full": 100.0
-                * float(np.linalg.norm(term.vector))
+                * float(np.linalg.norm(final.soft_iron_matrix @ term.vector))
                 * full
-                / raw_radius,
+                / final.field_strength,
             }
         )
     final.diagnostics["compensation"] = {

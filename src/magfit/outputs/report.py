@@ -21,6 +21,7 @@ from magfit.analysis.diagnostics import assess
 from magfit.analysis.evaluate import evaluate
 from magfit.core.calibration import Calibration
 from magfit.core.files import atomic_write_text
+from magfit.core.interference import remove_interference
 from magfit.core.recording import Recording
 from magfit.core.version import __version__
 from magfit.outputs.plot import (
@@ -84,6 +85,31 @@ def _flat_diagnostics(diag: dict, prefix: str = "") -> list[tuple[str, str]]:
     return out
 
 
+def _interference_html(calibration: Calibration) -> list[str]:
+    """The interference terms, ArduPilot's percentage and the residual reduction."""
+    if not calibration.interference:
+        return []
+    report = calibration.diagnostics.get("compensation", {})
+    percent = {t.get("column"): t.get("percent_of_field_at_full") for t in report.get("terms", [])}
+    rows = "".join(
+        f'<tr><td class="l">{html.escape(k.source)}</td><td class="l">{html.escape(k.column)}</td>'
+        f'<td class="l">{", ".join(f"{v:.4g}" for v in k.vector)}</td>'
+        f'<td class="l">{html.escape(k.unit)}</td><td>{1e3 * k.delay_s:.1f}</td>'
+        f"<td>{_num(percent.get(k.column), 3)}</td></tr>"
+        for k in calibration.interference
+    )
+    reduction = report.get("correlated_residual_reduction")
+    return [
+        "<h2>Interference <code>m = W (y − o − Σ k x(t − Δt))</code></h2>",
+        "<table><tr><th class='l'>source</th><th class='l'>column</th><th class='l'>k</th>"
+        "<th class='l'>unit</th><th>delay [ms]</th><th>% of field at full scale</th></tr>"
+        + rows
+        + "</table>",
+        "<p>Current-correlated residual reduced by "
+        f"{_num(None if reduction is None else 100 * reduction, 3)} %.</p>",
+    ]
+
+
 def build_report(
     calibration: Calibration,
     data: Recording,
@@ -109,6 +135,10 @@ def build_report(
     title : str, optional
     """
 
+    full = calibration
+    if calibration.interference:  # the samples and figures are of the corrected data
+        data = remove_interference(calibration.interference, data)
+        calibration = calibration.without_interference()
     quality = assess(calibration, data)
     name = title or f"magfit calibration report — {calibration.method or 'calibration'}"
     unit = calibration.unit or "raw units"
@@ -149,6 +179,7 @@ def build_report(
         f'<tr><th class="l">samples</th><td>{calibration.n_samples}</td></tr></table>',
         "<p>Soft-iron matrix W:</p>",
         _matrix_html(calibration.soft_iron_matrix),
+        *_interference_html(full),
         "<h2>Samples</h2>",
         _img(plot_clouds(data, calibration), "raw and calibrated samples"),
         _img(plot_residuals(data, calibration), "magnitude residual histogram"),
@@ -158,9 +189,7 @@ def build_report(
         evaluations, rows = [], []
         for rec in tests:
             before = evaluate(None, rec, world=world, forward=forward, gravity_sign=gravity_sign)
-            after = evaluate(
-                calibration, rec, world=world, forward=forward, gravity_sign=gravity_sign
-            )
+            after = evaluate(full, rec, world=world, forward=forward, gravity_sign=gravity_sign)
             evaluations.append(after)
             cells = [
                 before.heading_rmse_deg,
@@ -185,7 +214,7 @@ def build_report(
             "one (a test recording covers fewer attitudes).</p>",
             _img(plot_heading_errors(evaluations), "heading error against time"),
         ]
-    flat = _flat_diagnostics({"diagnostics": calibration.diagnostics, "quality": quality.metrics})
+    flat = _flat_diagnostics({"diagnostics": full.diagnostics, "quality": quality.metrics})
     parts.append("<h2>Diagnostics</h2><table>")
     parts += [
         f'<tr><th class="l">{html.escape(k)}</th><td class="l">{v}</td></tr>' for k, v in flat

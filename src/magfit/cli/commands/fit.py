@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import sys
 
 from magfit.analysis.diagnostics import judge
 from magfit.attitude.field import NT_PER_UNIT
-from magfit.cli.common import field_choice, fmt_vec, options, read_recording
+from magfit.cli.common import field_choice, fmt_vec, options, read_recordings
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
 from magfit.core.calibration import Calibration
+from magfit.core.errors import InputError
 from magfit.core.files import message_text
+from magfit.core.recording import Recording
 from magfit.methods.fitting import fit
 from magfit.methods.online.streaming import Progress, reporting
 
@@ -50,6 +53,25 @@ def summary(cal: Calibration) -> str:
     lines += ["                " + fmt_vec(row) for row in cal.soft_iron_matrix]
     lines.append(f"field strength  {cal.field_strength:.6g}")
     lines.append(f"residual rms    {cal.residual_rms:.4g}")
+    device = cal.diagnostics.get("device")
+    if device:
+        lines.append(
+            f"device          id {device.get('id')} instance {device.get('instance')} "
+            f"({device.get('source') or 'log'})"
+        )
+    report = cal.diagnostics.get("compensation", {})
+    terms = {t["column"]: t for t in report.get("terms", [])}
+    for k in cal.interference:
+        percent = terms.get(k.column, {}).get("percent_of_field_at_full", float("nan"))
+        lines.append(
+            f"interference    {k.column}: {fmt_vec(k.vector)} {k.unit}, delay "
+            f"{1e3 * k.delay_s:.1f} ms, {percent:.3g} % of the field at full {k.source}"
+        )
+    if "correlated_residual_reduction" in report:
+        lines.append(
+            f"compensation    {report['source']}-correlated residual reduced by "
+            f"{100 * report['correlated_residual_reduction']:.3g} %"
+        )
     return "\n".join(lines)
 
 
@@ -74,9 +96,31 @@ def _progress_reporting(enabled: bool) -> contextlib.AbstractContextManager:
 def run(args: argparse.Namespace) -> int:
     r"""Fit, assess, then print the summary (or ``--json``) and write ``-o``.
 
-    Exit code: 0 when the fit succeeded, 1 when it ran but ``success`` is false.
+    With ``--instance all`` every compass of a drone log is fitted: one summary each, a
+    JSON array for ``--json``, and ``-o`` written once per compass (``{instance}`` in the
+    name is replaced by its number). Exit code: 0 when every fit succeeded, 1 when one ran
+    but ``success`` is false.
     """
-    rec = read_recording(args.data, args, args.time_range)
+    recs = read_recordings(args.data, args, args.time_range)
+    many = getattr(args, "instance", None) == "all"
+    if many and args.output and "{instance}" not in args.output:
+        raise InputError("--instance all writes one file per compass: put {instance} in -o")
+    docs, codes = [], []
+    for rec in recs:
+        output = args.output
+        if many and output:
+            output = output.replace("{instance}", str(int(rec.extra.get("instance", 0))))
+        cal, code = _fit_one(rec, args, output, quiet=args.json)
+        docs.append(cal.to_dict())
+        codes.append(code)
+    if args.json:
+        doc = docs if many else docs[0]
+        sys.stdout.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return max(codes)
+
+
+def _fit_one(rec: Recording, args: argparse.Namespace, output: str | None, quiet: bool):
+    """Fit, judge, write ``output``, print the summary; (calibration, exit code)."""
     choice = field_choice(args, rec.unit, args.field_strength)
     with _progress_reporting(args.progress):
         cal = fit(
@@ -84,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
             args.method,
             field_strength=choice.field_strength,
             inclination=choice.inclination,
+            compensate=args.compensate,
             **options(args.option),
         )
     # The model's intensity in the data's unit, when there is one to compare with.
@@ -97,17 +142,15 @@ def run(args: argparse.Namespace) -> int:
         target_deg=args.target_deg,
         expected_field=expected,
     )
-    written = bool(args.output) and cal.success
+    written = bool(output) and cal.success
     if written:
-        cal.to_json(args.output)
-    elif args.output:
+        cal.to_json(output)
+    elif output:
         print(
-            f"magfit: the fit failed: {message_text(args.output)} not written",
+            f"magfit: the fit failed: {message_text(output)} not written",
             file=sys.stderr,
         )
-    if args.json:
-        sys.stdout.write(cal.to_json())
-    else:
+    if not quiet:
         print(summary(cal))
         print(
             f"quality         {quality.verdict}"
@@ -119,6 +162,6 @@ def run(args: argparse.Namespace) -> int:
         )
         for tip in quality.advice:
             print(f"advice          {tip}")
-        if written and args.output != "-":
-            print(f"wrote {message_text(args.output)}")
-    return EXIT_OK if cal.success else EXIT_FAILED
+        if written and output != "-":
+            print(f"wrote {message_text(output)}")
+    return cal, EXIT_OK if cal.success else EXIT_FAILED
