@@ -125,6 +125,25 @@ class Orientation:
         """Whether the data determine ``R`` (:attr:`reason` is empty)."""
         return not self.reason
 
+    def summary(self) -> str:
+        r"""A few lines for people: the angles, their uncertainty, the nearest enums."""
+        roll, pitch, yaw = self.euler_deg
+        std = ", ".join(f"{v:.2f}" for v in self.rotation_std_deg)
+        what = "static holds" if self.source == "acc" else "gyro rates"
+        lines = [
+            f"mounting        roll {roll:.2f}, pitch {pitch:.2f}, yaw {yaw:.2f} deg "
+            f"(sensor -> body; std {std} deg per axis; {what}, {self.n_used} used)",
+        ]
+        params = {"ardupilot": "COMPASS_ORIENT", "px4": "CAL_MAGn_ROT"}
+        for name, match in self.nearest.items():
+            how = "written as the enum" if match.angle_deg <= SNAP_DEG else "custom angles"
+            lines.append(
+                f"{name:<15} nearest {params[name]} {match.value} (ROTATION_{match.name}), "
+                f"{match.angle_deg:.2f} deg away: {how}"
+            )
+        lines.append(f"determined      {'yes' if self.determined else 'NO: ' + self.reason}")
+        return "\n".join(lines)
+
     def to_dict(self) -> dict:
         """Plain numbers for JSON and ``Calibration.diagnostics["orientation"]``."""
         roll, pitch, yaw = self.euler_deg
