@@ -358,39 +358,6 @@ def _add_orient(sub: _Sub) -> None:
     _add_log_args(p)
 
 
-def _add_orient(sub: _Sub) -> None:
-    p = sub.add_parser(
-        "orient",
-        help="the mounting rotation (sensor -> body) from a calibration dance",
-        description="Estimates the rotation of the magnetometer's axes relative to the "
-        "accelerometer's from still holds in several attitudes (or, with --source gyro, "
-        "from a rotating dance), names the nearest ArduPilot COMPASS_ORIENT and PX4 "
-        "CAL_MAGn_ROT values, and with -o writes the calibration in the body frame "
-        "(frame 'aligned'), which the ardupilot and px4 exports turn into orientation "
-        "parameters. Exit code 1 when the data do not determine the rotation.",
-    )
-    p.add_argument("calibration", metavar="CAL.json")
-    p.add_argument("data", help="CSV, ROS bag or PX4 ULog with accelerometer (and gyro) data")
-    p.add_argument("-o", "--output", metavar="ORIENTED.json", help="write the oriented fit")
-    p.add_argument(
-        "--source",
-        choices=("auto", "acc", "gyro"),
-        default="auto",
-        help="still holds (acc), gyro rates (gyro) or holds when there are enough (auto)",
-    )
-    p.add_argument(
-        "--gravity-sign",
-        type=float,
-        choices=(1.0, -1.0),
-        default=1.0,
-        help="-1 for accelerometers that report gravity instead of specific force",
-    )
-    p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    _add_column_args(p)
-    _add_log_args(p)
-
-
 def _add_field(sub: _Sub) -> None:
     p = sub.add_parser("field", help="the local geomagnetic field (World Magnetic Model)")
     p.add_argument("--lat", type=float, required=True, help="geodetic latitude, degrees north")
@@ -422,7 +389,6 @@ _ADDERS = {
     "simulate": _add_simulate,
     "reproduce": _add_reproduce,
     "compare": _add_compare,
-    "orient": _add_orient,
     "orient": _add_orient,
     "export": _add_export,
     "field": _add_field,
