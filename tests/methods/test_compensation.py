@@ -1,9 +1,11 @@
 """The joint fit of a calibration and compass–motor interference (methods.compensation).
 
-A simulated flight: the calibration dance of magfit.studies.simulate gives the attitude
-and the sensor's own distortion; on top, throttle ramps, a battery current that follows
-them, and an interference field ``k · current(t − Δt)`` added to the raw samples (the
-sensor frame, before the distortion is undone), as a motor current does.
+A simulated flight (magfit.studies.flight): the calibration dance of
+magfit.studies.simulate gives the attitude and the sensor's own distortion; on top,
+throttle ramps, four motors, a battery current that follows them, and an interference
+field ``k · current(t − Δt)`` (or ``Σ k_j motor_j(t − Δt)``) added to the raw samples.
+The truth is known, so the recovered ``k`` and ``Δt`` are checked against it; the heading
+check compares with a calibration of the same dance flown without interference.
 """
 
 from __future__ import annotations
@@ -15,30 +17,25 @@ import pytest
 
 import magfit
 from magfit.core.errors import DegenerateDataError, InputError
-from magfit.core.interference import delayed
 from magfit.methods.compensation import correlated_residual, parse_compensate
+from magfit.studies.flight import simulate_flight
 from magfit.studies.simulate import SensorModel, hand_trajectory, record, yaw_steps_trajectory
 
 K_TRUE = np.array([0.9, -0.6, 1.3])  # mG per ampere: 30 A gives about 8 % of the field
 DELAY = 0.035  # s
 
 
-def _throttle(rng, t, step=0.7):
-    knots = np.arange(0.0, t[-1] + 2 * step, step)
-    return np.interp(t, knots, rng.uniform(0.1, 0.95, len(knots)))
+SENSOR = SensorModel().with_distortion("Cb")
 
 
-def _flight(seed=0, n=6000, trajectory=None, k=K_TRUE, delay=DELAY):
+def _flight(seed=0, n=6000, trajectory=None, **vectors):
+    """(flight with interference, the same samples without it, sensor)."""
     rng = np.random.default_rng(seed)
     tr = trajectory if trajectory is not None else hand_trajectory(rng, n)
-    sensor = SensorModel().with_distortion("Cb")
-    clean = record(tr, sensor, rng)
-    throttle = _throttle(rng, clean.t)
-    current = 32.0 * throttle**1.5
-    field = np.outer(delayed(current, clean.t, delay), k)
-    extra = {"current": current, "throttle": throttle}
-    clean = replace(clean, extra=dict(extra))
-    return replace(clean, mag=clean.mag + field, extra=dict(extra)), clean, sensor
+    clean = record(tr, SENSOR, rng)
+    vectors = vectors or {"current_vector": K_TRUE}
+    flight = simulate_flight(clean, rng, delay_s=DELAY, **vectors)
+    return flight, replace(clean, extra=dict(flight.extra)), SENSOR
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +57,7 @@ def test_recovers_k_within_5_percent_and_delay_within_10_ms(fitted):
     # ArduPilot's figure: the calibrated interference at the largest current, in % of the
     # field; here from the simulator's true inverse W = T⁻¹/F (the oracle)
     w_true = SensorModel().with_distortion("Cb").calibration().soft_iron_matrix
-    full = np.max(fitted[1].extra["current"])
+    full = np.max(fitted[1].extra["current"])  # the largest current in the data
     expected = 100 * np.linalg.norm(w_true @ K_TRUE) * full
     assert report["terms"][0]["percent_of_field_at_full"] == pytest.approx(expected, rel=0.05)
     assert report["correlated_residual_reduction"] >= 0.9
@@ -73,18 +70,10 @@ def _heading_rmse(cal, rec):
 def test_heading_under_throttle_close_to_a_flight_without_interference(fitted):
     cal, _, _, sensor = fitted
     # the interference-free reference: the same dance without the motor field
-    _, clean, _ = _flight()
-    reference = magfit.fit(clean, "quadric")
+    reference = magfit.fit(fitted[2], "quadric")
     rng = np.random.default_rng(11)
-    steps = yaw_steps_trajectory(rng)
-    test_clean = record(steps, sensor, rng)
-    throttle = _throttle(rng, test_clean.t)
-    current = 32.0 * throttle**1.5
-    loaded = replace(
-        test_clean,
-        mag=test_clean.mag + np.outer(delayed(current, test_clean.t, DELAY), K_TRUE),
-        extra={"current": current},
-    )
+    test_clean = record(yaw_steps_trajectory(rng), sensor, rng)
+    loaded = simulate_flight(test_clean, rng, current_vector=K_TRUE, delay_s=DELAY)
     compensated = _heading_rmse(cal, loaded)
     without = _heading_rmse(reference, test_clean)
     uncompensated = _heading_rmse(magfit.fit(fitted[1], "quadric"), loaded)
@@ -105,6 +94,22 @@ def test_calibration_applies_the_terms_and_round_trips(fitted):
         cal.apply(replace(flight, extra={}))
     with pytest.raises(InputError, match="lack the column"):
         magfit.evaluate(cal, replace(flight, extra={}))
+
+
+def test_per_motor_terms():
+    vectors = np.array([[6.0, 0, 2.0], [-4.0, 3.0, 0], [0, -5.0, 4.0], [2.0, 2.0, -6.0]])
+    flight, _, _ = _flight(seed=4, motor_vectors=vectors)
+    cal = magfit.fit(flight, "quadric", compensate="throttle:motors")
+    assert [k.column for k in cal.interference] == ["motor1", "motor2", "motor3", "motor4"]
+    got = np.array([k.vector for k in cal.interference])
+    se = np.array([t["vector_se"] for t in cal.diagnostics["compensation"]["terms"]])
+    # the motors move together (a 0.15 differential on a 0.1-0.95 throttle), so each k is
+    # less determined than a current term: every component within 3.5 reported standard
+    # errors (12 components: a two-sided 99 % bound with Bonferroni's correction is 3.34)
+    assert np.all(np.abs(got - vectors) <= 3.5 * se)
+    assert np.all(se < 0.1 * np.linalg.norm(vectors, axis=1)[:, None])  # and well determined
+    assert abs(cal.interference[0].delay_s - DELAY) <= 0.015
+    assert cal.diagnostics["compensation"]["correlated_residual_reduction"] >= 0.9
 
 
 def test_throttle_and_no_delay_without_time():

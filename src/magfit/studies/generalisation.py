@@ -42,9 +42,9 @@ from magfit.studies.simulate import (
     GRAVITY,
     SensorModel,
     Trajectory,
-    _smooth_noise,
     hand_trajectory,
     record,
+    smooth_noise,
 )
 
 __all__ = [
@@ -183,7 +183,7 @@ def random_scenario(
         rot = _tumble_rotations(rng, n)
         lin = None
         if inertial:
-            lin = _smooth_noise(rng, n, 5.0, rng.uniform(0.0, 1.0))
+            lin = smooth_noise(rng, n, 5.0, rng.uniform(0.0, 1.0))
     elif coverage == "uniform":
         rot, lin = Rotation.random(n, random_state=rng), None
     elif coverage == "cap":

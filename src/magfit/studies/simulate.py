@@ -72,6 +72,7 @@ __all__ = [
     "random_holds_trajectory",
     "record",
     "simulate_scenario",
+    "smooth_noise",
     "uniform_trajectory",
     "write_scenario",
     "yaw_steps_trajectory",
@@ -227,8 +228,12 @@ def _check_rng(rng: np.random.Generator) -> np.random.Generator:
     return rng
 
 
-def _smooth_noise(rng: np.random.Generator, n: int, sigma_samples: float, rms: float) -> np.ndarray:
-    """Gaussian-filtered white noise, shape (n, 3), scaled to ``rms`` per axis."""
+def smooth_noise(rng: np.random.Generator, n: int, sigma_samples: float, rms: float) -> np.ndarray:
+    """Gaussian-filtered white noise, shape (n, 3), scaled to ``rms`` per axis.
+
+    ``sigma_samples`` is the filter's standard deviation in samples; ``rng`` a
+    :class:`numpy.random.Generator`.
+    """
     from scipy.ndimage import gaussian_filter1d
 
     raw = rng.normal(size=(n, 3))
@@ -273,10 +278,10 @@ def hand_trajectory(
         raise InputError(f"`n` must be at least 2, got {n}")
     dt = 1.0 / sample_rate
     sigma = correlation_time * sample_rate
-    rate = _smooth_noise(rng, n, sigma, rms_rate)
+    rate = smooth_noise(rng, n, sigma, rms_rate)
     start = Rotation.random(random_state=rng)
     rot = _integrate(start, rate, dt)
-    lin_acc = _smooth_noise(rng, n, 0.5 * sigma, hand_acc) if hand_acc > 0 else np.zeros((n, 3))
+    lin_acc = smooth_noise(rng, n, 0.5 * sigma, hand_acc) if hand_acc > 0 else np.zeros((n, 3))
     return Trajectory(np.arange(n) * dt, rot, rate, lin_acc)
 
 
