@@ -2,7 +2,7 @@ r"""Interference terms of a calibration: a field proportional to a logged quanti
 
 On a vehicle the motors and the battery current add a field that follows the throttle
 or the current, slightly late. The calibration model with interference terms is
-(docs/theory.md §7)
+(docs/theory.md §13)
 
 .. math:: m = W\,\Bigl(y - o - \sum_j k_j\, x_j(t - \Delta t_j)\Bigr)
 

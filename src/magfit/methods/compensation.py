@@ -1,6 +1,6 @@
 r"""Compass–motor and current compensation: the calibration plus interference terms.
 
-The model (docs/theory.md §7, :mod:`magfit.core.interference`)
+The model (docs/theory.md §13, :mod:`magfit.core.interference`)
 
 .. math:: m_i = W\,\Bigl(y_i - o - \sum_j k_j\, x_j(t_i - \Delta t)\Bigr),
           \qquad |m_i| = F
@@ -22,7 +22,9 @@ The fit (:func:`fit_compensated`):
    refined by a bounded scalar search around the best grid point. The 95 % interval is
    the set of grid delays with ``S(Δt) − S_min ≤ 3.84 σ̂²`` (the likelihood-ratio bound of
    one parameter, ``σ̂² = S_min/(N − p)``); successive samples are correlated, so it is a
-   lower bound of the true uncertainty.
+   lower bound of the true uncertainty. A best delay on a bound of the search
+   (``delay_at_bound``) means the true one may lie beyond it: a field that leads the
+   logged current (a late current log) is held at 0.
 4. **Finish.** The data are corrected by ``Σ k_j x_j(t − Δt)`` and the base method is run
    again on them, so the result keeps the base method's own model, frame and
    diagnostics; the terms are attached as :attr:`Calibration.interference`.
@@ -412,6 +414,7 @@ def fit_compensated(
         "delay_s": float(best),
         "delay_interval_s": [min(inside), max(inside)] if inside else [best, best],
         "delay_search_s": [0.0, float(max_delay_s) if t is not None else 0.0],
+        "delay_at_bound": bool(t is not None and (best <= 0.0 or best >= max_delay_s)),
         "terms": report_terms,
         "correlated_residual_before": before,
         "correlated_residual_after": after,
