@@ -6,6 +6,8 @@ These build noise-free or noisy ellipsoid data directly from the model
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -147,3 +149,114 @@ def near_planar_data(
     y = h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
     acc = rot.inv().apply([0, 0, -9.81]) + rng.normal(scale=acc_noise, size=(n, 3))
     return y, acc
+
+
+# ---------------------------------------------------------------------- DataFlash logs
+# ArduPilot's binary log layout (AP_Logger): every message is ``0xA3 0x95 <type> <payload>``,
+# little endian, packed; type 128 ``FMT`` (``BBnNZ``: type, length with the 3 header bytes,
+# name char[4], format char[16], columns char[64]) defines every other message first. The
+# corrected ``MAG`` values come from an independent copy of AP_Compass's ``correct_field``,
+# rounded to int16 milligauss as ArduPilot logs them.
+_STRUCT = {"Q": "Q", "B": "B", "h": "h", "I": "I", "f": "f", "N": "16s", "Z": "64s", "n": "4s"}
+_FORMATS = {
+    "PARM": (129, "QNf", "TimeUS,Name,Value"),
+    "MAG": (130, "QBhhhhhhhhhBI", "TimeUS,I,MagX,MagY,MagZ,OfsX,OfsY,OfsZ,MOX,MOY,MOZ,Health,S"),
+    "IMU": (131, "QBffffff", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+    "BAT": (132, "QBff", "TimeUS,Inst,Volt,Curr"),
+    "CTUN": (133, "Qff", "TimeUS,ThI,ThO"),
+    "RCOU": (134, "QHHHH", "TimeUS,C1,C2,C3,C4"),
+}
+_STRUCT["H"] = "H"
+
+
+def _layout(fmt: str) -> str:
+    return "<" + "".join(_STRUCT[c] for c in fmt)
+
+
+class DataflashWriter:
+    """Messages in ArduPilot's binary DataFlash layout."""
+
+    def __init__(self) -> None:
+        self.out = bytearray()
+        self._fmt(128, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns")
+        for name, (kind, fmt, cols) in _FORMATS.items():
+            self._fmt(kind, name, fmt, cols)
+
+    def _fmt(self, kind: int, name: str, fmt: str, cols: str) -> None:
+        length = 3 + struct.calcsize(_layout(fmt))
+        body = struct.pack("<BB4s16s64s", kind, length, name.encode(), fmt.encode(), cols.encode())
+        self.out += bytes([0xA3, 0x95, 128]) + body
+
+    def write(self, name: str, *values) -> None:
+        kind, fmt, _ = _FORMATS[name]
+        packed = [v.encode() if isinstance(v, str) else v for v in values]
+        self.out += bytes([0xA3, 0x95, kind]) + struct.pack(_layout(fmt), *packed)
+
+
+# an independent copy of AP_Compass::correct_field, for the oracle
+def ardupilot_correct(raw, ofs, dia, odi, scale, motor):
+    if not any(dia):  # correct_field: zero diagonals are set to 1 first
+        dia = [1.0, 1.0, 1.0]
+    m = np.array([[dia[0], odi[0], odi[1]], [odi[0], dia[1], odi[2]], [odi[1], odi[2], dia[2]]])
+    out = []
+    for r, mot in zip(raw, motor, strict=True):
+        v = np.asarray(r, float) + ofs
+        if 0.85 <= scale <= 1.4:
+            v = v * scale
+        out.append(m @ v + mot)
+    return np.array(out)
+
+
+PARAMS = {
+    "": dict(ofs=[-120.0, 45.0, 80.0], dia=[1.05, 0.97, 1.01], odi=[0.02, -0.01, 0.03], scale=1.1),
+    "2": dict(ofs=[30.0, -60.0, 10.0], dia=[0.0, 0.0, 0.0], odi=[0.0, 0.0, 0.0], scale=0.0),
+}
+DEV_IDS = {"": 97539, "2": 131874}
+
+
+def write_dataflash(path, n=400, rate=50.0, raws=None, motor=None, throttle=None, current=None):
+    raws = (
+        raws if raws is not None else {0: ellipsoid_data(n, seed=1), 1: ellipsoid_data(n, seed=2)}
+    )
+    w = DataflashWriter()
+    for suffix, values in PARAMS.items():
+        for axis, a in enumerate("XYZ"):
+            w.write("PARM", 1000, f"COMPASS_OFS{suffix}_{a}", values["ofs"][axis])
+            w.write("PARM", 1000, f"COMPASS_DIA{suffix}_{a}", values["dia"][axis])
+            w.write("PARM", 1000, f"COMPASS_ODI{suffix}_{a}", values["odi"][axis])
+        w.write("PARM", 1000, f"COMPASS_SCALE{suffix}", values["scale"])
+        w.write("PARM", 1000, f"COMPASS_DEV_ID{suffix}", float(DEV_IDS[suffix]))
+    for ch in range(1, 5):
+        w.write("PARM", 1000, f"SERVO{ch}_FUNCTION", float(32 + ch))
+    t_us = 2_000_000 + (np.arange(n) * 1e6 / rate).astype(np.int64)
+    motor = np.zeros((n, 3)) if motor is None else motor
+    logged = {}
+    for inst, raw in raws.items():
+        p = PARAMS[("", "2")[inst]]
+        mot = motor if inst == 0 else np.zeros((n, 3))
+        f = ardupilot_correct(raw, np.array(p["ofs"]), p["dia"], p["odi"], p["scale"], mot)
+        logged[inst] = np.round(f)
+    for k in range(n):
+        t = int(t_us[k])
+        w.write("IMU", t - 100, 0, 0.1, 0.0, 0.0, 0.0, 0.0, -9.8)
+        w.write("IMU", t + 100, 0, 0.1, 0.0, 0.0, 0.0, 0.0, -9.8)
+        thr = 0.0 if throttle is None else float(throttle[k])
+        w.write("CTUN", t, thr, thr)
+        w.write("BAT", t, 0, 16.0, 0.0 if current is None else float(current[k]))
+        pwm = round(1000 + 1000 * thr)
+        w.write("RCOU", t, pwm, pwm, pwm, pwm)
+        for inst in raws:
+            p = PARAMS[("", "2")[inst]]
+            mot = motor[k] if inst == 0 else np.zeros(3)
+            w.write(
+                "MAG",
+                t,
+                inst,
+                *[int(v) for v in logged[inst][k]],
+                *[round(v) for v in p["ofs"]],
+                *[round(v) for v in mot],
+                1,
+                t,
+            )
+    path.write_bytes(bytes(w.out))
+    return raws, t_us
