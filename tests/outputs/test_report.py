@@ -121,3 +121,24 @@ def test_predicted_error_is_shown_next_to_the_measured_one(report_path):
     assert "<th>predicted [°]</th>" in text
     assert f"<td>{q.predicted_heading_error_deg:.3g}</td>" in text
     assert f"{q.predicted_heading_error_deg:.3g}° against the target" in text
+
+
+def test_report_with_interference_terms():
+    import numpy as np
+
+    from magfit.core.errors import InputError
+    from magfit.outputs.report import build_report
+    from magfit.studies.flight import simulate_flight
+    from magfit.studies.simulate import SensorModel, hand_trajectory, record
+
+    rng = np.random.default_rng(8)
+    clean = record(hand_trajectory(rng, 2500), SensorModel().with_distortion("Cb"), rng)
+    flight = simulate_flight(clean, rng, current_vector=[0.8, -0.5, 1.2], delay_s=0.02)
+    cal = magfit.fit(flight, "quadric", compensate="current")
+    text = build_report(cal, flight, [flight])
+    assert "Interference" in text and "mG/A" in text
+    reduction = 100 * cal.diagnostics["compensation"]["correlated_residual_reduction"]
+    assert f"reduced by {reduction:.3g} %" in text
+    bare = magfit.Recording(mag=flight.mag, t=flight.t, unit=flight.unit)
+    with pytest.raises(InputError, match="lack the column"):
+        build_report(cal, bare)
