@@ -313,7 +313,7 @@ def test_real_px4_logs(data_dir):
         pytest.skip("px4-ulog sample logs not present")
     from pyulog import ULog
 
-    from magfit.io.lograte import check_log_rate
+    from magfit.io.logchecks import check_log_rate
     from magfit.io.ulog import RATE_ADVICE
 
     # PX4 1.11: the driver calibrated sensor_mag; no raw samples can be had

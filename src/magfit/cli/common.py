@@ -133,16 +133,19 @@ def read_recording(path: str, args: argparse.Namespace, time_range: str | None =
     -------
     Recording
     """
-    return read_any(
-        path,
-        mag_columns=getattr(args, "mag_columns", None),
-        acc_columns=getattr(args, "acc_columns", None),
-        unit=getattr(args, "unit", None),
-        time_range=time_range,
-        mag_topic=getattr(args, "mag_topic", None),
-        imu_topic=getattr(args, "imu_topic", None),
-        instance=getattr(args, "mag_instance", 0),
-    )
+    return read_any(path, instance=getattr(args, "mag_instance", 0), **_reading(args, time_range))
+
+
+def _reading(args: argparse.Namespace, time_range: str | None) -> dict[str, Any]:
+    """The reader keywords the command's arguments give (columns, unit, topics, range)."""
+    return {
+        "mag_columns": getattr(args, "mag_columns", None),
+        "acc_columns": getattr(args, "acc_columns", None),
+        "unit": getattr(args, "unit", None),
+        "time_range": time_range,
+        "mag_topic": getattr(args, "mag_topic", None),
+        "imu_topic": getattr(args, "imu_topic", None),
+    }
 
 
 def read_recordings(
@@ -162,15 +165,7 @@ def read_recordings(
     """
     instance = getattr(args, "instance", None)
     if instance == "all":
-        return read_instances(
-            path,
-            mag_columns=getattr(args, "mag_columns", None),
-            acc_columns=getattr(args, "acc_columns", None),
-            unit=getattr(args, "unit", None),
-            time_range=time_range,
-            mag_topic=getattr(args, "mag_topic", None),
-            imu_topic=getattr(args, "imu_topic", None),
-        )
+        return read_instances(path, **_reading(args, time_range))
     if instance is not None:
         args.mag_instance = instance
     return [read_recording(path, args, time_range)]

@@ -56,7 +56,7 @@ import numpy as np
 from magfit.core.errors import InputError, MagfitError, MagfitWarning
 from magfit.core.files import message_text
 from magfit.core.recording import Recording
-from magfit.io.lograte import MIN_RATE_HZ, check_log_rate
+from magfit.io.logchecks import MIN_RATE_HZ, check_indices, check_log_rate
 from magfit.io.ros import interpolate_onto, keep_rows
 
 __all__ = [
@@ -355,11 +355,6 @@ def _recording(
     )
 
 
-def _check_int(name: str, value: object) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise InputError(f"`{name}` must be a non-negative integer, got {value!r}")
-
-
 def read_dataflash(
     path: str | os.PathLike,
     instance: int = 0,
@@ -394,8 +389,7 @@ def read_dataflash(
     InputError
         As :func:`parse_dataflash`; an absent instance; too slow a stream.
     """
-    _check_int("instance", instance)
-    _check_int("imu_instance", imu_instance)
+    check_indices(instance=instance, imu_instance=imu_instance)
     log = parse_dataflash(path)
     if instance not in log.instances():
         found = ", ".join(map(str, log.instances()))
@@ -411,6 +405,6 @@ def read_dataflash_instances(
     min_rate_hz: float = MIN_RATE_HZ,
 ) -> list[Recording]:
     r"""Every compass of a DataFlash log, one recording each (see :func:`read_dataflash`)."""
-    _check_int("imu_instance", imu_instance)
+    check_indices(imu_instance=imu_instance)
     log = parse_dataflash(path)
     return [_recording(log, i, imu_instance, use_imu, min_rate_hz) for i in log.instances()]

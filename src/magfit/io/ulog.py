@@ -27,7 +27,7 @@ Through the optional dependency `pyulog <https://pypi.org/project/pyulog/>`_
     up axis as magfit expects) and rad/s, interpolated linearly onto the magnetometer
     time line; ``imu_instance`` picks which.
 
-A magnetometer stream below 10 Hz is refused (:mod:`magfit.io.lograte`) with the
+A magnetometer stream below 10 Hz is refused (:mod:`magfit.io.logchecks`) with the
 ``SDLOG_PROFILE`` bits that log it faster (PX4's logger: bit 2 thermal calibration and
 bit 6 sensor comparison log ``sensor_mag`` at 10 Hz, bit 11 high-rate sensors (newer
 firmware) at its full rate; bit 1 estimator replay logs ``vehicle_magnetometer`` at its
@@ -58,7 +58,7 @@ from scipy.spatial.transform import Rotation
 from magfit.core.errors import InputError, MagfitError, MagfitWarning
 from magfit.core.files import message_text
 from magfit.core.recording import Recording
-from magfit.io.lograte import MIN_RATE_HZ, check_log_rate, log_rate_hz
+from magfit.io.logchecks import MIN_RATE_HZ, check_indices, check_log_rate, log_rate_hz
 from magfit.io.ros import interpolate_onto, keep_rows
 
 __all__ = [
@@ -355,12 +355,6 @@ def _recording(
     )
 
 
-def _check_instances(**values: object) -> None:
-    for name, value in values.items():
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise InputError(f"`{name}` must be a non-negative integer, got {value!r}")
-
-
 def read_ulog(
     path: str | os.PathLike,
     instance: int = 0,
@@ -399,7 +393,7 @@ def read_ulog(
     MagfitError
         pyulog is not installed.
     """
-    _check_instances(instance=instance, imu_instance=imu_instance)
+    check_indices(instance=instance, imu_instance=imu_instance)
     ulog, source = _open(path)
     found = {(d.name, d.multi_id): d for d in ulog.data_list}
     return _recording(ulog, found, instance, imu_instance, use_imu, min_rate_hz, source)
@@ -414,7 +408,7 @@ def read_ulog_instances(
 ) -> list[Recording]:
     r"""Every magnetometer of a ULog file (``sensor_mag`` instances, else
     ``vehicle_magnetometer`` ones), one recording each (see :func:`read_ulog`)."""
-    _check_instances(imu_instance=imu_instance)
+    check_indices(imu_instance=imu_instance)
     ulog, source = _open(path)
     found = {(d.name, d.multi_id): d for d in ulog.data_list}
     ids = sorted(i for n, i in found if n == "sensor_mag") or sorted(

@@ -1,9 +1,10 @@
-r"""The one check of a flight log's magnetometer rate (DataFlash and ULog readers).
+r"""The checks shared by the flight-log readers (DataFlash and ULog).
 
-A log whose magnetometer stream is slower than :data:`MIN_RATE_HZ` is refused with the
-logging setting to change. The reason for 10 Hz: the interference fit searches delays
-of 0–100 ms (:mod:`magfit.methods.compensation`), which a slower stream cannot resolve,
-and a calibration dance of a minute turns the vehicle by about 10° between samples at
+:func:`check_indices` refuses instance numbers that are not integers >= 0.
+:func:`check_log_rate` refuses a magnetometer stream slower than :data:`MIN_RATE_HZ`,
+naming the logging setting to change. The reason for 10 Hz: the interference fit
+searches delays of 0–100 ms (:mod:`magfit.methods.compensation`), which a slower stream
+cannot resolve, and a calibration dance turns the vehicle by about 10° between samples at
 that rate already (1.6 rad/s); default PX4 logging (1 Hz) gives a few dozen samples in a
 flight, which no fit should pass.
 """
@@ -14,10 +15,23 @@ import numpy as np
 
 from magfit.core.errors import InputError
 
-__all__ = ["MIN_RATE_HZ", "check_log_rate", "log_rate_hz"]
+__all__ = ["MIN_RATE_HZ", "check_indices", "check_log_rate", "log_rate_hz"]
 
 #: Slowest magnetometer stream accepted, Hz.
 MIN_RATE_HZ = 10.0
+
+
+def check_indices(**values: object) -> None:
+    r"""Refuse any of ``values`` (instance numbers by name) that is not an integer >= 0.
+
+    Raises
+    ------
+    InputError
+        Naming the first bad argument.
+    """
+    for name, value in values.items():
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise InputError(f"`{name}` must be a non-negative integer, got {value!r}")
 
 
 def log_rate_hz(t: np.ndarray) -> float:
