@@ -1,8 +1,9 @@
 r"""Exit codes of the ``magfit`` command (contract: docs/contracts.md "Command line").
 
 ``EXIT_OK`` (0) success; ``EXIT_FAILED`` (1) the work ran but its result is a failure
-(``fit``: ``success`` is false; ``compare``: every fit failed); ``EXIT_USAGE`` (2) bad
-usage or bad input, reported in one line on standard error.
+(``fit``: ``success`` is false; ``compare``: every fit failed; ``orient``: the rotation is
+not determined); ``EXIT_USAGE`` (2) bad usage or bad input, reported in one line on
+standard error.
 """
 
 from __future__ import annotations
