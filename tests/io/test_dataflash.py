@@ -16,7 +16,7 @@ import pytest
 
 import magfit
 from helpers import DEV_IDS, F_MG, DataflashWriter, write_dataflash
-from magfit.core.errors import InputError
+from magfit.core.errors import InputError, MagfitWarning
 
 pytest.importorskip("pymavlink")
 
@@ -107,3 +107,20 @@ def test_errors(tmp_path):
     with pytest.raises(InputError, match="no MAG messages"):
         read_dataflash(empty)
     assert len(read_dataflash_instances(path, min_rate_hz=0)) == 2
+
+
+def test_truncated_and_damaged_logs(tmp_path, capfd):
+    path = tmp_path / "log.bin"
+    write_dataflash(path, n=300)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(data[: len(data) // 2])
+    assert 100 < len(read_dataflash(cut, min_rate_hz=0)) < 300  # read as far as it goes
+    bad = tmp_path / "bad.bin"
+    middle = len(data) // 2
+    bad.write_bytes(data[:middle] + b"\xa3\x95\x82" + b"\xff" * 40 + data[middle:])
+    with pytest.warns(MagfitWarning, match=r"skipped \d+ damaged bytes"):
+        rec = read_dataflash(bad)
+    assert len(rec) >= 299
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""  # pymavlink's own messages do not reach the terminal

@@ -45,7 +45,11 @@ Time ``t`` is seconds from the first ``MAG`` sample of the instance (``TimeUS``)
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import re
+import tempfile
 import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -72,6 +76,8 @@ __all__ = [
 SCALE_RANGE = (0.85, 1.4)
 #: Largest DataFlash file read, bytes.
 MAX_BYTES = 4 * 2**30
+#: Most messages kept (all kinds together): about 1 GB of arrays in the worst case.
+MAX_ROWS = 10_000_000
 _RATE_ADVICE = (
     "set the COMPASS bit of LOG_BITMASK (Copter bit 13, value 8192; Plane bit 10; Rover "
     "bit 11) and log while the vehicle is turned (see docs/drones.md)"
@@ -126,6 +132,69 @@ class DataflashLog:
         return sorted(i for name, i in self.series if name == "MAG")
 
 
+@contextlib.contextmanager
+def _fd2_captured():
+    """Collect what native code writes to file descriptor 2 (pymavlink's C indexer)."""
+    out = io.StringIO()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no standard error to redirect
+        yield out
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield out
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            out.write(sink.read(2**20).decode("utf-8", "replace"))
+
+
+def _collect(reader, source: str) -> tuple[dict, dict]:
+    """The rows of the messages magfit reads and every PARM value, from a DFReader."""
+    rows: dict = defaultdict(list)
+    params: dict = defaultdict(list)
+    wanted = [*_FIELDS, "MAG2", "MAG3", "PARM"]
+    kept = 0
+    while True:
+        try:
+            msg = reader.recv_match(type=wanted)
+        except Exception as exc:  # a damaged message: keep what was read
+            warnings.warn(
+                f"{source}: stopped at a damaged message ({message_text(exc)})",
+                MagfitWarning,
+                stacklevel=3,
+            )
+            break
+        if msg is None:
+            break
+        kept += 1
+        if kept > MAX_ROWS:
+            raise InputError(
+                f"{source}: more than {MAX_ROWS} messages of the kinds magfit reads; cut "
+                "the log to the calibration flight"
+            )
+        name = msg.get_type()
+        time_us = getattr(msg, "TimeUS", None)
+        if time_us is None:
+            continue
+        t = float(time_us) * 1e-6
+        if name == "PARM":
+            params[str(msg.Name)].append((t, float(msg.Value)))
+            continue
+        key = "MAG" if name in _OLD_MAG else name
+        instance = _OLD_MAG.get(name, 0)
+        for label in ("I", "Inst", "IMU"):
+            if name not in ("MAG2", "MAG3") and hasattr(msg, label):
+                instance = int(getattr(msg, label))
+                break
+        values = [float(getattr(msg, f, np.nan)) for f in _FIELDS[key]]
+        rows[(key, instance)].append((t, *values))
+    return rows, params
+
+
 def parse_dataflash(path: str | os.PathLike) -> DataflashLog:
     r"""One pass over a DataFlash log, keeping the messages magfit uses.
 
@@ -153,46 +222,33 @@ def parse_dataflash(path: str | os.PathLike) -> DataflashLog:
         head = handle.read(3)
     if head[:2] != b"\xa3\x95":
         raise InputError(f"{source}: not a DataFlash binary log (no 0xA3 0x95 message header)")
-    rows: dict = defaultdict(list)
-    params: dict = defaultdict(list)
-    wanted = [*_FIELDS, "MAG2", "MAG3", "PARM"]
-    try:
-        reader = DFReader.DFReader_binary(str(p), zero_time_base=True)
-    except Exception as exc:  # pymavlink raises many kinds on a damaged file
-        raise InputError(f"{source}: not a readable DataFlash log ({message_text(exc)})") from None
-    try:
-        while True:
-            try:
-                msg = reader.recv_match(type=wanted)
-            except Exception as exc:  # a damaged message: keep what was read
-                warnings.warn(
-                    f"{source}: stopped at a damaged message ({message_text(exc)})",
-                    MagfitWarning,
-                    stacklevel=2,
-                )
-                break
-            if msg is None:
-                break
-            name = msg.get_type()
-            time_us = getattr(msg, "TimeUS", None)
-            if time_us is None:
-                continue
-            t = float(time_us) * 1e-6
-            if name == "PARM":
-                params[str(msg.Name)].append((t, float(msg.Value)))
-                continue
-            key = "MAG" if name in _OLD_MAG else name
-            instance = _OLD_MAG.get(name, 0)
-            for label in ("I", "Inst", "IMU"):
-                if name not in ("MAG2", "MAG3") and hasattr(msg, label):
-                    instance = int(getattr(msg, label))
-                    break
-            values = [float(getattr(msg, f, np.nan)) for f in _FIELDS[key]]
-            rows[(key, instance)].append((t, *values))
-    finally:
-        close = getattr(reader, "close", None)
-        if close is not None:
-            close()
+    chatter = io.StringIO()  # pymavlink prints skipped bytes: one warning instead
+    with (
+        _fd2_captured() as native,
+        contextlib.redirect_stdout(chatter),
+        contextlib.redirect_stderr(chatter),
+    ):
+        try:
+            reader = DFReader.DFReader_binary(str(p), zero_time_base=True)
+        except Exception as exc:  # pymavlink raises many kinds on a damaged file
+            raise InputError(
+                f"{source}: not a readable DataFlash log ({message_text(exc)})"
+            ) from None
+        try:
+            rows, params = _collect(reader, source)
+        finally:
+            close = getattr(reader, "close", None)
+            if close is not None:
+                close()
+    text = chatter.getvalue() + native.getvalue()
+    skipped = sum(int(n) for n in re.findall(r"Skipped (\d+) bad bytes", text))
+    skipped = max(skipped, text.count("bad header"))
+    if skipped:
+        warnings.warn(
+            f"{source}: skipped {skipped} damaged bytes between messages",
+            MagfitWarning,
+            stacklevel=2,
+        )
     log = DataflashLog(source=source)
     for key, data in rows.items():
         arr = np.asarray(data, dtype=float)
