@@ -214,7 +214,12 @@ PARAMS = {
 DEV_IDS = {"": 97539, "2": 131874}
 
 
-def write_dataflash(path, n=400, rate=50.0, raws=None, motor=None, throttle=None, current=None):
+def write_dataflash(
+    path, n=400, rate=50.0, raws=None, motor=None, throttle=None, current=None, swapped=False
+):
+    """A DataFlash log of two compasses; ``swapped``: compass 0 uses the slot "2" parameters
+    (ArduPilot 4.1+ priorities, ``COMPASS_PRIOn_ID``)."""
+    slots = ("2", "") if swapped else ("", "2")
     raws = (
         raws if raws is not None else {0: ellipsoid_data(n, seed=1), 1: ellipsoid_data(n, seed=2)}
     )
@@ -228,11 +233,14 @@ def write_dataflash(path, n=400, rate=50.0, raws=None, motor=None, throttle=None
         w.write("PARM", 1000, f"COMPASS_DEV_ID{suffix}", float(DEV_IDS[suffix]))
     for ch in range(1, 5):
         w.write("PARM", 1000, f"SERVO{ch}_FUNCTION", float(32 + ch))
+    if swapped:
+        for prio, suffix in enumerate(slots, start=1):
+            w.write("PARM", 1000, f"COMPASS_PRIO{prio}_ID", float(DEV_IDS[suffix]))
     t_us = 2_000_000 + (np.arange(n) * 1e6 / rate).astype(np.int64)
     motor = np.zeros((n, 3)) if motor is None else motor
     logged = {}
     for inst, raw in raws.items():
-        p = PARAMS[("", "2")[inst]]
+        p = PARAMS[slots[inst]]
         mot = motor if inst == 0 else np.zeros((n, 3))
         f = ardupilot_correct(raw, np.array(p["ofs"]), p["dia"], p["odi"], p["scale"], mot)
         logged[inst] = np.round(f)
@@ -246,7 +254,7 @@ def write_dataflash(path, n=400, rate=50.0, raws=None, motor=None, throttle=None
         pwm = round(1000 + 1000 * thr)
         w.write("RCOU", t, pwm, pwm, pwm, pwm)
         for inst in raws:
-            p = PARAMS[("", "2")[inst]]
+            p = PARAMS[slots[inst]]
             mot = motor[k] if inst == 0 else np.zeros(3)
             w.write(
                 "MAG",
@@ -260,3 +268,29 @@ def write_dataflash(path, n=400, rate=50.0, raws=None, motor=None, throttle=None
             )
     path.write_bytes(bytes(w.out))
     return raws, t_us
+
+
+# ---------------------------------------------------------------------- rotations by hand
+def cube_rotations() -> list[np.ndarray]:
+    """The 24 proper rotations that map axes onto axes (signed permutation matrices)."""
+    import itertools
+
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product([1.0, -1.0], repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                out.append(m)
+    return out
+
+
+def euler_by_hand(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """``Rz(yaw) Ry(pitch) Rx(roll)`` (degrees) from elementary matrices written out."""
+    import math
+
+    a, b, c = (math.radians(v) for v in (roll, pitch, yaw))
+    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
+    return rz @ ry @ rx

@@ -124,3 +124,14 @@ def test_truncated_and_damaged_logs(tmp_path, capfd):
     assert len(rec) >= 299
     out, err = capfd.readouterr()
     assert out == "" and err == ""  # pymavlink's own messages do not reach the terminal
+
+
+def test_priority_parameters_pick_the_slot(tmp_path):
+    path = tmp_path / "prio.bin"
+    raws, _ = write_dataflash(path, swapped=True)
+    first = read_dataflash(path)
+    assert int(first.extra["device_id"]) == DEV_IDS["2"]
+    assert np.max(np.abs(first.mag - raws[0])) <= 0.5 + 1e-9  # slot "2": no DIA, no SCALE
+    second = read_dataflash(path, instance=1)
+    assert int(second.extra["device_id"]) == DEV_IDS[""]
+    assert np.max(np.abs(second.mag - raws[1])) < 1.0
