@@ -12,13 +12,13 @@ Three oracles, none of them the module's Euler angles:
 
 from __future__ import annotations
 
-import itertools
 import math
 import re
 
 import numpy as np
 import pytest
 
+from helpers import cube_rotations, euler_by_hand
 from magfit.attitude.autopilot_enums import (
     ARDUPILOT,
     PX4,
@@ -166,14 +166,6 @@ def _as_matrix(fn) -> np.ndarray:
     return np.array([fn(tuple(e)) for e in np.eye(3)]).T
 
 
-def _hand(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    a, b, c = (math.radians(v) for v in (roll, pitch, yaw))
-    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
 def _angles_from_name(name: str) -> tuple[float, float, float]:
     found = dict(re.findall(r"(ROLL|PITCH|YAW)_(\d+)", name))
     return tuple(float(found.get(k, 0)) for k in ("ROLL", "PITCH", "YAW"))
@@ -194,7 +186,7 @@ def test_every_entry_matches_its_name(table, autopilot):
         if name == "ROLL_90_PITCH_68_YAW_293" and autopilot == "ardupilot":
             continue  # actually 68.8 / 293.3 (covered by the vector3.cpp test)
         np.testing.assert_allclose(
-            enum_matrix(autopilot, value), _hand(*_angles_from_name(name)), atol=1e-12
+            enum_matrix(autopilot, value), euler_by_hand(*_angles_from_name(name)), atol=1e-12
         )
 
 
@@ -208,23 +200,12 @@ def test_px4_matches_rotate_3(name):
 def test_enum_counts_and_tails():
     assert len(ARDUPILOT) == 44 and ARDUPILOT[-1][1] == "ROLL_315"
     assert len(PX4) == 48 and PX4[-1][1] == "ROLL_270_YAW_315"
-    np.testing.assert_allclose(enum_matrix("ardupilot", 41), _hand(0, 7, 0), atol=1e-12)
-
-
-def _cube_rotations() -> list[np.ndarray]:
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product([1.0, -1.0], repeat=3):
-            m = np.zeros((3, 3))
-            m[range(3), perm] = signs
-            if np.linalg.det(m) > 0:
-                out.append(m)
-    return out
+    np.testing.assert_allclose(enum_matrix("ardupilot", 41), euler_by_hand(0, 7, 0), atol=1e-12)
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_all_24_right_angle_mounts_have_an_enum(autopilot):
-    cube = _cube_rotations()
+    cube = cube_rotations()
     assert len(cube) == 24
     found = set()
     for m in cube:
@@ -236,14 +217,16 @@ def test_all_24_right_angle_mounts_have_an_enum(autopilot):
 
 
 def test_nearest_enum_angle_and_duplicates():
-    off = _hand(0, 0, 45) @ _hand(3.0, 0, 0)  # YAW_45 then 3 deg of roll: 3 deg away
+    off = euler_by_hand(0, 0, 45) @ euler_by_hand(
+        3.0, 0, 0
+    )  # YAW_45 then 3 deg of roll: 3 deg away
     match = nearest_enum("ardupilot", off)
     assert (match.value, match.name) == (1, "YAW_45")
     assert match.angle_deg == pytest.approx(3.0, abs=1e-9)
     # ROLL_180_YAW_90 (10) and PITCH_180_YAW_270 (27) are one rotation: 10 wins
     assert nearest_enum("px4", enum_matrix("px4", 27)).value == 10
     # PX4 snaps a 30 deg yaw to YAW_45 (15 deg away): the number that must be reported
-    m30 = nearest_enum("px4", _hand(0, 0, 30))
+    m30 = nearest_enum("px4", euler_by_hand(0, 0, 30))
     assert m30.value == 1 and m30.angle_deg == pytest.approx(15.0, abs=1e-9)
 
 
@@ -252,9 +235,9 @@ def test_euler_round_trip_and_errors():
     for _ in range(50):
         roll, yaw = rng.uniform(-179, 179, 2)
         pitch = rng.uniform(-89, 89)
-        back = euler_deg(_hand(roll, pitch, yaw))
+        back = euler_deg(euler_by_hand(roll, pitch, yaw))
         np.testing.assert_allclose(back, (roll, pitch, yaw), atol=1e-9)
-        np.testing.assert_allclose(euler_matrix(*back), _hand(roll, pitch, yaw), atol=1e-12)
+        np.testing.assert_allclose(euler_matrix(*back), euler_by_hand(roll, pitch, yaw), atol=1e-12)
     with pytest.raises(InputError, match="unknown autopilot"):
         nearest_enum("betaflight", np.eye(3))
     with pytest.raises(InputError, match="no rotation enum value 100"):

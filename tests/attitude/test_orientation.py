@@ -8,13 +8,12 @@ and the enum expected is ``E``'s, whose matrix the test builds from its own perm
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import magfit
+from helpers import cube_rotations
 from magfit.attitude.autopilot_enums import enum_matrix
 from magfit.attitude.orientation import (
     MAX_STD_DEG,
@@ -30,17 +29,6 @@ from magfit.studies.simulate import (
     record,
     yaw_steps_trajectory,
 )
-
-
-def _cube() -> list[np.ndarray]:
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product([1.0, -1.0], repeat=3):
-            m = np.zeros((3, 3))
-            m[range(3), perm] = signs
-            if np.linalg.det(m) > 0:
-                out.append(m)
-    return out
 
 
 def _sensor(mount: np.ndarray) -> SensorModel:
@@ -66,7 +54,7 @@ def base_fit():
 
 @pytest.mark.parametrize("k", range(24))
 def test_every_right_angle_mount_is_its_enum(base_fit, k):
-    mount = _cube()[k]
+    mount = cube_rotations()[k]
     sensor = _sensor(mount)
     rng = np.random.default_rng(100 + k)
     dance = record(random_holds_trajectory(rng), sensor, rng)
@@ -100,7 +88,7 @@ def test_arbitrary_mounts_within_one_degree(base_fit, seed):
 
 
 def test_gyro_form_on_a_tumbling_dance():
-    mount = _cube()[7]
+    mount = cube_rotations()[7]
     sensor = _sensor(mount)
     rng = np.random.default_rng(5)
     rec = record(hand_trajectory(rng), sensor, rng)
@@ -119,7 +107,7 @@ def test_gyro_form_on_a_tumbling_dance():
 
 def test_level_only_holds_are_not_determined(base_fit):
     rng = np.random.default_rng(3)
-    sensor = _sensor(_cube()[3])
+    sensor = _sensor(cube_rotations()[3])
     dance = record(yaw_steps_trajectory(rng), sensor, rng)  # yaw steps, level
     o = detect_orientation(base_fit, dance, source="acc")
     assert not o.determined
@@ -158,3 +146,25 @@ def test_input_errors(base_fit):
     failed = base_fit.replace(success=False, message="no coverage")
     with pytest.raises(InputError, match="no coverage"):
         detect_orientation(failed, rec)
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["tyrex/calib_mag_Nexus5_d1.csv.gz", "broad/07_undisturbed_fast_rotation_B.csv.gz"],
+)
+def test_real_recordings_with_aligned_sensors(data_dir, name):
+    """A phone (Nexus 5) and an IMU (BROAD) whose magnetometer axes are the IMU's (their
+    SOURCE.md): the gyro form names ROTATION_NONE; the hand-held data have no still holds
+    in two tilt axes, so the static form refuses, and saying why is the right answer."""
+    rec = magfit.read_csv(data_dir / name)
+    cal = magfit.fit(rec, "quadric")
+    o = detect_orientation(cal, rec, source="gyro")
+    for autopilot in ("ardupilot", "px4"):
+        assert o.nearest[autopilot].value == 0
+        assert o.nearest[autopilot].angle_deg < 2.0
+    try:
+        static = detect_orientation(cal, rec, source="acc")
+    except InputError as exc:  # no still samples at all
+        assert "static samples" in str(exc)
+    else:
+        assert not static.determined

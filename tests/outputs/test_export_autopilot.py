@@ -14,14 +14,13 @@ the custom ones with elementary matrices: nothing comes from magfit.
 
 from __future__ import annotations
 
-import math
 import re
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from helpers import F_MG, ellipsoid_data
+from helpers import F_MG, ellipsoid_data, euler_by_hand
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.interference import Interference
@@ -39,14 +38,6 @@ PERMUTATIONS = {  # ArduPilot and PX4 use the same values for these
 
 def _perm_matrix(value: int) -> np.ndarray:
     return np.array([PERMUTATIONS[value](*e) for e in np.eye(3)]).T
-
-
-def _euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    a, b, c = (math.radians(v) for v in (roll, pitch, yaw))
-    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def _spd_base(unit: str = "mG") -> Calibration:
@@ -80,7 +71,7 @@ def _apply_ardupilot(text: str, raw_mg: np.ndarray, i: int = 0, x=None) -> np.nd
     if orient in (101, 102):
         assert p["CUST_ROT_ENABLE"] == 1
         k = orient - 100
-        rot = _euler(p[f"CUST_ROT{k}_ROLL"], p[f"CUST_ROT{k}_PITCH"], p[f"CUST_ROT{k}_YAW"])
+        rot = euler_by_hand(p[f"CUST_ROT{k}_ROLL"], p[f"CUST_ROT{k}_PITCH"], p[f"CUST_ROT{k}_YAW"])
     else:
         rot = _perm_matrix(orient)
     mag = raw_mg @ rot.T  # rotate_field (external compass)
@@ -113,7 +104,7 @@ def _apply_px4(text: str, raw_g: np.ndarray, i: int = 0, current_a=None, thr=Non
     c = f"CAL_MAG{i}_"
     rot_value = int(p.get(c + "ROT", 0))
     if rot_value == 100:
-        rot = _euler(p[c + "ROLL"], p[c + "PITCH"], p[c + "YAW"])
+        rot = euler_by_hand(p[c + "ROLL"], p[c + "PITCH"], p[c + "YAW"])
     else:
         rot = _perm_matrix(rot_value)
     off = np.array([p[c + a + "OFF"] for a in "XYZ"])
@@ -168,7 +159,7 @@ def test_near_enum_snaps_and_states_the_dropped_angle():
 
 
 def test_arbitrary_mount_uses_custom_angles():
-    rot = _euler(30.0, -12.0, 75.0)
+    rot = euler_by_hand(30.0, -12.0, 75.0)
     cal = _mounted(rot)
     text = export_calibration(cal, "ardupilot")
     p = _ardupilot_params(text)
@@ -186,7 +177,7 @@ def test_arbitrary_mount_uses_custom_angles():
 
 
 def test_third_ardupilot_compass_has_no_custom_slot():
-    cal = _mounted(_euler(0.0, 0.0, 30.0))
+    cal = _mounted(euler_by_hand(0.0, 0.0, 30.0))
     with pytest.raises(InputError, match=r"compass 3: the mounting rotation is 15\.00 deg from"):
         export_calibration(cal, "ardupilot", instance=2)
     # an enum mounting is fine on the third compass
@@ -214,7 +205,7 @@ def _with_term(source: str, vector, delay: float = 0.0, rot=None, unit="mG") -> 
     return base.replace(interference=(term,))
 
 
-@pytest.mark.parametrize("rot", [None, _euler(10.0, 20.0, 30.0)])
+@pytest.mark.parametrize("rot", [None, euler_by_hand(10.0, 20.0, 30.0)])
 def test_current_compensation(rot):
     cal = _with_term("current", [0.8, -0.5, 1.6], rot=rot)  # mG per A
     current = np.linspace(0.0, 40.0, len(RAW))
