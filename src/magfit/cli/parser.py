@@ -16,7 +16,7 @@ from typing import Any
 from magfit.cli.exitcodes import EXIT_USAGE
 from magfit.core.files import message_text
 from magfit.core.version import __version__
-from magfit.outputs.formats import FORMATS
+from magfit.outputs.formats import FORMATS, FUSION_VERSIONS
 from magfit.studies.scenarios import SCENARIOS
 
 __all__ = ["COMMANDS", "build_parser"]
@@ -319,7 +319,7 @@ def _add_export(sub: _Sub) -> None:
     )
     p.add_argument(
         "--fusion-version",
-        choices=("1.2", "1.1", "1.0"),
+        choices=FUSION_VERSIONS,
         default="1.2",
         help="fusion: 1.2 and later apply S (u - h); 1.0/1.1 apply S u - h (default 1.2)",
     )
