@@ -70,3 +70,19 @@ def test_madgwick_refuses_soft_iron_unless_approximate():
     actual = _angles(RAW_UT * 1e-6 - bias, cal.apply(RAW_UT))
     assert 1.0 < actual.max() <= stated * 1.05  # the number is the real error, not a bound
     np.testing.assert_allclose(bias, cal.hard_iron_offset * 1e-6, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "payload", ["x\nmag_bias_x: 9", "a: b\n  c: [1, 2]", "'; \"\\\n#", "caf\u00e9 \u2028"]
+)
+def test_madgwick_hostile_text_stays_in_comments(payload):
+    cal = Calibration(
+        np.array([1.0, 2.0, 3.0]), np.eye(3) * 0.5, unit="uT", method=payload, message=payload
+    )
+    cal.diagnostics["quality"] = {"verdict": "poor", "reasons": [payload]}
+    text = export_calibration(cal, "ros-madgwick")
+    assert text.isascii()
+    assert _params(text) == pytest.approx(
+        {"mag_bias_x": 1e-6, "mag_bias_y": 2e-6, "mag_bias_z": 3e-6}
+    )
+    assert all(line.startswith("#") for line in text.splitlines()[:4])
