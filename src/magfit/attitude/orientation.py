@@ -260,8 +260,17 @@ def detect_orientation(
 
     Examples
     --------
-    See ``tests/attitude/test_orientation.py``: every right-angle mount of a simulated
-    dance is recovered as its enum value.
+    A compass mounted upside down (simulated: a hand-held fit, then nine still holds):
+
+    >>> import numpy as np, magfit
+    >>> from magfit.studies.simulate import (
+    ...     SensorModel, hand_trajectory, random_holds_trajectory, record)
+    >>> rng = np.random.default_rng(0)
+    >>> sensor = SensorModel(misalignment_deg=[180.0, 0.0, 0.0])
+    >>> cal = magfit.fit(record(hand_trajectory(rng), sensor, rng), "quadric")
+    >>> found = detect_orientation(cal, record(random_holds_trajectory(rng), sensor, rng))
+    >>> found.nearest["ardupilot"].name, found.nearest["px4"].value, found.determined
+    ('ROLL_180', 8, True)
     """
     if not isinstance(calibration, Calibration):
         raise InputError(f"`calibration` must be a Calibration, got {type(calibration).__name__}")

@@ -240,7 +240,7 @@ def _orientation_params(
 
 def _interference_term(cal: Calibration, target: str) -> Interference | None:
     r"""The one interference term a flight stack can apply, or ``None``; refuses the rest."""
-    terms = tuple(getattr(cal, "interference", ()) or ())
+    terms = cal.interference
     if not terms:
         return None
     if len(terms) > 1:
