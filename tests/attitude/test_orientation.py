@@ -24,6 +24,7 @@ from magfit.core.calibration import spd_part
 from magfit.core.errors import InputError
 from magfit.studies.simulate import (
     SensorModel,
+    Trajectory,
     hand_trajectory,
     random_holds_trajectory,
     record,
@@ -168,3 +169,27 @@ def test_real_recordings_with_aligned_sensors(data_dir, name):
         assert "static samples" in str(exc)
     else:
         assert not static.determined
+
+
+def test_auto_falls_back_to_the_gyro_form():
+    """Still holds that all turn about one axis do not determine R from the accelerometer;
+    the tumbling before them does with the gyro, and ``auto`` takes it. The holds continue
+    the tumble (their attitudes start where it ends), so the gyro integrates across."""
+    mount = cube_rotations()[5]
+    sensor = _sensor(mount)
+    rng = np.random.default_rng(6)
+    tumble = hand_trajectory(rng)
+    steps = yaw_steps_trajectory(rng)
+    turn = tumble.rotation[-1] * steps.rotation[0].inv()  # a constant world rotation
+    joined = Trajectory(
+        t=np.concatenate([tumble.t, steps.t + tumble.t[-1] + 0.01]),
+        rotation=Rotation.concatenate([tumble.rotation, turn * steps.rotation]),
+        rate=np.vstack([tumble.rate, steps.rate]),
+        lin_acc=np.vstack([tumble.lin_acc, turn.apply(steps.lin_acc)]),
+    )
+    rec = record(joined, sensor, rng)
+    cal = magfit.fit(rec, "quadric")
+    assert not detect_orientation(cal, rec, source="acc").determined
+    o = detect_orientation(cal, rec)
+    assert o.source == "gyro" and o.determined, o.reason
+    assert _angle(o.rotation, _truth(sensor)) < 1.0

@@ -244,7 +244,8 @@ def detect_orientation(
         several attitudes for the static form, or a rotating dance with a gyro.
     source : {"auto", "acc", "gyro"}
         ``"auto"``: static samples when at least :data:`~magfit.attitude.align.MIN_STATIC`
-        are found, else the gyro form.
+        are found and they determine ``R``, else the gyro form (when both are refused,
+        the static result is returned with both reasons).
     gravity_sign : float
         ``-1`` for accelerometers that report gravity instead of specific force.
 
@@ -301,13 +302,19 @@ def detect_orientation(
                 f"{where}: fewer than {MIN_STATIC} static samples; hold the vehicle still in "
                 "several attitudes"
             )
-    if al is None:
-        if recording.gyr is None or recording.t is None:
+    reason = "" if al is None else _refusal(al)
+    has_gyro = recording.gyr is not None and recording.t is not None
+    if al is None or (reason and source == "auto" and has_gyro):
+        if not has_gyro:
             raise InputError(
                 f"{where}: fewer than {MIN_STATIC} static samples and no gyro/time columns "
                 "for the gyro form"
             )
+        static, static_reason = al, reason
         al = gyro_alignment(base, mag, recording.gyr, recording.t)
+        reason = _refusal(al)
+        if static is not None and reason:  # both refused: report the static result
+            al, reason = static, f"{static_reason}; gyro form: {reason}"
     return Orientation(
         rotation=al.rotation,
         rotation_std_deg=np.asarray(al.rotation_std_deg, dtype=float),
@@ -315,7 +322,7 @@ def detect_orientation(
         n_used=int(al.n_used),
         residual_deg=float(al.residual_deg),
         diversity=float(al.diversity),
-        reason=_refusal(al),
+        reason=reason,
         nearest={name: nearest_enum(name, al.rotation) for name in AUTOPILOTS},
         extra={k: v for k, v in al.extra.items() if k not in ("ss_identity", "ss_rotated")},
     )
