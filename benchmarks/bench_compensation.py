@@ -6,7 +6,9 @@ Each flight (``magfit.studies.flight.simulate_flight`` on a ``hand_trajectory`` 
 throttle ramps. ``magfit.fit(..., compensate="current")`` is scored by:
 
 * ``reduction``: 1 − (current-correlated residual after) / (before), as the fit reports
-  it (``diagnostics["compensation"]``); target ≥ 0.90;
+  it on its own data (``diagnostics["compensation"]``); target ≥ 0.90;
+* ``test_reduction``: the same ratio on an independent yaw-step test flown with the same
+  interference, the compensated calibration against one fitted without ``--compensate``;
 * ``k_error``: |k̂ − k| / |k|; ``delay_error_ms``: |Δt̂ − Δt|;
 * ``heading_ratio``: heading RMSE of the compensated calibration on a yaw-step test
   flown with the same interference, over that of a calibration of the same dance without
@@ -28,6 +30,8 @@ from dataclasses import replace
 import numpy as np
 
 import magfit
+from magfit.core.interference import delayed, remove_interference
+from magfit.methods.compensation import correlated_residual
 from magfit.studies.flight import simulate_flight
 from magfit.studies.simulate import SensorModel, hand_trajectory, record, yaw_steps_trajectory
 
@@ -51,10 +55,18 @@ def _flight_score(rng: np.random.Generator) -> dict:
     reference = magfit.fit(replace(clean, extra=dict(flight.extra)), "quadric")
     test_clean = record(yaw_steps_trajectory(rng), sensor, rng)
     test = simulate_flight(test_clean, rng, current_vector=k, delay_s=delay)
+    plain = magfit.fit(flight, "quadric")
+    x = delayed(test.extra["current"], test.t, term.delay_s)[:, None]
+    parts = []
+    for c, raw in ((plain, test.mag), (cal, remove_interference(cal.interference, test).mag)):
+        m = c.without_interference().apply(raw)
+        norm = np.linalg.norm(m, axis=1)
+        parts.append(correlated_residual(norm - c.field_strength, m / norm[:, None], x))
     compensated = magfit.evaluate(cal, test).heading_rmse_deg
     without = magfit.evaluate(reference, test_clean).heading_rmse_deg
     return {
         "reduction": report["correlated_residual_reduction"],
+        "test_reduction": 1.0 - parts[1] / parts[0],
         "k_error": float(np.linalg.norm(term.vector - k) / np.linalg.norm(k)),
         "delay_error_ms": 1e3 * abs(term.delay_s - delay),
         "heading_ratio": compensated / without,
@@ -74,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         scores = [_flight_score(rng) for _ in range(args.flights)]
         keys = scores[0].keys()
         medians = {key: float(np.median([s[key] for s in scores])) for key in keys}
-        minimum = float(min(s["reduction"] for s in scores))
+        minimum = float(min(min(s["reduction"], s["test_reduction"]) for s in scores))
         out["seeds"][str(seed)] = {"median": medians, "min_reduction": minimum}
         worst.append(minimum)
     out["target_reduction"] = 0.9
