@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import DEV_IDS, F_MG, DataflashWriter, write_dataflash
+from helpers import DEV_IDS, F_MG, DataflashWriter, ellipsoid_data, write_dataflash
 from magfit.core.errors import InputError, MagfitWarning
 
 pytest.importorskip("pymavlink")
@@ -135,3 +135,21 @@ def test_priority_parameters_pick_the_slot(tmp_path):
     second = read_dataflash(path, instance=1)
     assert int(second.extra["device_id"]) == DEV_IDS[""]
     assert np.max(np.abs(second.mag - raws[1])) < 1.0
+
+
+def test_log_to_compensated_fit(tmp_path):
+    # the motors' field is in the raw samples; ArduPilot's own (wrong) MOT term is logged
+    # in MOX..MOZ and undone by the reader, so the fit sees the physical interference
+    n = 1200
+    throttle = 0.5 + 0.45 * np.sin(np.arange(n) / 37.0)
+    k = np.array([40.0, -25.0, 60.0])  # mG at full throttle
+    raws = {0: ellipsoid_data(n, seed=7) + np.outer(throttle, k)}
+    old_mot = np.outer(throttle, [5.0, 5.0, -5.0])
+    path = tmp_path / "flight.bin"
+    write_dataflash(path, n=n, raws=raws, motor=old_mot, throttle=throttle)
+    rec = read_dataflash(path)
+    cal = magfit.fit(rec, "quadric", field_strength=F_MG, compensate="throttle")
+    (term,) = cal.interference
+    assert term.unit == "mG/throttle"
+    assert np.linalg.norm(term.vector - k) < 0.05 * np.linalg.norm(k)
+    assert term.delay_s < 0.010  # no delay was simulated
