@@ -586,9 +586,11 @@ class Calibration:
         entries must coincide). The scale ``s`` is the larger norm of the two values, and
         for the offset at least the smallest semi-axis ``field_strength / ‖W‖₂`` of the
         ellipsoid (raw units), so an offset near zero is compared on the data's scale.
-        Metadata (``method``, ``options``, ``n_samples``, ``residual_rms``, ``message``,
-        ``diagnostics``) are ignored. Matrices in different frames are not close: convert
-        with :meth:`as_frame` first.
+        Interference terms must name the same sources and columns in the same order; their
+        vectors are compared like the offset's (scale: the larger vector norm) and their
+        delays with ``atol + rtol·max(Δt)``. Metadata (``method``, ``options``,
+        ``n_samples``, ``residual_rms``, ``message``, ``diagnostics``) are ignored.
+        Matrices in different frames are not close: convert with :meth:`as_frame` first.
 
         Parameters
         ----------
