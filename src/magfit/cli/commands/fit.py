@@ -67,6 +67,12 @@ def summary(cal: Calibration) -> str:
             f"interference    {k.column}: {fmt_vec(k.vector)} {k.unit}, delay "
             f"{1e3 * k.delay_s:.1f} ms, {percent:.3g} % of the field at full {k.source}"
         )
+    if report.get("delay_at_bound"):
+        low, high = report["delay_search_s"]
+        lines.append(
+            f"compensation    the delay is at the end of the search ({1e3 * low:g}-"
+            f"{1e3 * high:g} ms): the true one may lie beyond it"
+        )
     if "correlated_residual_reduction" in report:
         lines.append(
             f"compensation    {report['source']}-correlated residual reduced by "
