@@ -21,11 +21,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from helpers import F_MG, ellipsoid_data, euler_by_hand
+from magfit.attitude.orientation import detect_orientation, oriented_calibration
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.interference import Interference
 from magfit.core.recording import Recording
+from magfit.methods.fitting import fit
 from magfit.outputs.export import export_calibration
+from magfit.studies.flight import simulate_flight
+from magfit.studies.simulate import SensorModel, hand_trajectory, random_holds_trajectory, record
 
 RAW = ellipsoid_data(200, noise=0.0, seed=5)  # mG
 PERMUTATIONS = {  # ArduPilot and PX4 use the same values for these
@@ -276,3 +280,49 @@ def test_device_id_and_instance_from_the_log():
     cal.diagnostics["device"] = {"id": 2**40, "instance": None, "source": "log"}
     with pytest.raises(InputError, match="not a 32-bit"):
         export_calibration(cal, "px4")
+
+
+# ------------------------------------------------------------------ end to end
+def test_flight_to_parameters_end_to_end():
+    """Simulated flight (compass upside down, current interference) → ``fit --compensate
+    current`` → orientation from still holds → ArduPilot and PX4 parameters → their
+    equations: the firmware's field is magfit's, and its magnitude no longer follows
+    the current."""
+    sensor = SensorModel(misalignment_deg=[180.0, 0.0, 0.0])  # ROLL_180, enum 8
+    rng = np.random.default_rng(31)
+    flight = simulate_flight(
+        record(hand_trajectory(rng), sensor, rng), rng, current_vector=[4.0, -2.5, 6.0], delay_s=0.0
+    )
+    cal = fit(flight, "quadric", compensate="current")
+    assert cal.interference and cal.interference[0].source == "current"
+    dance = record(random_holds_trajectory(rng), sensor, rng)  # motors off: no current
+    dance.extra["current"] = np.zeros(len(dance.mag))
+    found = detect_orientation(cal, dance)
+    oriented = oriented_calibration(cal, found)
+    term = oriented.interference[0]
+    undelayed = oriented.replace(
+        interference=(Interference("current", "current", term.vector, term.unit),)
+    )
+    expected = undelayed.apply(flight)
+    current = flight.extra["current"]
+    ardu = export_calibration(oriented, "ardupilot")
+    p = _ardupilot_params(ardu)
+    assert p["COMPASS_ORIENT"] == 8 and p["COMPASS_MOTCT"] == 2
+    # normalised fit: the firmware's field is scaled by the ellipsoid's radius, and the
+    # enum drops the sensor's own 0.6 deg (stated in the file): no more than that differs
+    radius = abs(np.linalg.det(oriented.soft_iron_matrix)) ** (-1 / 3)
+    dropped = found.nearest["ardupilot"].angle_deg
+    assert 0.1 < dropped < 2.0 and f"{dropped:.3f} deg from it" in ardu
+    out = _apply_ardupilot(ardu, flight.mag, x=current)
+    np.testing.assert_allclose(
+        np.linalg.norm(out, axis=1), radius * np.linalg.norm(expected, axis=1), rtol=1e-9
+    )
+    assert _angle_deg(out, expected).max() <= dropped + 1e-6
+    px4 = export_calibration(oriented, "px4")
+    assert _px4_params(px4)["CAL_MAG0_ROT"] == (8, "6")
+    out4 = _apply_px4(px4, flight.mag * 1e-3, current_a=current) * 1e3
+    np.testing.assert_allclose(out4, out, rtol=1e-9, atol=1e-9)  # the same field, in gauss
+    # the magnitude does not follow the current any more; without the term it does
+    plain = _apply_ardupilot(ardu, flight.mag, x=np.zeros_like(current))
+    corr = [abs(np.corrcoef(np.linalg.norm(v, axis=1), current)[0, 1]) for v in (out, plain)]
+    assert corr[0] < 0.1 < corr[1]
