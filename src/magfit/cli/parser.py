@@ -16,7 +16,7 @@ from typing import Any
 from magfit.cli.exitcodes import EXIT_USAGE
 from magfit.core.files import message_text
 from magfit.core.version import __version__
-from magfit.outputs.formats import FORMATS
+from magfit.outputs.formats import FORMATS, FUSION_VERSIONS
 from magfit.studies.scenarios import SCENARIOS
 
 __all__ = ["COMMANDS", "build_parser"]
@@ -82,6 +82,21 @@ def count(low: int = 0) -> Callable[[str], int]:
 
     parse.__name__ = "integer"
     return parse
+
+
+def _instance(text: str) -> int | str:
+    """``--instance``: a compass index >= 0 or ``all``."""
+    if text == "all":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer >= 0 or 'all', got {text!r}"
+        ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 or 'all', got {text!r}")
+    return value
 
 
 # ---------------------------------------------------------------------- shared groups
@@ -161,6 +176,19 @@ def _add_fit(sub: _Sub) -> None:
         "--progress",
         action="store_true",
         help="online methods (ekf, rls): print the running offset and residual to stderr",
+    )
+    p.add_argument(
+        "--compensate",
+        metavar="current|throttle[:COLUMN]",
+        help="fit compass-motor interference too: current, throttle, SOURCE:COLUMN[,COLUMN...] "
+        "or throttle:motors (per-motor terms); the delay is searched in 0-100 ms",
+    )
+    p.add_argument(
+        "--instance",
+        type=_instance,
+        metavar="N|all",
+        help="drone logs (.bin, .ulg): the compass to fit, or all (one calibration each; "
+        "-o then needs {instance} in its name)",
     )
     _add_column_args(p)
     _add_field_args(p)
@@ -260,8 +288,10 @@ def _add_export(sub: _Sub) -> None:
         help="write a calibration for firmware or another tool",
         description="Formats: json (magfit's own), c-header (C99 header with an apply "
         "function), fusion (x-io Fusion softIronMatrix/hardIronOffset), ardupilot "
-        "(.parm COMPASS_OFS/DIA/ODI/SCALE, milligauss), px4 (.params CAL_MAGn_*, gauss), "
-        "matlab (magcal A, b: C = (D - b) A), ros (ROS 2 parameter YAML, tesla).",
+        "(.parm COMPASS_OFS/DIA/ODI/SCALE/ORIENT/MOT, milligauss), px4 (.params CAL_MAGn_*, "
+        "gauss), matlab (magcal A, b: C = (D - b) A), ros (magnetometer_pipeline bias "
+        "remover: initial_mag_bias_*, initial_mag_scaling_matrix, tesla), ros-madgwick "
+        "(imu_filter_madgwick mag_bias_x/y/z, hard iron only).",
     )
     p.add_argument("calibration", metavar="CAL.json")
     p.add_argument("--format", required=True, choices=FORMATS, help="target format")
@@ -269,7 +299,7 @@ def _add_export(sub: _Sub) -> None:
     p.add_argument(
         "--approximate",
         action="store_true",
-        help="ardupilot/px4: export the symmetric part of a rotated ('aligned') matrix",
+        help="ros-madgwick: export the offset even though the matrix is dropped",
     )
     p.add_argument(
         "--field-strength",
@@ -283,8 +313,49 @@ def _add_export(sub: _Sub) -> None:
         help="export a failed fit or one judged 'insufficient' (the header says so)",
     )
     p.add_argument(
-        "--instance", type=count(0), default=0, help="ardupilot/px4: compass index (default 0)"
+        "--instance",
+        type=count(0),
+        help="ardupilot/px4: compass index (default: the logged instance, else 0)",
     )
+    p.add_argument(
+        "--fusion-version",
+        choices=FUSION_VERSIONS,
+        default="1.2",
+        help="fusion: 1.2 and later apply S (u - h); 1.0/1.1 apply S u - h (default 1.2)",
+    )
+
+
+def _add_orient(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "orient",
+        help="the mounting rotation (sensor -> body) from a calibration dance",
+        description="Estimates the rotation of the magnetometer's axes relative to the "
+        "accelerometer's from still holds in several attitudes (or, with --source gyro, "
+        "from a rotating dance), names the nearest ArduPilot COMPASS_ORIENT and PX4 "
+        "CAL_MAGn_ROT values, and with -o writes the calibration in the body frame "
+        "(frame 'aligned'), which the ardupilot and px4 exports turn into orientation "
+        "parameters. Exit code 1 when the data do not determine the rotation.",
+    )
+    p.add_argument("calibration", metavar="CAL.json")
+    p.add_argument("data", help="CSV, ROS bag or PX4 ULog with accelerometer (and gyro) data")
+    p.add_argument("-o", "--output", metavar="ORIENTED.json", help="write the oriented fit")
+    p.add_argument(
+        "--source",
+        choices=("auto", "acc", "gyro"),
+        default="auto",
+        help="still holds (acc), gyro rates (gyro) or holds when there are enough (auto)",
+    )
+    p.add_argument(
+        "--gravity-sign",
+        type=float,
+        choices=(1.0, -1.0),
+        default=1.0,
+        help="-1 for accelerometers that report gravity instead of specific force",
+    )
+    p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    _add_column_args(p)
+    _add_log_args(p)
 
 
 def _add_field(sub: _Sub) -> None:
@@ -318,6 +389,7 @@ _ADDERS = {
     "simulate": _add_simulate,
     "reproduce": _add_reproduce,
     "compare": _add_compare,
+    "orient": _add_orient,
     "export": _add_export,
     "field": _add_field,
     "report": _add_report,
