@@ -23,19 +23,18 @@ import os
 import statistics
 import subprocess
 import sys
-import sysconfig
 import tempfile
 import time
-from pathlib import Path
 
 TARGETS = {"help": 0.5, "methods": 1.0, "fit_csv": 1.2}
 
 
 def magfit_command() -> list[str]:
-    """The installed ``magfit`` console script, else ``python -m magfit``."""
-    script = Path(sysconfig.get_path("scripts")) / "magfit"
-    if script.exists():
-        return [sys.executable, str(script)]
+    """``python -m magfit``.
+
+    Not the ``magfit`` console script: pymavlink installs a ``magfit.py`` next to it in
+    the same ``bin`` folder, which the script would import instead of the package.
+    """
     return [sys.executable, "-m", "magfit"]
 
 

@@ -18,6 +18,7 @@ from magfit import Calibration
 from magfit.analysis.uncertainty import (
     DEFAULT_INCLINATION,
     PARAM_NAMES,
+    attitude_matrices,
     attitude_set,
     estimate_noise,
     fisher_information,
@@ -215,6 +216,29 @@ def test_planar_data_give_infinite_error():
     cal = Calibration(np.zeros(3), np.eye(3))
     assert np.all(np.isinf(parameter_covariance(cal, ring, 0.01)))
     assert predicted_heading_error(cal, ring, 0.01) == math.inf
+
+
+def test_attitude_matrices_are_scipys_random_and_level_rotations():
+    from scipy.spatial.transform import Rotation
+
+    np.testing.assert_allclose(
+        attitude_matrices("random", 300, seed=4),
+        Rotation.random(300, rng=np.random.default_rng(4)).as_matrix(),
+        atol=2e-15,
+    )
+    yaw = np.radians(np.arange(12) * 30.0)
+    np.testing.assert_allclose(
+        attitude_matrices("level", 12),
+        Rotation.from_euler("z", yaw[:, None]).as_matrix(),
+        atol=1e-15,
+    )
+    rots = attitude_set("random", 50, seed=2)
+    cal = Calibration(np.array([1.0, -2.0, 0.5]), np.diag([1.1, 0.9, 1.0]), field_strength=50.0)
+    np.testing.assert_allclose(
+        heading_gradient(cal, rots, 0.9),
+        heading_gradient(cal, attitude_matrices("random", 50, seed=2), 0.9),
+        atol=1e-12,
+    )
 
 
 def test_attitude_sets():

@@ -14,6 +14,7 @@ from magfit.core.rotations import (
     accumulate,
     as_scalar_first,
     from_scalar_first,
+    matrices,
     scalar_first_to_last,
     scalar_last_to_first,
 )
@@ -127,3 +128,21 @@ def test_invalid_quaternions():
         scalar_first_to_last(np.ones(3))
     with pytest.raises(InputError, match="single"):
         accumulate(Rotation.random(2, random_state=0), Rotation.random(2, random_state=1))
+
+
+def test_matrices_equal_scipy_and_are_rotations():
+    q = np.random.default_rng(5).normal(size=(200, 4)) * 3.0  # any length
+    r = matrices(q)
+    np.testing.assert_allclose(r, from_scalar_first(q).as_matrix(), atol=2e-15)
+    np.testing.assert_allclose(
+        r @ np.swapaxes(r, 1, 2), np.broadcast_to(np.eye(3), r.shape), atol=1e-14
+    )
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-14)
+    c, s = math.cos(math.pi / 6), math.sin(math.pi / 6)  # 60° about x, by hand
+    np.testing.assert_allclose(
+        matrices([c, s, 0.0, 0.0]),
+        [[1, 0, 0], [0, 0.5, -math.sqrt(3) / 2], [0, math.sqrt(3) / 2, 0.5]],
+        atol=1e-15,
+    )
+    with pytest.raises(InputError, match="zero-length"):
+        matrices([0.0, 0.0, 0.0, 0.0])

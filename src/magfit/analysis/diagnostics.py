@@ -43,7 +43,7 @@ import numpy as np
 
 from magfit.analysis.uncertainty import (
     DEFAULT_INCLINATION,
-    attitude_set,
+    attitude_matrices,
     heading_gradient,
     predicted_heading_error,
 )
@@ -431,14 +431,14 @@ def heading_difference_deg(a: Calibration, b: Calibration, inclination: float) -
     r"""Random-attitude heading RMS difference (degrees) between two calibrations.
 
     Noise-free raw samples of ``b`` at the 500 attitudes of
-    :func:`~magfit.analysis.uncertainty.attitude_set` ``("random")``, calibrated by both SPD
+    :func:`~magfit.analysis.uncertainty.attitude_matrices` ``("random")``, calibrated by both SPD
     parts (magnitude data determine no rotation).
     """
     pa, pb = spd_part(a.soft_iron_matrix), spd_part(b.soft_iron_matrix)
-    rots = attitude_set("random")
+    rots = attitude_matrices("random")
     m_n = np.array([math.cos(inclination), 0.0, math.sin(inclination)])
-    h = rots.inv().apply(m_n)
-    d = rots.inv().apply([0.0, 0.0, 1.0])
+    h = np.einsum("kji,j->ki", rots, m_n)  # Rᵀ m_n: body frame
+    d = rots[:, 2, :]  # Rᵀ [0, 0, 1]
     y = b.hard_iron_offset + np.linalg.solve(pb, b.field_strength * h.T).T
     m = (y - a.hard_iron_offset) @ pa
     h_h = h - d * np.einsum("ij,ij->i", d, h)[:, None]
@@ -517,7 +517,7 @@ def predict_heading_error(
             hard_iron_offset=calibration.hard_iron_offset / s,
             soft_iron_matrix=calibration.soft_iron_matrix * s,
         )
-        g = heading_gradient(scaled, attitude_set("random"), inclination)
+        g = heading_gradient(scaled, attitude_matrices("random"), inclination)
         floor = float(np.degrees((sigma / s) * np.sqrt(np.mean(np.sum(g[:, :3] ** 2, axis=1)))))
     except (InputError, np.linalg.LinAlgError):
         floor = math.degrees(sigma / (radius * max(math.cos(inclination), 1e-3)))
@@ -551,6 +551,17 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(d[0::2].tolist(), d[1::2].tolist(), strict=True))
 
 
+def _f_quantile(dfn: int, dfd: int) -> float:
+    """The ``1 − FALSE_ALARM`` quantile of the F(dfn, dfd) distribution.
+
+    SciPy's special functions are imported here, on the first data that need the F test
+    (samples on a surface do not), not at the start of every fit.
+    """
+    from scipy.special import fdtri  # F quantile; scipy.stats takes ~1 s to import
+
+    return float(fdtri(dfn, dfd, 1.0 - FALSE_ALARM))
+
+
 def not_rotated(mag: np.ndarray, radius: float | None = None, reference: Any = _UNSET) -> str:
     r"""Reason why ``mag`` shows no rotation of the sensor, or ``""``.
 
@@ -561,20 +572,17 @@ def not_rotated(mag: np.ndarray, radius: float | None = None, reference: Any = _
     attitude plus noise, or noise alone; (2) with a fitted raw radius,
     the samples span less than 10° of direction.
     """
-    from scipy.special import fdtri  # F quantile; scipy.stats takes ~1 s to import
-
     n = len(mag)
     sigma = difference_noise(mag)
     lam = float(np.linalg.eigvalsh(np.cov(mag.T))[-1]) if n > 1 else 0.0
     if n >= 3:
-        limit = float(fdtri(n - 1, n - 2, 1.0 - FALSE_ALARM))
         ref = reference_ellipsoid(mag) if reference is _UNSET else reference
         ref = ref if n >= 10 else None
         surface = False
         if ref is not None:
             r = _distance_residual(ref[0], ref[1], mag)
             surface = float(np.mean(r * r)) < lam / 25.0
-        if not lam > limit * sigma * sigma and not surface:
+        if not surface and not lam > _f_quantile(n - 1, n - 2) * sigma * sigma:
             return (
                 f"the sensor was not rotated: the samples' largest spread "
                 f"{math.sqrt(max(lam, 0.0)):.3g} is noise ({sigma:.3g} per axis between "

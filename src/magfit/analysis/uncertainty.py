@@ -42,18 +42,23 @@ Minimum data
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.numeric import UPPER_PAIRS, symmetric_basis
 from magfit.core.recording import as_mag_array
+from magfit.core.rotations import matrices, scalar_last_to_first
+
+if TYPE_CHECKING:  # pragma: no cover - annotations only
+    from scipy.spatial.transform import Rotation
 
 __all__ = [
     "DEFAULT_INCLINATION",
     "PARAM_NAMES",
+    "attitude_matrices",
     "attitude_set",
     "estimate_noise",
     "fisher_information",
@@ -250,14 +255,48 @@ def parameter_std(
     return sd[:3].copy(), mat
 
 
-def attitude_set(attitudes: str = "level", n: int | None = None, seed: int = 0) -> Rotation:
-    r"""Test attitudes (body → NED) for :func:`predicted_heading_error`.
+def attitude_matrices(attitudes: str = "level", n: int | None = None, seed: int = 0) -> np.ndarray:
+    r"""Test attitudes (body → NED) for :func:`predicted_heading_error`, as matrices.
 
     Parameters
     ----------
     attitudes : {"level", "random"}
         ``"level"``: body z vertical, ``n`` headings ``360°·j/n`` (default n = 36);
-        ``"random"``: ``n`` uniform random rotations (default n = 500) from ``seed``.
+        ``"random"``: ``n`` uniform random rotations (default n = 500) from ``seed``, the
+        unit quaternions of ``n × 4`` standard normal draws (the rotations
+        ``scipy.spatial.transform.Rotation.random(n, rng=numpy.random.default_rng(seed))``
+        gives).
+    n : int, optional
+    seed : int
+
+    Returns
+    -------
+    ndarray, shape (n, 3, 3)
+        ``R`` with ``v_NED = R v_body``.
+    """
+    if attitudes not in ("level", "random"):
+        raise InputError(f"`attitudes` must be 'level' or 'random', got {attitudes!r}")
+    n = (36 if attitudes == "level" else 500) if n is None else int(n)
+    if n < 1:
+        raise InputError(f"`n_attitudes` must be positive, got {n}")
+    if attitudes == "random":
+        draws = np.random.default_rng(seed).normal(size=(n, 4))  # [x, y, z, w]
+        return matrices(scalar_last_to_first(draws))
+    yaw = 2 * np.pi * np.arange(n) / n
+    out = np.zeros((n, 3, 3))
+    out[:, 0, 0] = out[:, 1, 1] = np.cos(yaw)
+    out[:, 1, 0] = np.sin(yaw)
+    out[:, 0, 1] = -out[:, 1, 0]
+    out[:, 2, 2] = 1.0
+    return out
+
+
+def attitude_set(attitudes: str = "level", n: int | None = None, seed: int = 0) -> Rotation:
+    r"""The attitudes of :func:`attitude_matrices` as a SciPy ``Rotation``.
+
+    Parameters
+    ----------
+    attitudes : {"level", "random"}
     n : int, optional
     seed : int
 
@@ -265,21 +304,20 @@ def attitude_set(attitudes: str = "level", n: int | None = None, seed: int = 0) 
     -------
     scipy.spatial.transform.Rotation
     """
-    if attitudes == "level":
-        n = 36 if n is None else int(n)
-        if n < 1:
-            raise InputError(f"`n_attitudes` must be positive, got {n}")
-        return Rotation.from_euler("z", (2 * np.pi * np.arange(n) / n)[:, None])
-    if attitudes == "random":
-        n = 500 if n is None else int(n)
-        if n < 1:
-            raise InputError(f"`n_attitudes` must be positive, got {n}")
-        return Rotation.random(n, random_state=np.random.default_rng(seed))
-    raise InputError(f"`attitudes` must be 'level' or 'random', got {attitudes!r}")
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(attitude_matrices(attitudes, n, seed))
+
+
+def _in_body(rotations: Rotation | np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """``Rᵀ v`` (NED → body) for K attitudes given as a Rotation or (K, 3, 3) matrices."""
+    if isinstance(rotations, np.ndarray):
+        return np.einsum("kji,j->ki", rotations.reshape(-1, 3, 3), vector)
+    return rotations.inv().apply(vector).reshape(-1, 3)
 
 
 def heading_gradient(
-    calibration: Calibration, rotations: Rotation, inclination: float | None = None
+    calibration: Calibration, rotations: Rotation | np.ndarray, inclination: float | None = None
 ) -> np.ndarray:
     r"""``g = ∂ψ/∂θ`` (rad per parameter unit) at test attitudes.
 
@@ -287,8 +325,8 @@ def heading_gradient(
     ----------
     calibration : Calibration
         Treated as the truth: the raw test samples are ``y = o + W⁻¹ h``.
-    rotations : Rotation
-        K attitudes, body → NED.
+    rotations : Rotation or ndarray, shape (K, 3, 3)
+        K attitudes, body → NED (:func:`attitude_matrices`).
     inclination : float, optional
         Radians, positive down; default :data:`DEFAULT_INCLINATION`.
 
@@ -301,8 +339,8 @@ def heading_gradient(
     inc = DEFAULT_INCLINATION if inclination is None else float(inclination)
     field = calibration.field_strength
     m_n = field * np.array([math.cos(inc), 0.0, math.sin(inc)])
-    m = rotations.inv().apply(m_n).reshape(-1, 3)  # calibrated field, body frame
-    d = rotations.inv().apply([0.0, 0.0, 1.0]).reshape(-1, 3)
+    m = _in_body(rotations, m_n)  # calibrated field, body frame
+    d = _in_body(rotations, np.array([0.0, 0.0, 1.0]))
     u = np.linalg.solve(p, (m @ r).T).T  # y − o = P⁻¹ Rᵀ m
     cross = np.cross(d, m)
     horiz2 = np.einsum("ij,ij->i", cross, cross)  # |d × m|² = |m_h|²
@@ -392,7 +430,7 @@ def predicted_heading_error(
             raise InputError(f"Expected `covariance` to have shape (9, 9), got {cov.shape}.")
     if not np.all(np.isfinite(cov)):
         return math.inf
-    rot = attitude_set(attitudes, n_attitudes, seed)
+    rot = attitude_matrices(attitudes, n_attitudes, seed)
     g = heading_gradient(calibration, rot, inclination)
     var = np.einsum("ij,jk,ik->i", g, cov, g)
     if include_noise_floor:

@@ -38,9 +38,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from magfit.attitude.static import GRAVITY, static_mask
 from magfit.core.calibration import Calibration, spd_part
@@ -48,6 +48,9 @@ from magfit.core.errors import InputError
 from magfit.core.linear import precondition
 from magfit.core.recording import as_mag_array
 from magfit.core.rotations import accumulate
+
+if TYPE_CHECKING:  # pragma: no cover - annotations only
+    from scipy.spatial.transform import Rotation
 
 __all__ = [
     "GRAVITY",
@@ -162,6 +165,8 @@ def _dp_gauss_newton(
     max_iter: int = 30,
 ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, int]:
     """GN (IRLS-Huber when ``robust``) from ``(rot, kappa)``; returns R, κ, e, weights, its."""
+    from scipy.spatial.transform import Rotation
+
     weights = np.ones(len(m_hat))
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
@@ -250,6 +255,8 @@ def dot_product_alignment(
     InputError
         Shapes differ or fewer than 4 samples.
     """
+    from scipy.spatial.transform import Rotation
+
     m_hat = _unit(as_mag_array(m_hat, "m_hat"))
     down = _unit(as_mag_array(down, "down"))
     if len(m_hat) != len(down):
@@ -327,6 +334,8 @@ def _integrate(gyr: np.ndarray, t: np.ndarray) -> Rotation:
     ``R_{k+1} = R_k exp([ω̄_k Δt_k]×)`` (trapezoidal mean rate), accumulated by
     :func:`magfit.core.rotations.accumulate`.
     """
+    from scipy.spatial.transform import Rotation
+
     dt = np.diff(t)
     rates = 0.5 * (gyr[:-1] + gyr[1:])
     return accumulate(Rotation.identity(), Rotation.from_rotvec(rates * dt[:, None]))
@@ -522,6 +531,8 @@ def gyro_alignment(
         ``extra["shape_mismatch"]`` the relative difference of ``WᵀW`` between the gyro
         solution and ``calibration``.
     """
+    from scipy.spatial.transform import Rotation
+
     w_ref = calibration.soft_iron_matrix
     bias, offset, info = None, 0.0, {}
     if estimate_bias:

@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from magfit.core.errors import InputError
-from magfit.core.rotations import from_scalar_first
+from magfit.core.rotations import from_scalar_first, matrices
 
 __all__ = [
     "FORWARD_AXES",
@@ -289,8 +289,8 @@ def heading_euler(mag: object, acc: object, *, degrees: bool = False) -> np.ndar
 def quat_to_matrix(quat: object) -> np.ndarray:
     r"""Rotation matrices of Hamilton, scalar-first quaternions (normalised first).
 
-    SciPy's :class:`~scipy.spatial.transform.Rotation` through
-    :func:`magfit.core.rotations.from_scalar_first`.
+    :func:`magfit.core.rotations.matrices` (the closed form, without importing SciPy's
+    rotations).
 
     Parameters
     ----------
@@ -303,7 +303,7 @@ def quat_to_matrix(quat: object) -> np.ndarray:
         ``R`` with ``v_world = R v_body``.
     """
     q, single = _rows(quat, "quat", 4)
-    r = from_scalar_first(q).as_matrix()
+    r = matrices(q)
     return r[0] if single else r
 
 

@@ -43,7 +43,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.ndimage import minimum_filter1d, uniform_filter1d
 
 from magfit.core.errors import InputError
 from magfit.core.recording import Recording, as_rows
@@ -119,6 +118,8 @@ def static_mask(
     >>> static_mask(acc, gyr).tolist()
     [True, True, True, False, True, True]
     """
+    from scipy.ndimage import minimum_filter1d, uniform_filter1d
+
     where = ""
     if isinstance(acc, Recording):
         if gyr is not None or t is not None:

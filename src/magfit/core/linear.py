@@ -21,7 +21,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from magfit.core.numeric import (
     CHUNK,
@@ -276,6 +275,8 @@ def lstsq_rows(
     condition : float
         2-norm condition number of ``A`` (from its triangular factor).
     """
+    from scipy.linalg import solve_triangular
+
     r = design_r_factor(u, build)
     r11 = r[:ncols, :ncols]
     condition = triangular_condition(r11)

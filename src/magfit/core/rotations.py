@@ -4,21 +4,30 @@ magfit's recordings store the reference orientation as Hamilton quaternions, sca
 (the CSV columns ``qw,qx,qy,qz``), body → world: ``v_world = R(q) v_body``. SciPy's
 ``Rotation.from_quat``/``as_quat`` use scalar-last ``[x, y, z, w]`` (the
 ``scalar_first`` argument needs SciPy ≥ 1.14; magfit supports SciPy ≥ 1.10), so the
-conversion here only reorders columns. All quaternion algebra (products, matrices,
-rotating vectors) is SciPy's; nothing is hand-written.
+conversion here only reorders columns. The quaternion algebra (products, rotating
+vectors) is SciPy's, with one exception: :func:`matrices`, the rotation matrices of unit
+quaternions, is the closed form in NumPy, so that code which needs only matrices (the
+fit's uncertainty diagnostics) does not import :mod:`scipy.spatial` (about 70 ms of
+start-up); it equals ``Rotation.as_matrix`` to rounding (tested). SciPy is imported on
+the first call that needs it.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from magfit.core.errors import InputError
+
+if TYPE_CHECKING:  # pragma: no cover - annotations only
+    from scipy.spatial.transform import Rotation
 
 __all__ = [
     "accumulate",
     "as_scalar_first",
     "from_scalar_first",
+    "matrices",
     "scalar_first_to_last",
     "scalar_last_to_first",
 ]
@@ -68,6 +77,14 @@ def from_scalar_first(quat: object, name: str = "quat") -> Rotation:
     >>> from_scalar_first([c, 0.0, 0.0, s]).apply([1.0, 0.0, 0.0]).round(12).tolist()
     [0.0, 1.0, 0.0]
     """
+    from scipy.spatial.transform import Rotation
+
+    q, _ = _checked(quat, name)
+    return Rotation.from_quat(scalar_first_to_last(q))
+
+
+def _checked(quat: object, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``quat`` as a float array of shape (N, 4) or (4,), and its lengths; or InputError."""
     try:
         q = np.asarray(quat, dtype=float)
     except (TypeError, ValueError):
@@ -77,7 +94,53 @@ def from_scalar_first(quat: object, name: str = "quat") -> Rotation:
     norm = np.linalg.norm(q, axis=-1)
     if not np.all(np.isfinite(norm)) or np.any(norm == 0.0):
         raise InputError(f"`{name}` has zero-length or non-finite quaternions")
-    return Rotation.from_quat(scalar_first_to_last(q))
+    return q, norm
+
+
+def matrices(quat: object, name: str = "quat") -> np.ndarray:
+    r"""Rotation matrices of Hamilton, scalar-first quaternions (normalised first).
+
+    The closed form ``R = I + 2w[v]× + 2[v]×²`` of a unit quaternion ``(w, v)``, written
+    out element by element.
+
+    Parameters
+    ----------
+    quat : array_like, shape (N, 4) or (4,)
+        ``[w, x, y, z]``; any non-zero length.
+    name : str
+        Argument name for error messages.
+
+    Returns
+    -------
+    ndarray, shape (N, 3, 3) or (3, 3)
+        ``R`` with ``v_world = R v_body`` (what ``from_scalar_first(quat).as_matrix()``
+        gives, to rounding).
+
+    Raises
+    ------
+    InputError
+        A wrong shape, or a zero-length or non-finite quaternion.
+
+    Examples
+    --------
+    >>> import math
+    >>> c, s = math.cos(math.pi / 4), math.sin(math.pi / 4)  # 90° about z
+    >>> (matrices([c, 0.0, 0.0, s]) @ [1.0, 0.0, 0.0]).round(12).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    q, norm = _checked(quat, name)
+    w, x, y, z = np.moveaxis(q / norm[..., None], -1, 0)
+    out = np.empty((*q.shape[:-1], 3, 3))
+    out[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    out[..., 0, 1] = 2.0 * (x * y - z * w)
+    out[..., 0, 2] = 2.0 * (x * z + y * w)
+    out[..., 1, 0] = 2.0 * (x * y + z * w)
+    out[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    out[..., 1, 2] = 2.0 * (y * z - x * w)
+    out[..., 2, 0] = 2.0 * (x * z - y * w)
+    out[..., 2, 1] = 2.0 * (y * z + x * w)
+    out[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return out
 
 
 def as_scalar_first(rotation: Rotation, *, positive_scalar: bool = False) -> np.ndarray:
@@ -123,10 +186,13 @@ def accumulate(start: Rotation, steps: Rotation) -> Rotation:
     Examples
     --------
     >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
     >>> steps = Rotation.from_rotvec(np.tile([0.0, 0.0, np.pi / 8], (4, 1)))
     >>> np.degrees(accumulate(Rotation.identity(), steps).magnitude()).round(9).tolist()
     [0.0, 22.5, 45.0, 67.5, 90.0]
     """
+    from scipy.spatial.transform import Rotation
+
     head = np.asarray(start.as_quat(), dtype=float)
     if head.shape != (4,):
         raise InputError("`start` must be a single rotation")

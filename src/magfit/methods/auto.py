@@ -53,7 +53,6 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from magfit.analysis.diagnostics import predicted_error
 from magfit.attitude.align import down_vectors
@@ -493,6 +492,8 @@ def tilt_aided_fit(
         field normalised to 1; ``njev`` and ``iterations`` are ``None``: MINPACK's
         finite-difference LM does not count its Jacobians).
     """
+    from scipy.spatial.transform import Rotation
+
     d = down_vectors(acc, gravity_sign)
     f = float(field_strength)
     init = initial if initial is not None else plane_ellipse_fit(mag, f)

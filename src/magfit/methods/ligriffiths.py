@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
@@ -55,6 +54,8 @@ DESIGN = QuadricDesign(columns=(6, 7, 8, 9, 0, 1, 2, 5, 4, 3), scale=(2, 2, 2, 1
 
 def constraint_matrix(k: float) -> np.ndarray:
     r"""``C1`` (6×6) with ``v1ᵀ C1 v1 = kJ − I²`` for ``v1 = [a, b, c, f, g, h]``."""
+    import scipy.linalg
+
     c = k / 2.0 - 1.0
     top = np.full((3, 3), c) - (1.0 + c) * np.eye(3)
     return scipy.linalg.block_diag(top, -k * np.eye(3))
@@ -76,6 +77,8 @@ def li_griffiths_vector(s_tilde: np.ndarray, v2_map: np.ndarray, k: float) -> np
     ndarray, shape (10,) or None
         ``None`` when no eigenvector satisfies the constraint (degenerate data).
     """
+    import scipy.linalg
+
     c1 = constraint_matrix(k)
     lam, vec = scipy.linalg.eig(s_tilde, c1)
     best, best_val = None, math.inf
@@ -96,6 +99,8 @@ def li_griffiths_vector(s_tilde: np.ndarray, v2_map: np.ndarray, k: float) -> np
 
 def _schur(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Schur complement, ``v2`` map and design condition (Gram path, else stacked QR)."""
+    import scipy.linalg
+
     gram = DESIGN.gram(u)
     lam = np.linalg.eigvalsh(gram)
     cond = float(np.sqrt(lam[-1] / lam[1])) if lam[1] > 0 else math.inf

@@ -72,7 +72,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitWarning
@@ -396,6 +395,8 @@ def solve(
         residuals at the start, a linear-algebra failure, an option ``least_squares``
         refuses) or returned non-finite parameters.
     """
+    from scipy.optimize import least_squares
+
     common = {"method": method, "loss": loss, "f_scale": float(f_scale)}
     try:
         with np.errstate(all="ignore"):

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
@@ -120,6 +119,8 @@ def fit_magical(problem: FitProblem, *, max_iter: int, tol: float) -> Calibratio
         ``rotation_angle_deg``. ``success`` is false (with a message) when the iteration
         did not converge or ``T`` is singular or a reflection.
     """
+    from scipy.spatial.transform import Rotation
+
     if max_iter < 1:
         raise InputError(f"option 'max_iter' must be positive, got {max_iter!r}")
     if not (math.isfinite(tol) and tol > 0):
