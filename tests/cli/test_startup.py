@@ -11,12 +11,15 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 #: Never imported by ``magfit --help``.
 HEAVY_FOR_HELP = ("scipy.spatial", "pandas", "matplotlib", "magfit.cli.commands")
-#: Never imported by ``magfit methods``.
-HEAVY_FOR_METHODS = ("pandas", "matplotlib")
+#: Never imported by ``magfit methods`` (it needs the registry's tables only).
+HEAVY_FOR_METHODS = ("pandas", "matplotlib", "scipy")
+#: Never imported by ``magfit fit small.csv`` with the default method on a good recording.
+HEAVY_FOR_FIT = ("pandas", "matplotlib", "scipy.spatial", "scipy.optimize", "scipy.ndimage")
 #: The only modules of magfit.studies / magfit.outputs the parser may load: plain data.
 DATA_TABLES = {"magfit.studies.scenarios", "magfit.outputs.formats"}
 
@@ -60,11 +63,23 @@ def test_help_imports_no_heavy_module():
     assert _study_or_output_modules(names) == []
 
 
-def test_methods_imports_no_pandas_or_matplotlib():
+def test_methods_imports_no_pandas_matplotlib_or_scipy():
     names = _imported("-m", "magfit", "methods")
     assert "magfit.methods.registry" in names  # the command did run
     assert _heavy(names, HEAVY_FOR_METHODS) == []
     assert _study_or_output_modules(names) == []
+
+
+def test_fit_of_a_small_csv_imports_no_pandas(tmp_path):
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=(500, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    mag = u * [50.0, 45.0, 55.0] + [10.0, -5.0, 3.0] + rng.normal(scale=0.2, size=(500, 3))
+    path = tmp_path / "small.csv"
+    path.write_text("mx,my,mz\n" + "".join(f"{a:.6f},{b:.6f},{c:.6f}\n" for a, b, c in mag))
+    names = _imported("-m", "magfit", "fit", str(path), "-o", str(tmp_path / "cal.json"))
+    assert {"magfit.io.csvread", "magfit.methods.fitting"} <= names  # the fit did run
+    assert _heavy(names, HEAVY_FOR_FIT) == []
 
 
 def _command_modules_after(*argv: str) -> list[str]:

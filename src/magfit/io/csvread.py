@@ -11,6 +11,13 @@ refused after its first decompressed chunk, not after it has filled the memory.
 duplicate is caught here, before pandas would rename it ``mx.1``); :meth:`CsvStream.chunks`
 parses the rest in chunks of :attr:`Limits.chunk_rows` rows through pandas' C parser and
 enforces :attr:`Limits.max_rows`.
+
+:meth:`CsvStream.columns` gives the rows as :class:`Columns` (one array per column: float
+where every cell is a number, else the cells' text). A text of at most
+:attr:`Limits.small_bytes` is parsed by the :mod:`csv` module without importing pandas
+(its import costs more than parsing a few thousand rows); the typing rules are pandas'
+own (the number syntax of its C parser, its default missing-value words and booleans), so
+both parsers give the same columns, values and messages (tested on the same files).
 """
 
 from __future__ import annotations
@@ -19,16 +26,30 @@ import csv
 import gzip
 import io
 import os
+import re
 import sys
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
+
 from magfit.core.errors import InputError
 from magfit.core.files import STDIO, message_text
 
-__all__ = ["DEFAULT_LIMITS", "CsvStream", "Limits", "open_csv"]
+__all__ = [
+    "DEFAULT_LIMITS",
+    "MISSING_WORDS",
+    "Columns",
+    "CsvStream",
+    "Limits",
+    "frame_columns",
+    "number_syntax",
+    "open_csv",
+    "typed_column",
+]
 
 _MIB = 1 << 20
 _BLOCK = 4 << 20  # bytes read from the source at a time
@@ -56,6 +77,10 @@ class Limits:
         Decompressed bytes read before the ratio is checked (default 16 MiB).
     chunk_rows : int
         Rows parsed at a time (default 1,000,000).
+    small_bytes : int
+        A text of at most this many bytes (after the header, decompressed) is parsed
+        without pandas (default 1 MiB, about 20,000 rows of ``t,mx,my,mz``; 0: always
+        pandas). It changes the time only, not the result.
     """
 
     max_bytes: int = 4 << 30
@@ -64,12 +89,16 @@ class Limits:
     max_gzip_ratio: float = 100.0
     ratio_allowance: int = 16 * _MIB
     chunk_rows: int = 1_000_000
+    small_bytes: int = _MIB
 
     def __post_init__(self) -> None:
         for name in ("max_bytes", "max_rows", "max_line_bytes", "ratio_allowance", "chunk_rows"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise InputError(f"`Limits.{name}` must be a positive integer, got {value!r}")
+        small = self.small_bytes
+        if not isinstance(small, int) or isinstance(small, bool) or small < 0:
+            raise InputError(f"`Limits.small_bytes` must be an integer >= 0, got {small!r}")
         if not self.max_gzip_ratio >= 1:
             raise InputError(f"`Limits.max_gzip_ratio` must be >= 1, got {self.max_gzip_ratio!r}")
 
@@ -177,6 +206,43 @@ class _Capped(io.RawIOBase):
         self._pending = rest
         return line + sep
 
+    def read_rest(self, at_most: int) -> bytes | None:
+        """Everything left, if it is at most ``at_most`` bytes; else ``None`` (nothing lost)."""
+        parts, size = [self._pending], len(self._pending)
+        while size <= at_most:
+            block = self._next_block()
+            if not block:
+                self._pending = b""
+                return b"".join(parts)
+            parts.append(block)
+            size += len(block)
+        self._pending = b"".join(parts)
+        return None
+
+    def rows_estimate(self) -> int | None:
+        """Rows left, from the newlines in the bytes read ahead and the size of the source.
+
+        ``None`` for standard input or a pipe (no size) or when nothing is read ahead.
+        """
+        sample = self._pending
+        lines = sample.count(b"\n")
+        if not lines:
+            return None
+        try:
+            size = os.fstat((self._raw or self._source).fileno()).st_size
+        except (OSError, AttributeError, ValueError, io.UnsupportedOperation):
+            return None
+        if not size:
+            return None
+        if self._raw is not None:  # gzip: the expansion so far
+            size = size * self._total / max(self._raw.tell(), 1)
+        left = max(size - (self._total - len(sample)), len(sample))
+        return int(left * lines / len(sample)) + 1
+
+    def push_back(self, data: bytes) -> None:
+        """Hand ``data`` (what :meth:`read_rest` returned) out again, before the rest."""
+        self._pending = data + self._pending
+
     def prefetch(self) -> None:
         """Read ahead past the ratio allowance (gzip only), so a bomb is refused before parsing."""
         if self._raw is None:
@@ -200,6 +266,111 @@ class _Capped(io.RawIOBase):
             super().close()
 
 
+#: pandas' default missing-value words (``pandas.read_csv``'s ``na_values``; tested equal).
+MISSING_WORDS = frozenset(
+    {"", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan", "1.#IND", "1.#QNAN"}
+    | {"<NA>", "N/A", "NA", "NULL", "NaN", "None", "n/a", "nan", "null"}
+)
+#: pandas' boolean words (a column of only these is read as 1.0 / 0.0).
+_BOOLEANS = {"True": 1.0, "TRUE": 1.0, "true": 1.0, "False": 0.0, "FALSE": 0.0, "false": 0.0}
+#: A number as pandas' C parser reads it: decimal or exponent form, inf or infinity (any
+#: case), an optional sign, blanks or tabs around.
+_NUMBER = re.compile(
+    r"[ \t]*[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf|infinity)[ \t]*",
+    re.ASCII | re.IGNORECASE,
+)
+#: Cells made of these characters only are numbers for pandas exactly when ``float`` reads
+#: them (no blanks, words, underscores or non-ASCII digits): the fast path (a table that
+#: deletes them).
+_NUMBER_CHARS = str.maketrans("", "", "0123456789.eE+-")
+#: An integer that may not fit int64: pandas types such columns in ways of its own.
+_LONG_INTEGER = re.compile(r"[ \t]*[+-]?[0-9]{19,}[ \t]*", re.ASCII)
+
+
+@dataclass
+class Columns:
+    r"""Parsed data rows: one array per column.
+
+    Attributes
+    ----------
+    values : dict of str to ndarray, shape (n,)
+        float64 where every cell of the column is a number, a missing-value word (nan)
+        or every cell a boolean word; otherwise object: the cells' text, missing ones as
+        ``"nan"``.
+    first_row : int
+        Data row number (1-based, blank lines not counted) of the first row.
+    """
+
+    values: dict[str, np.ndarray]
+    first_row: int
+
+    def __len__(self) -> int:
+        return len(next(iter(self.values.values()))) if self.values else 0
+
+
+def typed_column(cells: list[str]) -> np.ndarray | None:
+    r"""A column of cells as pandas types it (see :class:`Columns`).
+
+    Parameters
+    ----------
+    cells : list of str
+        The cells as written (quotes removed).
+
+    Returns
+    -------
+    ndarray, shape (n,), or None
+        float64 or object; ``None`` for a column with an integer of 19 digits or more,
+        which pandas types by rules of its own (unsigned, Python integers or text):
+        such a file is left to pandas.
+    """
+    if not "".join(cells).translate(_NUMBER_CHARS) and len(max(cells, key=len, default="")) < 19:
+        try:
+            return np.array(cells, dtype=float)
+        except ValueError:  # an empty cell, or not a number: cell by cell
+            pass
+    values = np.empty(len(cells))
+    for i, cell in enumerate(cells):
+        if cell in MISSING_WORDS:
+            values[i] = np.nan
+        elif _NUMBER.fullmatch(cell):
+            if len(cell) >= 19 and _LONG_INTEGER.fullmatch(cell):
+                return None
+            values[i] = float(cell)
+        else:
+            break
+    else:
+        return values
+    if all(cell in _BOOLEANS for cell in cells):
+        return np.array([_BOOLEANS[cell] for cell in cells])
+    if any(len(c) >= 19 and _LONG_INTEGER.fullmatch(c) for c in cells):
+        return None
+    return np.array(["nan" if c in MISSING_WORDS else c for c in cells], dtype=object)
+
+
+def frame_columns(frame) -> dict[str, np.ndarray]:
+    r"""The columns of a :class:`pandas.DataFrame` in the form of :attr:`Columns.values`.
+
+    Numeric and boolean columns become float64 (no copy for float64), others their text,
+    missing cells ``"nan"``.
+    """
+    out = {}
+    for name in frame.columns:
+        col = frame[name]
+        if col.dtype.kind in "fiub":
+            out[str(name)] = col.to_numpy(dtype=float)
+        else:
+            out[str(name)] = np.array(
+                ["nan" if v is None or v != v else str(v) for v in col.to_numpy(dtype=object)],
+                dtype=object,
+            )
+    return out
+
+
+def number_syntax(text: str) -> bool:
+    r"""Whether ``text`` is a number in the syntax of :data:`_NUMBER` (pandas' C parser)."""
+    return _NUMBER.fullmatch(text) is not None
+
+
 class CsvStream:
     r"""An open CSV input: :meth:`header`, then :meth:`chunks` (see the module docstring).
 
@@ -211,6 +382,9 @@ class CsvStream:
         self.name = name
         self.limits = limits
         self._names: list[str] | None = None
+        #: After the first chunk of :meth:`columns`: the number of data rows expected in
+        #: all (an estimate from the size; ``None`` when the size is unknown).
+        self.rows_expected: int | None = None
 
     def __enter__(self) -> CsvStream:
         return self
@@ -271,6 +445,56 @@ class CsvStream:
         self._names = names
         return names
 
+    def columns(self) -> Iterator[Columns]:
+        r"""The data rows as :class:`Columns`, in chunks of at most :attr:`Limits.chunk_rows`.
+
+        A text of at most :attr:`Limits.small_bytes` that is well formed (UTF-8, no row
+        longer than the header, every quote closed) is parsed by the :mod:`csv` module;
+        anything else goes to pandas (:meth:`chunks`), whose messages are the ones given.
+
+        Raises
+        ------
+        InputError
+            As :meth:`chunks`.
+        """
+        names = self.header()
+        small = self.limits.small_bytes
+        rest = None
+        if small and self.limits.max_line_bytes <= csv.field_size_limit():
+            rest = self._reader.read_rest(small)
+        rows = None if rest is None else _plain_rows(rest, len(names))
+        typed = None if rows is None else _typed(names, rows)
+        if typed is None:
+            if rest is not None:
+                self._reader.push_back(rest)
+            self.rows_expected = self._reader.rows_estimate()
+            for frame in self.chunks():
+                if len(frame):
+                    yield Columns(frame_columns(frame), int(frame.index[0]) + 1)
+            return
+        if len(rows) > self.limits.max_rows:
+            raise self._too_many_rows()
+        self.rows_expected = len(rows)
+        if rows:
+            yield Columns(typed, 1)
+
+    def _invalid(self, what: str) -> InputError:
+        return InputError(f"{self.name}: not a valid CSV file ({what})")
+
+    def _long_row(self, line: int | None, cells: int | None, width: int) -> InputError:
+        if line is None:
+            return self._invalid(f"the first data row has more cells than the header's {width}")
+        return self._invalid(f"line {line} after the header has {cells} cells, the header {width}")
+
+    def _unclosed_quote(self, record: int) -> InputError:
+        return self._invalid(f"a quote opened on line {record + 1} after the header is not closed")
+
+    def _too_many_rows(self) -> InputError:
+        return InputError(
+            f"{self.name}: more than {self.limits.max_rows} data rows "
+            "(Limits.max_rows); split the file or raise the limit"
+        )
+
     def chunks(self, *, as_text: bool = False, usecols: list[str] | None = None) -> Iterator:
         r"""The data rows as :class:`pandas.DataFrame` chunks (index = data row - 1).
 
@@ -284,8 +508,8 @@ class CsvStream:
         Raises
         ------
         InputError
-            A limit of :attr:`limits`, a row with more cells than the header, text that is
-            not UTF-8.
+            A limit of :attr:`limits`, a row with more cells than the header, an unclosed
+            quote, text that is not UTF-8.
         """
         import pandas as pd
 
@@ -298,31 +522,80 @@ class CsvStream:
             kwargs["usecols"] = usecols
         rows = 0
         try:
-            reader = pd.read_csv(
-                io.BufferedReader(self._reader, _BLOCK),
-                header=None,
-                names=names,
-                encoding="utf-8",
-                chunksize=self.limits.chunk_rows,
-                **kwargs,
-            )
-            for chunk in reader:
-                rows += len(chunk)
-                if rows > self.limits.max_rows:
-                    raise InputError(
-                        f"{self.name}: more than {self.limits.max_rows} data rows "
-                        "(Limits.max_rows); split the file or raise the limit"
-                    )
-                yield chunk
+            with warnings.catch_warnings():
+                # a first row longer than the header: pandas would drop its last cells
+                warnings.simplefilter("error", pd.errors.ParserWarning)
+                reader = pd.read_csv(
+                    io.BufferedReader(self._reader, _BLOCK),
+                    header=None,
+                    names=names,
+                    index_col=False,
+                    encoding="utf-8",
+                    chunksize=self.limits.chunk_rows,
+                    **kwargs,
+                )
+                for chunk in reader:
+                    rows += len(chunk)
+                    if rows > self.limits.max_rows:
+                        raise self._too_many_rows()
+                    yield chunk
         except UnicodeDecodeError:
             raise InputError(f"{self.name} is not a text CSV file (not UTF-8)") from None
+        except pd.errors.ParserWarning:
+            raise self._long_row(None, None, len(names)) from None
         except (pd.errors.ParserError, ValueError) as exc:
             if isinstance(exc, InputError):
                 raise
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(
-                f"{self.name}: not a valid CSV file ({message_text(first, 120)})"
-            ) from None
+            raise self._parser_error(str(exc), len(names)) from None
+
+    def _parser_error(self, text: str, width: int) -> InputError:
+        """pandas' tokenizer message in the words of :meth:`_plain_rows`."""
+        found = re.search(r"Expected \d+ fields in line (\d+), saw (\d+)", text)
+        if found:
+            return self._long_row(int(found.group(1)), int(found.group(2)), width)
+        found = re.search(r"EOF inside string starting at row (\d+)", text)
+        if found:
+            return self._unclosed_quote(int(found.group(1)))
+        first = text.strip().splitlines()[0] if text.strip() else "parser error"
+        return self._invalid(message_text(first, 120))
+
+
+def _typed(names: list[str], rows: list[list[str]]) -> dict[str, np.ndarray] | None:
+    """:func:`typed_column` of every column (``None`` if one is left to pandas)."""
+    out: dict[str, np.ndarray] = {}
+    if not rows:
+        return out
+    for name, cells in zip(names, zip(*rows, strict=True), strict=True):
+        column = typed_column(list(cells))
+        if column is None:
+            return None
+        out[name] = column
+    return out
+
+
+def _plain_rows(data: bytes, width: int) -> list[list[str]] | None:
+    """The records of ``data`` (blank lines skipped), each padded to ``width`` cells.
+
+    ``None`` when the text is not UTF-8 or the :mod:`csv` module (strict) finds it
+    malformed, or a row is longer than the header: those go to pandas for its message.
+    """
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+    rows = []
+    try:
+        for row in csv.reader(io.StringIO(text, newline=""), strict=True):
+            if not row or (len(row) == 1 and not row[0].strip(" \t")):
+                continue
+            if len(row) > width:
+                return None
+            if len(row) < width:
+                row += [""] * (width - len(row))
+            rows.append(row)
+    except csv.Error:
+        return None
+    return rows
 
 
 def _is_number(text: str) -> bool:

@@ -5,9 +5,11 @@ One header row. Default columns: ``t``, ``mx,my,mz``, ``ax,ay,az``, ``gx,gy,gz``
 other columns are kept in :attr:`Recording.extra` when numeric. Rows with a non-finite
 magnetometer value are dropped with a :class:`~magfit.core.errors.MagfitWarning` that says how
 many. Files are read through :mod:`magfit.io.csvread` (bounded by its
-:class:`~magfit.io.csvread.Limits`; ``"-"`` is standard input), in chunks parsed by
-:func:`pandas.read_csv`; :func:`read_csv` converts each chunk to arrays before the next is
-parsed, so a large file is never held as text or as a whole DataFrame.
+:class:`~magfit.io.csvread.Limits`; ``"-"`` is standard input): a small file by the
+:mod:`csv` module, a large one in chunks parsed by :func:`pandas.read_csv`, with the same
+result. :func:`read_csv` copies each chunk into arrays allocated once for the rows the
+file's size predicts (grown by half when it holds more), before the next chunk is parsed,
+so a large file is never held as text, as a whole DataFrame or twice.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 from magfit.core.errors import InputError, MagfitWarning
 from magfit.core.files import atomic_write_bytes, message_text
 from magfit.core.recording import Recording
-from magfit.io.csvread import Limits, open_csv
+from magfit.io.csvread import Columns, Limits, frame_columns, number_syntax, open_csv
 from magfit.io.ros import is_rosbag, read_rosbag
 from magfit.io.ulog import read_ulog
 
@@ -90,28 +92,29 @@ def read_table(path: str | os.PathLike, *, as_text: bool = False, limits: Limits
     return parts[0] if len(parts) == 1 else pd.concat(parts)
 
 
-def _numeric(frame, names: Sequence[str], source: str) -> np.ndarray:
-    import pandas as pd
+#: Text cells read as a missing value (nan) in a numeric column, lower case and stripped.
+_MISSING_TEXT = frozenset({"", "nan", "inf", "-inf", "+inf", "infinity", "-infinity", "na", "null"})
 
-    out = np.empty((len(frame), len(names)))
+
+def _numeric(columns: Columns, names: Sequence[str], source: str) -> np.ndarray:
+    """The named columns as an (n, len(names)) float array; a non-numeric cell is an error."""
+    out = np.empty((len(columns), len(names)))
     for i, name in enumerate(names):
-        col = frame[name]
-        if col.dtype.kind in "fiub":
-            out[:, i] = col.to_numpy(dtype=float)
+        col = columns.values[name]
+        if col.dtype.kind == "f":
+            out[:, i] = col
             continue
-        converted = pd.to_numeric(col.astype(str).str.strip().replace({"": "nan"}), errors="coerce")
-        bad = converted.isna() & ~col.astype(str).str.strip().str.lower().isin(
-            ["", "nan", "inf", "-inf", "+inf", "infinity", "-infinity", "na", "null"]
-        )
-        if bad.any():
-            row = int(np.argmax(bad.to_numpy()))
-            label = frame.index[row]
-            number = int(label) + 1 if isinstance(label, (int, np.integer)) else row + 1
-            raise InputError(
-                f"{source}: non-numeric value '{message_text(col.iloc[row])}' in column "
-                f"'{message_text(name, 40)}' (data row {number})"
-            )
-        out[:, i] = converted.to_numpy(dtype=float)
+        for row, cell in enumerate(col):
+            text = cell.strip()
+            if number_syntax(text):
+                out[row, i] = float(text)
+            elif text.lower() in _MISSING_TEXT:
+                out[row, i] = np.nan
+            else:
+                raise InputError(
+                    f"{source}: non-numeric value '{message_text(cell)}' in column "
+                    f"'{message_text(name, 40)}' (data row {columns.first_row + row})"
+                )
     return out
 
 
@@ -147,18 +150,45 @@ def recording_from_frame(
     drop_nonfinite : bool
         Drop rows whose magnetometer values are not finite (with a warning).
     """
-    columns = [str(c) for c in frame.columns]
+    index = frame.index
+    first = int(index[0]) + 1 if len(index) and isinstance(index[0], (int, np.integer)) else 1
+    found = _arrays(
+        Columns(frame_columns(frame), first),
+        mag_columns=mag_columns,
+        acc_columns=acc_columns,
+        gyr_columns=gyr_columns,
+        quat_columns=quat_columns,
+        time_column=time_column,
+        source=source,
+    )
+    rec = Recording(**found, unit=unit, source=source)
+    return _drop_nonfinite(rec, source) if drop_nonfinite else rec
+
+
+def _arrays(
+    columns: Columns,
+    *,
+    mag_columns: Sequence[str] | str | None,
+    acc_columns: Sequence[str] | str | None,
+    gyr_columns: Sequence[str] | str | None,
+    quat_columns: Sequence[str] | str | None,
+    time_column: str | None,
+    source: str,
+) -> dict[str, Any]:
+    """The arrays of a :class:`Recording` (keyword names) from parsed columns."""
+    values = columns.values
+    names = list(values)
     mag_cols = parse_columns(mag_columns, 3, "mag columns") or DEFAULT_COLUMNS["mag"]
-    missing = [c for c in mag_cols if c not in columns]
+    missing = [c for c in mag_cols if c not in values]
     if missing:
         raise InputError(
             f"{source}: missing magnetometer column(s) {', '.join(missing)}; found columns: "
-            f"{', '.join(columns[:20])}{' ...' if len(columns) > 20 else ''} "
+            f"{', '.join(names[:20])}{' ...' if len(names) > 20 else ''} "
             "(map others with --mag-columns X,Y,Z)"
         )
-    if len(frame) == 0:
+    if len(columns) == 0:
         raise InputError(f"{source} has a header but no data rows")
-    mag = _numeric(frame, mag_cols, source)
+    mag = _numeric(columns, mag_cols, source)
     optional: dict[str, Any] = {}
     used = set(mag_cols)
     for name, given, count in (
@@ -168,43 +198,34 @@ def recording_from_frame(
     ):
         cols = parse_columns(given, count, f"{name} columns")
         if cols is not None:
-            absent = [c for c in cols if c not in columns]
+            absent = [c for c in cols if c not in values]
             if absent:
                 raise InputError(f"{source}: missing {name} column(s) {', '.join(absent)}")
         else:
             cols = DEFAULT_COLUMNS[name]
-            if not all(c in columns for c in cols):
+            if not all(c in values for c in cols):
                 continue
         used |= set(cols)
-        optional[name] = _numeric(frame, cols, source)
+        optional[name] = _numeric(columns, cols, source)
     tcol = time_column or "t"
-    if time_column is not None and tcol not in columns:
+    if time_column is not None and tcol not in values:
         raise InputError(f"{source}: missing time column {tcol!r}")
-    t = _numeric(frame, [tcol], source)[:, 0] if tcol in columns else None
+    t = _numeric(columns, [tcol], source)[:, 0] if tcol in values else None
     ref_valid = None
-    if "ref_valid" in columns:
-        ref_valid = _numeric(frame, ["ref_valid"], source)[:, 0]
+    if "ref_valid" in values:
+        ref_valid = _numeric(columns, ["ref_valid"], source)[:, 0]
         ref_valid = np.nan_to_num(ref_valid, nan=0.0) > 0.5
     used |= {tcol, "ref_valid"}
-    extra = {}
-    for c in columns:
-        if c in used:
-            continue
-        col = frame[c]
-        if col.dtype.kind in "fiub":
-            extra[c] = col.to_numpy(dtype=float)
-    rec = Recording(
-        mag=mag,
-        t=t,
-        acc=optional.get("acc"),
-        gyr=optional.get("gyr"),
-        quat=optional.get("quat"),
-        ref_valid=ref_valid,
-        unit=unit,
-        extra=extra,
-        source=source,
-    )
-    return _drop_nonfinite(rec, source) if drop_nonfinite else rec
+    extra = {c: col for c, col in values.items() if c not in used and col.dtype.kind == "f"}
+    return {
+        "mag": mag,
+        "t": t,
+        "acc": optional.get("acc"),
+        "gyr": optional.get("gyr"),
+        "quat": optional.get("quat"),
+        "ref_valid": ref_valid,
+        "extra": extra,
+    }
 
 
 def _drop_nonfinite(rec: Recording, source: str) -> Recording:
@@ -224,27 +245,53 @@ def _drop_nonfinite(rec: Recording, source: str) -> Recording:
     return rec
 
 
-def _concat(parts: list[Recording], source: str, unit: str | None) -> Recording:
-    """One recording from the chunks' recordings (same columns in each)."""
-    if len(parts) == 1:
-        return parts[0]
+class _Rows:
+    """The arrays of :func:`_arrays` for a whole file, filled chunk by chunk.
 
-    def join(name: str):
-        arrays = [getattr(r, name) for r in parts]
-        return None if arrays[0] is None else np.concatenate(arrays)
+    Allocated once for ``expected`` rows (grown by half, or to what is needed, when a
+    chunk does not fit) and cut to the rows read at the end, in place.
+    """
 
-    keys = [k for k in parts[0].extra if all(k in r.extra for r in parts)]
-    return Recording(
-        mag=join("mag"),
-        t=join("t"),
-        acc=join("acc"),
-        gyr=join("gyr"),
-        quat=join("quat"),
-        ref_valid=join("ref_valid"),
-        unit=unit,
-        extra={k: np.concatenate([r.extra[k] for r in parts]) for k in keys},
-        source=source,
-    )
+    def __init__(self, first: dict[str, Any], expected: int | None) -> None:
+        self._n = 0
+        self._store: dict[str, np.ndarray] = {}
+        self._extra = list(first["extra"])
+        capacity = max(len(first["mag"]), expected or 0)
+        for key, arr in self._flat(first).items():
+            self._store[key] = np.empty((capacity, *arr.shape[1:]), dtype=arr.dtype)
+        self.add(first)
+
+    @staticmethod
+    def _flat(arrays: dict[str, Any]) -> dict[str, np.ndarray]:
+        out = {k: v for k, v in arrays.items() if k != "extra" and v is not None}
+        out.update({("extra", k): v for k, v in arrays["extra"].items()})
+        return out
+
+    def add(self, arrays: dict[str, Any]) -> None:
+        flat = self._flat(arrays)
+        for name in [k for k in self._extra if ("extra", k) not in flat]:
+            self._extra.remove(name)  # not numeric in every chunk: not kept
+            del self._store[("extra", name)]
+        m = len(arrays["mag"])
+        capacity = len(self._store["mag"])
+        if self._n + m > capacity:
+            grown = max(self._n + m, capacity + capacity // 2)
+            for arr in self._store.values():
+                arr.resize((grown, *arr.shape[1:]), refcheck=False)
+        for key, arr in self._store.items():
+            arr[self._n : self._n + m] = flat[key]
+        self._n += m
+
+    def result(self) -> dict[str, Any]:
+        """The arrays, cut to the rows added (keyword names of :class:`Recording`)."""
+        out: dict[str, Any] = {"extra": {}}
+        for key, arr in self._store.items():
+            arr.resize((self._n, *arr.shape[1:]), refcheck=False)
+            if isinstance(key, tuple):
+                out["extra"][key[1]] = arr
+            else:
+                out[key] = arr
+        return out
 
 
 def read_csv(
@@ -296,8 +343,6 @@ def read_csv(
     >>> rec.mag.shape, rec.unit
     ((1, 3), 'uT')
     """
-    import pandas as pd
-
     source = "<stdin>" if os.fspath(path) == "-" else message_text(os.fspath(path), 200)
     keywords = {
         "mag_columns": mag_columns,
@@ -305,18 +350,21 @@ def read_csv(
         "gyr_columns": gyr_columns,
         "quat_columns": quat_columns,
         "time_column": time_column,
-        "unit": unit,
         "source": source,
     }
-    parts = []
+    rows = None
     with open_csv(path, limits) as stream:
         names = stream.header()
-        for chunk in stream.chunks():
-            parts.append(recording_from_frame(chunk, drop_nonfinite=False, **keywords))
-    if not parts:  # header only: the frame's own checks give the message
-        recording_from_frame(pd.DataFrame(columns=names), **keywords)
-    rec = _drop_nonfinite(_concat(parts, source, unit), source)
-    return rec.time_slice(time_range)
+        for chunk in stream.columns():
+            found = _arrays(chunk, **keywords)
+            if rows is None:
+                rows = _Rows(found, stream.rows_expected)
+            else:
+                rows.add(found)
+    if rows is None:  # header only: the checks of _arrays give the message
+        _arrays(Columns({n: np.empty(0, dtype=object) for n in names}, 1), **keywords)
+    rec = Recording(**rows.result(), unit=unit, source=source)
+    return _drop_nonfinite(rec, source).time_slice(time_range)
 
 
 def _frame_to_bytes(frame, path: str | os.PathLike) -> bytes:
