@@ -49,3 +49,35 @@ def test_fit_runs_the_method_single_threaded(monkeypatch):
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     magfit.fit(u + 3.0, "quadric")
     assert len(seen) == 1 and set(seen[0]) == {1}
+
+
+def test_a_blas_loaded_inside_the_block_is_limited_too():
+    """SciPy's OpenBLAS, first loaded inside the block (a fresh process), runs one thread
+    there and gets the other pools' thread count back on exit; the variables are reset."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, os, sys\n"
+        "import numpy as np\n"
+        "from threadpoolctl import threadpool_info\n"
+        "from magfit.core import threads\n"
+        "assert 'scipy.linalg' not in sys.modules\n"
+        "np.ones((4, 4)) @ np.ones((4, 4))\n"
+        "before = [p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas']\n"
+        "with threads.single_threaded(2300):\n"
+        "    import scipy.linalg\n"
+        "    inside = [p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas']\n"
+        "after = [p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas']\n"
+        "print(json.dumps([before, inside, after, os.environ.get('OPENBLAS_NUM_THREADS')]))\n"
+    )
+    env = {k: v for k, v in __import__("os").environ.items() if not k.endswith("_NUM_THREADS")}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    before, inside, after, variable = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(inside) == len(before) + 1  # scipy's BLAS did load inside the block
+    assert inside == [1] * len(inside)
+    assert sorted(after) == sorted([*before, max(before)])
+    assert variable is None

@@ -9,11 +9,21 @@ thread through :mod:`threadpoolctl` (a dependency; without it the block runs unc
 
 The pools are found once per set of imported modules (:func:`controller`); entering the
 limit then costs about 9 µs (the calls that set the pools' thread counts).
+
+A BLAS loaded *inside* the block (SciPy's own OpenBLAS, loaded when a method imports
+``scipy.linalg`` on first use) is not among the pools limited on entry: it would run the
+first fit of a process on every core and, with its thread-dependent summation order,
+give a result a few 1e-13 away from the later fits. So the block also sets
+``OPENBLAS_NUM_THREADS`` and ``MKL_NUM_THREADS`` to 1, which a library reads when it is
+loaded, and on exit gives the libraries loaded meanwhile the thread count of the pools
+that were there before (what they would have had).
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -26,6 +36,10 @@ SMALL_PROBLEM = 100_000
 
 
 _CACHE: dict[str, Any] = {}
+#: Read by OpenBLAS and MKL when they are loaded.
+_ENV = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_LOCK = threading.Lock()
+_STATE: dict[str, Any] = {"depth": 0, "saved": {}}
 
 
 def controller() -> Any | None:
@@ -67,5 +81,37 @@ def single_threaded(n_samples: int | None = None) -> Iterator[None]:
     if ctl is None or (n_samples is not None and n_samples > SMALL_PROBLEM):
         yield
         return
-    with ctl.limit(limits=1, user_api="blas"):
-        yield
+    known = {lib.filepath for lib in ctl.lib_controllers}
+    threads = max((lib.num_threads for lib in ctl.lib_controllers), default=1)
+    _set_env()
+    try:
+        with ctl.limit(limits=1, user_api="blas"):
+            yield
+    finally:
+        _restore_env()
+        later = controller()
+        if later is not None and later is not ctl:
+            for lib in later.lib_controllers:
+                if lib.filepath not in known and lib.user_api == "blas":
+                    lib.set_num_threads(threads)
+
+
+def _set_env() -> None:
+    """``OPENBLAS_NUM_THREADS=1`` etc. for the outermost block (the user's values kept)."""
+    with _LOCK:
+        if _STATE["depth"] == 0:
+            _STATE["saved"] = {name: os.environ.get(name) for name in _ENV}
+            for name in _ENV:
+                os.environ[name] = "1"
+        _STATE["depth"] += 1
+
+
+def _restore_env() -> None:
+    with _LOCK:
+        _STATE["depth"] -= 1
+        if _STATE["depth"] == 0:
+            for name, value in _STATE["saved"].items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
