@@ -7,7 +7,8 @@ r"""Hostile-input targets (docs/inputs.md "Limits"): prints one JSON document.
   imports and wall time of ``magfit.read_csv`` + ``magfit.fit(..., "quadric")`` and of
   ``pandas.read_csv(usecols=...)`` alone, each in a fresh process, ``--repeat`` times
   (medians); targets: peak ≤ 3 × the numeric columns used (rows × 4 × 8 bytes), time of
-  the read ≤ 1.2 × pandas'.
+  the read ≤ 1.2 × pandas' (the median of back-to-back pairs' ratios, of wall time and
+  of the process's CPU time, which other work on a shared machine moves less).
 
 Run: ``python benchmarks/bench_hostile.py [--rows N] [--repeat K]``.
 """
@@ -35,19 +36,20 @@ def rss(key):
 import numpy as np, pandas as pd, magfit
 base = rss("VmRSS:")
 what, path = sys.argv[1], sys.argv[2]
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 if what == "pandas":
     frame = pd.read_csv(path, usecols=["t", "mx", "my", "mz"])
-    t_read = time.perf_counter() - t0
+    t_read, c_read = time.perf_counter() - t0, time.process_time() - c0
     t_fit = 0.0
 else:
     import warnings
     warnings.simplefilter("ignore")
     rec = magfit.read_csv(path, unit="uT")
-    t_read = time.perf_counter() - t0
+    t_read, c_read = time.perf_counter() - t0, time.process_time() - c0
     cal = magfit.fit(rec, "quadric")
     t_fit = time.perf_counter() - t0 - t_read
-print(json.dumps({"read_s": t_read, "fit_s": t_fit, "peak_above_imports": rss("VmHWM:") - base}))
+print(json.dumps({"read_s": t_read, "read_cpu_s": c_read, "fit_s": t_fit,
+                  "peak_above_imports": rss("VmHWM:") - base}))
 """
 
 
@@ -129,6 +131,14 @@ def _large(folder: str, rows: int, repeat: int, seed: int) -> dict:
             round(m["read_s"] / p["read_s"], 3)
             for m, p in zip(runs["magfit"], runs["pandas"], strict=True)
         ],
+        # CPU time of the process: less moved by other work on a shared machine
+        "read_cpu_ratio": round(
+            statistics.median(
+                m["read_cpu_s"] / p["read_cpu_s"]
+                for m, p in zip(runs["magfit"], runs["pandas"], strict=True)
+            ),
+            3,
+        ),
         "magfit_peak_above_imports_mb": round(med("magfit", "peak_above_imports") / 2**20, 1),
         "pandas_peak_above_imports_mb": round(med("pandas", "peak_above_imports") / 2**20, 1),
         "memory_ratio_to_numeric": round(med("magfit", "peak_above_imports") / numeric, 3),

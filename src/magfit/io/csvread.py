@@ -188,8 +188,8 @@ class _Capped(io.RawIOBase):
     def readinto(self, buffer: Any) -> int:
         data = self._pending or self._next_block()
         n = min(len(buffer), len(data))
-        buffer[:n] = data[:n]
-        self._pending = data[n:]
+        buffer[:n] = memoryview(data)[:n]
+        self._pending = data[n:] if n < len(data) else b""
         return n
 
     def readline_raw(self) -> bytes:

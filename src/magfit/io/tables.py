@@ -96,26 +96,34 @@ def read_table(path: str | os.PathLike, *, as_text: bool = False, limits: Limits
 _MISSING_TEXT = frozenset({"", "nan", "inf", "-inf", "+inf", "infinity", "-infinity", "na", "null"})
 
 
-def _numeric(columns: Columns, names: Sequence[str], source: str) -> np.ndarray:
-    """The named columns as an (n, len(names)) float array; a non-numeric cell is an error."""
-    out = np.empty((len(columns), len(names)))
-    for i, name in enumerate(names):
+def _numeric(columns: Columns, names: Sequence[str], source: str) -> tuple[np.ndarray, ...]:
+    """The named columns as float arrays (numeric ones not copied); a non-numeric cell is
+    an error."""
+    out = []
+    for name in names:
         col = columns.values[name]
         if col.dtype.kind == "f":
-            out[:, i] = col
+            out.append(col)
             continue
+        values = np.empty(len(col))
         for row, cell in enumerate(col):
             text = cell.strip()
             if number_syntax(text):
-                out[row, i] = float(text)
+                values[row] = float(text)
             elif text.lower() in _MISSING_TEXT:
-                out[row, i] = np.nan
+                values[row] = np.nan
             else:
                 raise InputError(
                     f"{source}: non-numeric value '{message_text(cell)}' in column "
                     f"'{message_text(name, 40)}' (data row {columns.first_row + row})"
                 )
-    return out
+        out.append(values)
+    return tuple(out)
+
+
+def _stacked(arrays: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of :class:`Recording` from :func:`_arrays` (columns stacked)."""
+    return {k: np.column_stack(v) if isinstance(v, tuple) else v for k, v in arrays.items()}
 
 
 def recording_from_frame(
@@ -161,7 +169,7 @@ def recording_from_frame(
         time_column=time_column,
         source=source,
     )
-    rec = Recording(**found, unit=unit, source=source)
+    rec = Recording(**_stacked(found), unit=unit, source=source)
     return _drop_nonfinite(rec, source) if drop_nonfinite else rec
 
 
@@ -175,7 +183,8 @@ def _arrays(
     time_column: str | None,
     source: str,
 ) -> dict[str, Any]:
-    """The arrays of a :class:`Recording` (keyword names) from parsed columns."""
+    """The arrays of a :class:`Recording` (keyword names) from parsed columns; ``mag``,
+    ``acc``, ``gyr`` and ``quat`` as tuples of their columns (see :func:`_stacked`)."""
     values = columns.values
     names = list(values)
     mag_cols = parse_columns(mag_columns, 3, "mag columns") or DEFAULT_COLUMNS["mag"]
@@ -210,10 +219,10 @@ def _arrays(
     tcol = time_column or "t"
     if time_column is not None and tcol not in values:
         raise InputError(f"{source}: missing time column {tcol!r}")
-    t = _numeric(columns, [tcol], source)[:, 0] if tcol in values else None
+    t = _numeric(columns, [tcol], source)[0] if tcol in values else None
     ref_valid = None
     if "ref_valid" in values:
-        ref_valid = _numeric(columns, ["ref_valid"], source)[:, 0]
+        ref_valid = _numeric(columns, ["ref_valid"], source)[0]
         ref_valid = np.nan_to_num(ref_valid, nan=0.0) > 0.5
     used |= {tcol, "ref_valid"}
     extra = {c: col for c, col in values.items() if c not in used and col.dtype.kind == "f"}
@@ -256,9 +265,10 @@ class _Rows:
         self._n = 0
         self._store: dict[str, np.ndarray] = {}
         self._extra = list(first["extra"])
-        capacity = max(len(first["mag"]), expected or 0)
+        capacity = max(len(first["mag"][0]), expected or 0)
         for key, arr in self._flat(first).items():
-            self._store[key] = np.empty((capacity, *arr.shape[1:]), dtype=arr.dtype)
+            shape = (capacity, len(arr)) if isinstance(arr, tuple) else (capacity,)
+            self._store[key] = np.empty(shape, dtype=float if isinstance(arr, tuple) else arr.dtype)
         self.add(first)
 
     @staticmethod
@@ -272,14 +282,19 @@ class _Rows:
         for name in [k for k in self._extra if ("extra", k) not in flat]:
             self._extra.remove(name)  # not numeric in every chunk: not kept
             del self._store[("extra", name)]
-        m = len(arrays["mag"])
+        m = len(arrays["mag"][0])
         capacity = len(self._store["mag"])
         if self._n + m > capacity:
             grown = max(self._n + m, capacity + capacity // 2)
             for arr in self._store.values():
                 arr.resize((grown, *arr.shape[1:]), refcheck=False)
+        rows = slice(self._n, self._n + m)
         for key, arr in self._store.items():
-            arr[self._n : self._n + m] = flat[key]
+            if isinstance(flat[key], tuple):
+                for i, col in enumerate(flat[key]):
+                    arr[rows, i] = col
+            else:
+                arr[rows] = flat[key]
         self._n += m
 
     def result(self) -> dict[str, Any]:
