@@ -44,14 +44,20 @@ N = 2300
 BUSY = "import time\nend = time.time() + {seconds}\nwhile time.time() < end:\n    pass\n"
 
 
-def median_time(func, repeat: int, number: int = 1) -> float:
-    """Median over ``repeat`` runs of the mean time of ``number`` calls (s)."""
+def median_time(func, repeat: int, number: int = 1, clock=time.perf_counter) -> float:
+    """Median over ``repeat`` runs of the mean time of ``number`` calls (s).
+
+    ``clock``: wall time by default; ``time.process_time`` gives the process's CPU time
+    (all its threads), which other work on a shared machine moves much less: a fit of a
+    few milliseconds is preempted more often than one of 0.3 ms, so wall-time ratios of
+    short calls grow with the machine's load.
+    """
     out = []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start = clock()
         for _ in range(number):
             func()
-        out.append((time.perf_counter() - start) / number)
+        out.append((clock() - start) / number)
     return statistics.median(out)
 
 
@@ -103,14 +109,16 @@ def auto_under_load(repeat: int) -> dict:
 
     one()
     unloaded = median_time(one, repeat)
+    unloaded_cpu = median_time(one, repeat, clock=time.process_time)
     unloaded_free = median_time(unlimited, repeat)
-    seconds = 5.0 + 6.0 * repeat * unloaded
+    seconds = 5.0 + 25.0 * repeat * unloaded  # outlasts the three loaded measurements
     busy = [
         subprocess.Popen([sys.executable, "-c", BUSY.format(seconds=seconds)]) for _ in range(2)
     ]
     try:
         time.sleep(0.3)
         loaded = median_time(one, repeat)
+        loaded_cpu = median_time(one, repeat, clock=time.process_time)
         loaded_free = median_time(unlimited, repeat)
     finally:
         for proc in busy:
@@ -122,6 +130,12 @@ def auto_under_load(repeat: int) -> dict:
         "loaded_ms": loaded * 1e3,
         "ratio": loaded / unloaded,
         "target": 2.0,
+        # CPU time of this process: unchanged if the load only takes CPU share away
+        # (2 busy processes + this one on 2 cores leave it 2/3 of a core: 1.5× wall),
+        # higher if threads wait for each other (oversubscription)
+        "unloaded_cpu_ms": unloaded_cpu * 1e3,
+        "loaded_cpu_ms": loaded_cpu * 1e3,
+        "cpu_ratio": loaded_cpu / unloaded_cpu,
         "without_thread_limit": {
             "unloaded_ms": unloaded_free * 1e3,
             "loaded_ms": loaded_free * 1e3,
@@ -145,21 +159,24 @@ def main() -> None:
         ("ekf", {}),
         ("de", {}),
     ]
-    times = {}
+    times, cpu = {}, {}
     for method, options in fits:
         label = method + "".join(f"[{k}={v}]" for k, v in options.items())
         magfit.fit(y, method, **options)  # warm up
         number = 20 if method in ("quadric", "rls") else 3 if method == "ml" else 1
-        times[label] = median_time(
-            lambda m=method, o=options: magfit.fit(y, m, **o), args.repeat, number
-        )
+        call = lambda m=method, o=options: magfit.fit(y, m, **o)  # noqa: E731
+        times[label] = median_time(call, args.repeat, number)
+        cpu[label] = median_time(call, args.repeat, number, clock=time.process_time)
     quad = times["quadric"]
     doc: dict = {
         "benchmark": "perf",
         "n_samples": N,
         "repeat": args.repeat,
+        "load_average": os.getloadavg(),
         "median_ms": {k: v * 1e3 for k, v in times.items()},
         "ratio_to_quadric": {k: v / quad for k, v in times.items()},
+        "median_cpu_ms": {k: v * 1e3 for k, v in cpu.items()},
+        "cpu_ratio_to_quadric": {k: v / cpu["quadric"] for k, v in cpu.items()},
     }
     doc["ekf_us_per_sample"] = times["ekf"] / N * 1e6
     de = magfit.fit(y, "de")
@@ -174,6 +191,7 @@ def main() -> None:
     ratios = doc["ratio_to_quadric"]
     doc["targets"] = {
         "ml_ratio<=10": ratios["ml"] <= 10,
+        "ml_cpu_ratio<=10": doc["cpu_ratio_to_quadric"]["ml"] <= 10,
         "ml_peak_1e6<=5x": doc["ml_memory"][0]["peak_over_input"] <= 5,
         "ml_1e7_completes": (doc["ml_memory"][-1]["success"] if args.big else None),
         "rls_ratio<=3": ratios["rls"] <= 3,

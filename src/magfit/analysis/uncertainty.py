@@ -41,6 +41,7 @@ Minimum data
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING
 
@@ -272,22 +273,30 @@ def attitude_matrices(attitudes: str = "level", n: int | None = None, seed: int 
     Returns
     -------
     ndarray, shape (n, 3, 3)
-        ``R`` with ``v_NED = R v_body``.
+        ``R`` with ``v_NED = R v_body`` (read-only: the sets are computed once per
+        arguments and shared).
     """
     if attitudes not in ("level", "random"):
         raise InputError(f"`attitudes` must be 'level' or 'random', got {attitudes!r}")
     n = (36 if attitudes == "level" else 500) if n is None else int(n)
     if n < 1:
         raise InputError(f"`n_attitudes` must be positive, got {n}")
+    return _attitudes(attitudes, n, int(seed))
+
+
+@functools.lru_cache(maxsize=16)
+def _attitudes(attitudes: str, n: int, seed: int) -> np.ndarray:
     if attitudes == "random":
         draws = np.random.default_rng(seed).normal(size=(n, 4))  # [x, y, z, w]
-        return matrices(scalar_last_to_first(draws))
-    yaw = 2 * np.pi * np.arange(n) / n
-    out = np.zeros((n, 3, 3))
-    out[:, 0, 0] = out[:, 1, 1] = np.cos(yaw)
-    out[:, 1, 0] = np.sin(yaw)
-    out[:, 0, 1] = -out[:, 1, 0]
-    out[:, 2, 2] = 1.0
+        out = matrices(scalar_last_to_first(draws))
+    else:
+        yaw = 2 * np.pi * np.arange(n) / n
+        out = np.zeros((n, 3, 3))
+        out[:, 0, 0] = out[:, 1, 1] = np.cos(yaw)
+        out[:, 1, 0] = np.sin(yaw)
+        out[:, 0, 1] = -out[:, 1, 0]
+        out[:, 2, 2] = 1.0
+    out.setflags(write=False)
     return out
 
 
