@@ -101,25 +101,13 @@ def matrices(quat: object, name: str = "quat") -> np.ndarray:
     r"""Rotation matrices of Hamilton, scalar-first quaternions (normalised first).
 
     The closed form ``R = I + 2w[v]× + 2[v]×²`` of a unit quaternion ``(w, v)``, written
-    out element by element.
-
-    Parameters
-    ----------
-    quat : array_like, shape (N, 4) or (4,)
-        ``[w, x, y, z]``; any non-zero length.
-    name : str
-        Argument name for error messages.
+    out element by element. Arguments and errors as :func:`from_scalar_first`.
 
     Returns
     -------
     ndarray, shape (N, 3, 3) or (3, 3)
         ``R`` with ``v_world = R v_body`` (what ``from_scalar_first(quat).as_matrix()``
         gives, to rounding).
-
-    Raises
-    ------
-    InputError
-        A wrong shape, or a zero-length or non-finite quaternion.
 
     Examples
     --------
