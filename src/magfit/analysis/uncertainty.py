@@ -113,7 +113,9 @@ def _projected(o: np.ndarray, p: np.ndarray, field: float, mag: np.ndarray):
     if np.any(norm == 0):
         raise InputError("`mag` contains a sample exactly at the calibration's offset")
     h = m / norm[:, None]
-    u = np.linalg.solve(p, (field * h).T).T  # P u = F ĥ
+    # P u = F ĥ; rows times P⁻¹ (P symmetric): numpy's solve with N right-hand sides
+    # costs ten times the product
+    u = (field * h) @ np.linalg.inv(p)
     return h, u
 
 
@@ -350,7 +352,7 @@ def heading_gradient(
     m_n = field * np.array([math.cos(inc), 0.0, math.sin(inc)])
     m = _in_body(rotations, m_n)  # calibrated field, body frame
     d = _in_body(rotations, np.array([0.0, 0.0, 1.0]))
-    u = np.linalg.solve(p, (m @ r).T).T  # y − o = P⁻¹ Rᵀ m
+    u = (m @ r) @ np.linalg.inv(p)  # y − o = P⁻¹ Rᵀ m (rows; P symmetric)
     cross = np.cross(d, m)
     horiz2 = np.einsum("ij,ij->i", cross, cross)  # |d × m|² = |m_h|²
     dpsi_dm = -cross / horiz2[:, None]
