@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import magfit.io.csvread as csvread
-from magfit.core.errors import InputError
+from magfit.core.errors import InputError, MagfitWarning
 from magfit.io.csvread import Limits, open_csv
 from magfit.io.tables import read_csv
 
@@ -258,7 +258,9 @@ def test_small_file_is_parsed_without_pandas(tmp_path, monkeypatch):
 def test_large_file_arrays_grow_past_a_low_estimate(tmp_path, monkeypatch):
     path = tmp_path / "g.csv"
     rows = np.arange(3000 * 3, dtype=float).reshape(3000, 3)
+    rows[[5, 1500, 2999], [0, 1, 2]] = np.nan  # in the first, a middle and the last chunk
     path.write_text("mx,my,mz\n" + "".join(f"{a:g},{b:g},{c:g}\n" for a, b, c in rows))
     monkeypatch.setattr(csvread._Capped, "rows_estimate", lambda self: 10)
-    rec = read_csv(path, limits=Limits(small_bytes=0, chunk_rows=700))
-    np.testing.assert_array_equal(rec.mag, rows)
+    with pytest.warns(MagfitWarning, match="dropped 3 of 3000 rows"):
+        rec = read_csv(path, limits=Limits(small_bytes=0, chunk_rows=700))
+    np.testing.assert_array_equal(rec.mag, np.delete(rows, [5, 1500, 2999], axis=0))

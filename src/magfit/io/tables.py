@@ -258,11 +258,13 @@ class _Rows:
     """The arrays of :func:`_arrays` for a whole file, filled chunk by chunk.
 
     Allocated once for ``expected`` rows (grown by half, or to what is needed, when a
-    chunk does not fit) and cut to the rows read at the end, in place.
+    chunk does not fit) and cut to the rows read at the end, in place. Counts the rows
+    with a non-finite magnetometer value on the way (:attr:`nonfinite`).
     """
 
     def __init__(self, first: dict[str, Any], expected: int | None) -> None:
         self._n = 0
+        self.nonfinite = 0
         self._store: dict[str, np.ndarray] = {}
         self._extra = list(first["extra"])
         capacity = max(len(first["mag"][0]), expected or 0)
@@ -288,6 +290,9 @@ class _Rows:
             grown = max(self._n + m, capacity + capacity // 2)
             for arr in self._store.values():
                 arr.resize((grown, *arr.shape[1:]), refcheck=False)
+        x, y, z = arrays["mag"]  # contiguous columns: cheaper than rows of the (N, 3) array
+        finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+        self.nonfinite += m - int(np.count_nonzero(finite))
         rows = slice(self._n, self._n + m)
         for key, arr in self._store.items():
             if isinstance(flat[key], tuple):
@@ -379,7 +384,9 @@ def read_csv(
     if rows is None:  # header only: the checks of _arrays give the message
         _arrays(Columns({n: np.empty(0, dtype=object) for n in names}, 1), **keywords)
     rec = Recording(**rows.result(), unit=unit, source=source)
-    return _drop_nonfinite(rec, source).time_slice(time_range)
+    if rows.nonfinite:
+        rec = _drop_nonfinite(rec, source)
+    return rec.time_slice(time_range)
 
 
 def _frame_to_bytes(frame, path: str | os.PathLike) -> bytes:
