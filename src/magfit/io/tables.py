@@ -455,8 +455,8 @@ def apply_to_csv(
                 f"{message_text(os.fspath(src))} lacks the column(s) {', '.join(lacking)} that "
                 "the calibration's interference terms multiply"
             )
-        columns = _numeric(frame, needed, message_text(os.fspath(src)))
-        rec = replace(rec, extra={c: columns[:, i] for i, c in enumerate(needed)})
+        columns = _numeric(Columns(frame_columns(frame), 1), needed, message_text(os.fspath(src)))
+        rec = replace(rec, extra=dict(zip(needed, columns, strict=True)))
     calibrated = calibration.apply(rec, unit=unit)
     for i, c in enumerate(cols):
         frame[c] = [f"{v:.9g}" for v in calibrated[:, i]]

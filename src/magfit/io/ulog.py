@@ -53,7 +53,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from magfit.core.errors import InputError, MagfitError, MagfitWarning
 from magfit.core.files import message_text
@@ -164,6 +163,8 @@ def invert_vehicle_magnetometer(
             f"does not undo; {RATE_ADVICE}"
         )
     # the board level adjustment SENS_BOARD_{X,Y,Z}_OFF: Euler roll, pitch, yaw (3-2-1)
+    from scipy.spatial.transform import Rotation  # SciPy on use: start-up time
+
     level_matrix = Rotation.from_euler("ZYX", level[::-1], degrees=True).as_matrix()
     comp = [float(params.get(f"CAL_MAG{n}_{a}COMP", 0.0) or 0.0) for a in "XYZ"]
     if int(params.get("CAL_MAG_COMP_TYP", 0) or 0) != 0 and any(comp):

@@ -47,7 +47,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from magfit.core.calibration import Calibration, lower_triangular_part
 from magfit.core.errors import DegenerateDataError, InputError
@@ -348,6 +347,8 @@ def fit_compensated(
             value = joint.solve(solutions[best], float(delay))[1]
             profile[float(delay)] = value
             return value
+
+        from scipy.optimize import minimize_scalar  # SciPy on use: start-up time
 
         found = minimize_scalar(cost_at, bounds=(lo, hi), method="bounded", options={"xatol": 2e-4})
         if found.fun < profile[best]:
