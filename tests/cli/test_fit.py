@@ -65,8 +65,6 @@ def test_compensate_refusals_exit_2(capsys, flight_csv, spec, match):
 
 
 def test_instance_all_needs_a_pattern_and_writes_each(capsys, tmp_path):
-    pytest.importorskip("pymavlink")
-
     log = tmp_path / "log.bin"
     write_dataflash(log)
     assert main(["fit", str(log), "--instance", "all", "-o", str(tmp_path / "cal.json")]) == 2

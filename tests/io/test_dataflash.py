@@ -16,20 +16,19 @@ import pytest
 
 import magfit
 from helpers import DEV_IDS, F_MG, DataflashWriter, write_dataflash
-from magfit.core.errors import InputError
-
-pytest.importorskip("pymavlink")
-
+from magfit.core.errors import InputError, MagfitWarning
 from magfit.io.dataflash import read_dataflash, read_dataflash_instances
 from magfit.io.tables import read_any, read_instances
 
 
 def test_pymavlink_reads_the_written_log_back(tmp_path):
-    from pymavlink import DFReader
+    dfreader = pytest.importorskip(
+        "pymavlink.DFReader", reason="pymavlink (the independent oracle) is not installed"
+    )
 
     path = tmp_path / "log.bin"
     _raws, t_us = write_dataflash(path, n=20)
-    reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
+    reader = dfreader.DFReader_binary(str(path), zero_time_base=True)
     mags = []
     while (msg := reader.recv_match(type=["MAG"])) is not None:
         mags.append((msg.TimeUS, msg.I, msg.MagX, msg.OfsX))
@@ -107,3 +106,18 @@ def test_errors(tmp_path):
     with pytest.raises(InputError, match="no MAG messages"):
         read_dataflash(empty)
     assert len(read_dataflash_instances(path, min_rate_hz=0)) == 2
+
+
+def test_damaged_log_is_read_with_one_warning(tmp_path):
+    path = tmp_path / "log.bin"
+    raws, _ = write_dataflash(path, n=100)
+    data = path.read_bytes()
+    middle = len(data) // 2
+    path.write_bytes(data[:middle] + b"\x00" * 7 + data[middle:-3])
+    with pytest.warns(MagfitWarning, match=r"skipped \d+ bytes of damaged data and a torn last"):
+        rec = read_dataflash(path)
+    assert len(rec) >= 98  # at most the message with the damage and the one before it
+    index = np.round(rec.t * 50.0).astype(int)  # write_dataflash logs at 50 Hz from t[0]
+    assert np.max(np.abs(rec.mag - raws[0][index])) < 1.0
+    with pytest.warns(MagfitWarning, match="torn"):
+        assert len(read_dataflash(path, instance=1)) < 100  # its last message was torn off

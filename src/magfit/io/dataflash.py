@@ -1,7 +1,6 @@
 r"""Read ArduPilot DataFlash logs (``.bin``) into recordings, one per compass.
 
-Through pymavlink's ``DFReader`` (``pip install "magfit[drone]"``), used as a library.
-Messages read:
+Through magfit's own parser of the format, :mod:`magfit.io.dfparse`. Messages read:
 
 ``MAG`` (``MAG2``, ``MAG3`` in old logs)
     ``MagX/Y/Z`` in milligauss, **after** ArduPilot's correction, which the reader undoes
@@ -53,9 +52,10 @@ from pathlib import Path
 
 import numpy as np
 
-from magfit.core.errors import InputError, MagfitError, MagfitWarning
+from magfit.core.errors import InputError, MagfitWarning
 from magfit.core.files import message_text
 from magfit.core.recording import Recording
+from magfit.io.dfparse import HEADER, MAX_BYTES, scan_dataflash
 from magfit.io.logchecks import MIN_RATE_HZ, check_indices, check_log_rate
 from magfit.io.ros import interpolate_onto, keep_rows
 
@@ -70,8 +70,6 @@ __all__ = [
 
 #: ``COMPASS_SCALE`` is applied only within this range (AP_Compass ``have_scale_factor``).
 SCALE_RANGE = (0.85, 1.4)
-#: Largest DataFlash file read, bytes.
-MAX_BYTES = 4 * 2**30
 _RATE_ADVICE = (
     "set the COMPASS bit of LOG_BITMASK (Copter bit 13, value 8192; Plane bit 10; Rover "
     "bit 11) and log while the vehicle is turned (see docs/drones.md)"
@@ -127,84 +125,83 @@ class DataflashLog:
 
 
 def parse_dataflash(path: str | os.PathLike) -> DataflashLog:
-    r"""One pass over a DataFlash log, keeping the messages magfit uses.
+    r"""One pass over a DataFlash log (:mod:`magfit.io.dfparse`), keeping what magfit uses.
+
+    Skipped garbage and a torn last message are reported by one :class:`MagfitWarning`.
 
     Raises
     ------
     InputError
         A missing, oversized or unreadable file, or one with no ``MAG`` message.
-    MagfitError
-        pymavlink is not installed.
     """
-    try:
-        from pymavlink import DFReader
-    except ImportError:
-        raise MagfitError(
-            "reading DataFlash logs needs the optional package pymavlink: "
-            "pip install 'magfit[drone]'"
-        ) from None
     p = Path(path)
     source = message_text(os.fspath(path), 200)
     if not p.is_file():
         raise InputError(f"DataFlash log not found: {source}")
-    if p.stat().st_size > MAX_BYTES:
-        raise InputError(f"{source} is larger than {MAX_BYTES} bytes")
     with p.open("rb") as handle:
         head = handle.read(3)
-    if head[:2] != b"\xa3\x95":
+    if head[:2] != HEADER:
         raise InputError(f"{source}: not a DataFlash binary log (no 0xA3 0x95 message header)")
-    rows: dict = defaultdict(list)
-    params: dict = defaultdict(list)
-    wanted = [*_FIELDS, "MAG2", "MAG3", "PARM"]
-    try:
-        reader = DFReader.DFReader_binary(str(p), zero_time_base=True)
-    except Exception as exc:  # pymavlink raises many kinds on a damaged file
-        raise InputError(f"{source}: not a readable DataFlash log ({message_text(exc)})") from None
-    try:
-        while True:
-            try:
-                msg = reader.recv_match(type=wanted)
-            except Exception as exc:  # a damaged message: keep what was read
-                warnings.warn(
-                    f"{source}: stopped at a damaged message ({message_text(exc)})",
-                    MagfitWarning,
-                    stacklevel=2,
-                )
-                break
-            if msg is None:
-                break
-            name = msg.get_type()
-            time_us = getattr(msg, "TimeUS", None)
-            if time_us is None:
-                continue
-            t = float(time_us) * 1e-6
-            if name == "PARM":
-                params[str(msg.Name)].append((t, float(msg.Value)))
-                continue
-            key = "MAG" if name in _OLD_MAG else name
-            instance = _OLD_MAG.get(name, 0)
-            for label in ("I", "Inst", "IMU"):
-                if name not in ("MAG2", "MAG3") and hasattr(msg, label):
-                    instance = int(getattr(msg, label))
-                    break
-            values = [float(getattr(msg, f, np.nan)) for f in _FIELDS[key]]
-            rows[(key, instance)].append((t, *values))
-    finally:
-        close = getattr(reader, "close", None)
-        if close is not None:
-            close()
+    scan = scan_dataflash(p, [*_FIELDS, *_OLD_MAG, "PARM"], max_bytes=MAX_BYTES)
+    if scan.skipped_bytes or scan.torn:
+        torn = " and a torn last message" if scan.torn else ""
+        warnings.warn(
+            f"{source}: skipped {scan.skipped_bytes} bytes of damaged data{torn}",
+            MagfitWarning,
+            stacklevel=2,
+        )
     log = DataflashLog(source=source)
-    for key, data in rows.items():
-        arr = np.asarray(data, dtype=float)
-        order = np.argsort(arr[:, 0], kind="stable")
-        log.series[key] = (arr[order, 0], arr[order, 1:])
-    for name, data in params.items():
-        arr = np.asarray(data, dtype=float)
-        order = np.argsort(arr[:, 0], kind="stable")
-        log.params[name] = (arr[order, 0], arr[order, 1])
+    parts: dict = defaultdict(list)
+    for name, columns in scan.messages.items():
+        if "TimeUS" not in columns:
+            continue
+        t = columns["TimeUS"].astype(float) * 1e-6
+        if name == "PARM":
+            _group_params(log, source, t, columns)
+            continue
+        key = "MAG" if name in _OLD_MAG else name
+        instance = np.full(len(t), _OLD_MAG.get(name, 0), dtype=np.int64)
+        label = next((c for c in ("I", "Inst", "IMU") if c in columns), None)
+        if name not in ("MAG2", "MAG3") and label is not None:
+            instance = _numeric(source, name, label, columns[label]).astype(np.int64)
+        values = np.column_stack(
+            [
+                _numeric(source, name, f, columns[f]) if f in columns else np.full(len(t), np.nan)
+                for f in _FIELDS[key]
+            ]
+        )
+        for i in np.unique(instance).tolist():
+            rows = instance == i
+            parts[(key, i)].append((t[rows], values[rows]))
+    for key, chunks in parts.items():
+        t = np.concatenate([c[0] for c in chunks])
+        values = np.concatenate([c[1] for c in chunks])
+        order = np.argsort(t, kind="stable")
+        log.series[key] = (t[order], values[order])
     if not log.instances():
         raise InputError(f"{source}: no MAG messages (is the COMPASS bit of LOG_BITMASK set?)")
     return log
+
+
+def _numeric(source: str, message: str, column: str, values: np.ndarray) -> np.ndarray:
+    """A column as floats, shape (N,); a text or array column is refused."""
+    if values.ndim != 1 or values.dtype.kind not in "iuf":
+        raise InputError(f"{source}: {message}.{message_text(column)} is not a number")
+    return values.astype(float)
+
+
+def _group_params(log: DataflashLog, source: str, t: np.ndarray, columns: dict) -> None:
+    """``log.params`` from the ``PARM`` columns, each parameter's values in time order."""
+    if "Name" not in columns or "Value" not in columns:
+        return
+    names = columns["Name"].astype(str)
+    values = _numeric(source, "PARM", "Value", columns["Value"])
+    order = np.argsort(t, kind="stable")
+    names, t, values = names[order], t[order], values[order]
+    unique, inverse = np.unique(names, return_inverse=True)
+    for k, name in enumerate(unique.tolist()):
+        rows = inverse.reshape(-1) == k
+        log.params[name] = (t[rows], values[rows])
 
 
 def _slot(log: DataflashLog, instance: int) -> tuple[str, int | None]:
