@@ -42,7 +42,6 @@ LOCAL_OK = {
     "pyarrow",
     "dask",
     "serial",
-    "pymavlink",
 }
 
 
