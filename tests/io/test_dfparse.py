@@ -88,6 +88,45 @@ def test_block_boundaries_do_not_change_the_result(tmp_path, monkeypatch):
                 np.testing.assert_array_equal(part.messages[name][col], values)
 
 
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.tuples(st.integers(0, 10**6), st.binary(min_size=1, max_size=40)), max_size=6),
+    st.integers(0, 200),
+    st.sampled_from([5, 64, 300, 1000]),
+)
+def test_damage_reads_the_same_in_any_block_size(tmp_path_factory, patches, cut, block):
+    folder = tmp_path_factory.mktemp("blocks")
+    clean = folder / "clean.bin"
+    write_dataflash(clean, n=20)
+    data = bytearray(clean.read_bytes())
+    for at, junk in patches:  # overwrite or insert junk
+        at %= len(data)
+        if at % 2:
+            data[at : at + len(junk)] = junk
+        else:
+            data[at:at] = junk
+    path = folder / "damaged.bin"
+    path.write_bytes(bytes(data[: len(data) - cut]))
+    try:
+        whole = scan_dataflash(path, ["MAG", "PARM"])
+    except InputError:
+        return
+    original = dfparse.BLOCK_BYTES
+    try:
+        dfparse.BLOCK_BYTES = block
+        part = scan_dataflash(path, ["MAG", "PARM"])
+    finally:
+        dfparse.BLOCK_BYTES = original
+    assert (part.counts, part.skipped_bytes, part.torn) == (
+        whole.counts,
+        whole.skipped_bytes,
+        whole.torn,
+    )
+    for name, cols in whole.messages.items():
+        for col, values in cols.items():
+            np.testing.assert_array_equal(part.messages[name][col], values)
+
+
 def test_garbage_between_messages_is_skipped_and_counted(tmp_path):
     w = DataflashWriter()
     w.write("PARM", 1000, "A", 1.0)

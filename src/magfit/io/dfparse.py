@@ -218,12 +218,14 @@ class _Parser:
         self.covered = 0
         self.fmt_conflicts = 0
         self.torn = 0
+        self.last_end = 0  # where the last message found ends
 
     def block(self, buf: np.ndarray, start: int, stop: int, carry: int) -> int:
-        """Messages starting in [carry, stop); returns where the next one should start.
+        """Messages starting in [max(carry, start), stop); returns the new ``carry``.
 
-        ``buf`` holds the file's bytes from ``start`` on, at least to ``stop + _OVERLAP``
-        (or the end of the file).
+        ``carry`` is where the next message would start if the log is in sync there (a
+        candidate at that very place needs no header after it). ``buf`` holds the file's
+        bytes from ``start`` on, at least to ``stop + _OVERLAP`` (or the end of the file).
         """
         pairs = np.flatnonzero((buf[:-2] == 0xA3) & (buf[1:-1] == 0x95)) + start
         pairs = pairs[(pairs >= carry) & (pairs < stop)]
@@ -241,12 +243,17 @@ class _Parser:
                 at = accepted[kinds == kind] - start + 3
                 rows = buf[at[:, None] + np.arange(self.dtypes[kind].itemsize)]
                 self.parts.setdefault(kind, []).append(rows)
-        carry = int(accepted[-1] + length[orbit[-1]]) if len(orbit) else max(carry, stop)
-        if stop == self.size:  # the end: does a defined message start after the chain?
-            rest = pairs[pairs >= carry]
-            declared = self.lengths[buf[rest + 2 - start]]
-            self.torn = int(np.any((declared > 0) & (rest + declared > self.size)))
-        return carry
+        if len(orbit) == 0:
+            return carry  # still expected there: a later candidate is not in sync
+        self.last_end = int(accepted[-1] + length[orbit[-1]])
+        return self.last_end
+
+    def tail(self, buf: np.ndarray, start: int) -> None:
+        """Whether a defined message begins in ``buf`` (the file from ``start``, after
+        the last message found) and runs past the end of the file."""
+        pairs = np.flatnonzero((buf[:-2] == 0xA3) & (buf[1:-1] == 0x95))
+        declared = self.lengths[buf[pairs + 2]]
+        self.torn = int(np.any((declared > 0) & (pairs + start + declared > self.size)))
 
     def _chain(
         self, buf: np.ndarray, start: int, pairs: np.ndarray, carry: int
@@ -380,7 +387,10 @@ def scan_dataflash(
             stop = min(size, start + BLOCK_BYTES)
             handle.seek(start)
             buf = np.frombuffer(handle.read(stop - start + _OVERLAP), dtype=np.uint8)
-            carry = parser.block(buf, start, stop, max(carry, start))
+            carry = parser.block(buf, start, stop, carry)
+        at = max(parser.last_end, size - 256)  # a torn message starts in the last 255 bytes
+        handle.seek(at)
+        parser.tail(np.frombuffer(handle.read(), dtype=np.uint8), at)
     if parser.counts[FMT_TYPE] == 0:
         raise InputError(f"{source}: no FMT message (not a DataFlash binary log)")
     names_of = {k: f.name for k, f in parser.formats.items()} | {FMT_TYPE: "FMT"}
