@@ -249,8 +249,8 @@ class _Parser:
         return self.last_end
 
     def tail(self, buf: np.ndarray, start: int) -> None:
-        """Whether a defined message begins in ``buf`` (the file from ``start``, after
-        the last message found) and runs past the end of the file."""
+        """Set ``torn``: whether a defined message begins in ``buf`` (the file from
+        ``start``, after the last message found) and runs past the end of the file."""
         pairs = np.flatnonzero((buf[:-2] == 0xA3) & (buf[1:-1] == 0x95))
         declared = self.lengths[buf[pairs + 2]]
         self.torn = int(np.any((declared > 0) & (pairs + start + declared > self.size)))
