@@ -17,19 +17,18 @@ import pytest
 import magfit
 from helpers import DEV_IDS, F_MG, DataflashWriter, ellipsoid_data, write_dataflash
 from magfit.core.errors import InputError, MagfitWarning
-
-pytest.importorskip("pymavlink")
-
 from magfit.io.dataflash import read_dataflash, read_dataflash_instances
 from magfit.io.tables import read_any, read_instances
 
 
 def test_pymavlink_reads_the_written_log_back(tmp_path):
-    from pymavlink import DFReader
+    dfreader = pytest.importorskip(
+        "pymavlink.DFReader", reason="pymavlink (the independent oracle) is not installed"
+    )
 
     path = tmp_path / "log.bin"
     _raws, t_us = write_dataflash(path, n=20)
-    reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
+    reader = dfreader.DFReader_binary(str(path), zero_time_base=True)
     mags = []
     while (msg := reader.recv_match(type=["MAG"])) is not None:
         mags.append((msg.TimeUS, msg.I, msg.MagX, msg.OfsX))
@@ -115,15 +114,16 @@ def test_truncated_and_damaged_logs(tmp_path, capfd):
     data = path.read_bytes()
     cut = tmp_path / "cut.bin"
     cut.write_bytes(data[: len(data) // 2])
-    assert 100 < len(read_dataflash(cut, min_rate_hz=0)) < 300  # read as far as it goes
+    with pytest.warns(MagfitWarning, match="torn last message"):
+        assert 100 < len(read_dataflash(cut, min_rate_hz=0)) < 300  # read as far as it goes
     bad = tmp_path / "bad.bin"
     middle = len(data) // 2
     bad.write_bytes(data[:middle] + b"\xa3\x95\x82" + b"\xff" * 40 + data[middle:])
-    with pytest.warns(MagfitWarning, match=r"skipped \d+ damaged bytes"):
+    with pytest.warns(MagfitWarning, match=r"skipped \d+ bytes of damaged data"):
         rec = read_dataflash(bad)
     assert len(rec) >= 299
     out, err = capfd.readouterr()
-    assert out == "" and err == ""  # pymavlink's own messages do not reach the terminal
+    assert out == "" and err == ""  # nothing but the warning
 
 
 def test_priority_parameters_pick_the_slot(tmp_path):
@@ -153,3 +153,18 @@ def test_log_to_compensated_fit(tmp_path):
     assert term.unit == "mG/throttle"
     assert np.linalg.norm(term.vector - k) < 0.05 * np.linalg.norm(k)
     assert term.delay_s < 0.010  # no delay was simulated
+
+
+def test_damaged_log_is_read_with_one_warning(tmp_path):
+    path = tmp_path / "log.bin"
+    raws, _ = write_dataflash(path, n=100)
+    data = path.read_bytes()
+    middle = len(data) // 2
+    path.write_bytes(data[:middle] + b"\x00" * 7 + data[middle:-3])
+    with pytest.warns(MagfitWarning, match=r"skipped \d+ bytes of damaged data and a torn last"):
+        rec = read_dataflash(path)
+    assert len(rec) >= 98  # at most the message with the damage and the one before it
+    index = np.round(rec.t * 50.0).astype(int)  # write_dataflash logs at 50 Hz from t[0]
+    assert np.max(np.abs(rec.mag - raws[0][index])) < 1.0
+    with pytest.warns(MagfitWarning, match="torn"):
+        assert len(read_dataflash(path, instance=1)) < 100  # its last message was torn off
