@@ -335,3 +335,59 @@ def test_gyro_bias_and_time_offset_are_estimated_jointly():
     plain = gyro_alignment(cal, rec.mag, late, rec.t)
     fixed = gyro_alignment(cal, rec.mag, late, rec.t, estimate_bias=True)
     assert fixed.extra["shape_mismatch"] < 0.01 < plain.extra["shape_mismatch"]
+
+
+def _steep_cap(seed, *, inc_deg=70.0, cap_deg=22.0, n=2500, true_deg=(1.5, -2.0, 1.0)):
+    """A steep inclination, no inclination given, hand-held down vectors (smooth 3 % errors).
+
+    ``cap_deg`` limits the attitudes to a cap about level. Returns the unit calibrated
+    field in the magnetometer frame, the down vectors and the true rotation R (m̂ → acc).
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    rng = np.random.default_rng(seed)
+    att = Rotation.from_rotvec(Rotation.random(n, random_state=rng).as_rotvec() * cap_deg / 180)
+    inc = math.radians(inc_deg)
+    h = att.inv().apply([math.cos(inc), 0.0, math.sin(inc)])
+    down = att.inv().apply([0.0, 0.0, 1.0])
+    err = gaussian_filter1d(rng.normal(size=(n, 3)), 5, axis=0)
+    down = down + err * (0.03 / err.std())
+    true = Rotation.from_rotvec(np.radians(true_deg)).as_matrix()
+    return h @ true + rng.normal(scale=0.005, size=h.shape), down, true
+
+
+def _angular_rms_deg(m_hat, down, rot):
+    """RMS dot-product residual at ``rot`` as an angle, e/|d × R m̂| (degrees)."""
+    v = m_hat @ rot.T
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    d = down / np.linalg.norm(down, axis=1, keepdims=True)
+    e = np.einsum("ij,ij->i", d, v)
+    e -= e.mean()
+    return math.degrees(float(np.sqrt(np.mean(e * e / np.sum(np.cross(d, v) ** 2, axis=1)))))
+
+
+def test_guard_rejects_the_spurious_rotation_of_a_steep_inclination():
+    # the issue's case: with a steep inclination and none given, the dot-product solution
+    # is a large spurious rotation that turns the field towards the down vector; its
+    # residual is higher than at the true rotation, and its uncertainty passes the gate
+    m_hat, down, true = _steep_cap(1)
+    a = dot_product_alignment(m_hat, down)
+    assert _angle_deg(a.rotation, true) > 15.0
+    assert max(a.rotation_std_deg) <= 0.3  # the std gate alone would accept it
+    assert a.inclination_deg > 80.0  # the truth is 70°
+    assert _angular_rms_deg(m_hat, down, a.rotation) > 1.5 * _angular_rms_deg(m_hat, down, true)
+    acc = -9.81 * down / np.linalg.norm(down, axis=1, keepdims=True)
+    out = align_calibration(magfit.Calibration(np.zeros(3), np.eye(3)), m_hat, acc=acc)
+    assert out.frame != "aligned"
+    assert "does not lower the dot-product residual" in out.diagnostics["alignment"]["reason"]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_guard_keeps_a_helpful_rotation_at_a_steep_inclination(seed):
+    # the same inclination and down-vector errors on diverse attitudes: the true 2.7°
+    # rotation is found and applied
+    m_hat, down, true = _steep_cap(seed, cap_deg=180.0, n=1500, true_deg=(2.0, -1.5, 1.0))
+    acc = -9.81 * down / np.linalg.norm(down, axis=1, keepdims=True)
+    out = align_calibration(magfit.Calibration(np.zeros(3), np.eye(3)), m_hat, acc=acc)
+    assert out.frame == "aligned", out.diagnostics["alignment"]["reason"]
+    assert _angle_deg(out.soft_iron_matrix, true) < 0.5

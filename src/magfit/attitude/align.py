@@ -220,6 +220,13 @@ def _dp_solve(m_hat, down, robust):
     return best[1]
 
 
+def _angular_ss(w: np.ndarray, e: np.ndarray, v: np.ndarray, down: np.ndarray) -> float:
+    """Weighted sum of squares of the dot-product residual ``e`` as angles, ``e/|d × v|``."""
+    c = np.cross(down, v)
+    sens2 = np.einsum("ij,ij->i", c, c)
+    return float(np.sum(w * e * e / np.maximum(sens2, 1e-12)))
+
+
 def dot_product_alignment(
     m_hat: np.ndarray,
     down: np.ndarray,
@@ -296,12 +303,17 @@ def dot_product_alignment(
     kappa_c = min(max(kappa, -1.0), 1.0)
     cos_i = math.sqrt(max(1.0 - kappa_c * kappa_c, 1e-12))
     rms_e = float(np.sqrt(np.mean(e * e)))
-    # The null model R = I (κ re-estimated), for the guard of align_calibration.
+    # The null model R = I (κ re-estimated), for the guard of align_calibration. Both sums
+    # of squares are of the residual as an angle: a small angular error δ of either vector
+    # changes d·v by at most |d × v| δ, so e/|d × v| has the same scale at every sample and
+    # for every candidate R. The raw e is not comparable between solutions: it shrinks as
+    # R turns the field onto the down vector (|d × v| → 0), which is how a spurious
+    # rotation at a steep inclination "lowers" it (docs/verdict.md, alignment guard).
     dots = np.einsum("ij,ij->i", m_hat, down)
     k0 = float(np.sum(w * dots) / np.sum(w))
     e0 = dots - k0
-    extra["ss_identity"] = float(np.sum(w * e0 * e0))
-    extra["ss_rotated"] = float(np.sum(w * e * e))
+    extra["ss_identity"] = _angular_ss(w, e0, m_hat, down)
+    extra["ss_rotated"] = _angular_ss(w, e, v, down)
     extra["inclination_identity_deg"] = math.degrees(math.asin(min(max(k0, -1.0), 1.0)))
     return Alignment(
         rotation=rot,
@@ -569,7 +581,10 @@ def _guard(a: Alignment) -> str:
 
     (a) F test of the rotated model against ``R = I`` (3 extra parameters): the
     dot-product residual must fall significantly, ``F = ((SS₀ − SS₁)/3)/(SS₁/(n − 4))``
-    above its ``1 − GUARD_ALPHA`` quantile (``n`` static samples, robust weights);
+    above its ``1 − GUARD_ALPHA`` quantile (``n`` static samples, robust weights), with
+    the residual of each sample taken as an angle, ``e_k/|d_k × R m̂_k|`` (a spurious
+    rotation that turns the field towards the down vector shrinks the raw ``e`` without
+    fitting the data better);
     (c), the rotation's jackknife uncertainty, is the ``max_rotation_std_deg`` gate; (b)
     the inclination must move from the pre-rotation estimate (``R = I``) by what a true
     rotation θ moves it on diverse attitudes, ``I − asin(sin I cos θ)``, within
