@@ -7,9 +7,9 @@ sphere (coverage), N 300-3000, noise 0.2-1.5 % of F, inclination ±72°, soft ir
 nxp7, ml, robust-quadric and auto (model mismatch for the simpler ones).
 
 Measured error: the random-attitude heading RMSE of the fitted calibration on 500 noisy
-samples from the truth (both in the SPD frame, since magnitude data do not determine the
-rotation; the test noise is the sensor's). Oracle: the true calibration on the same
-samples (the noise floor).
+raw samples of the true sensor, in the calibration's own frame against the body frame (the
+heading a user gets: a rotation the fit leaves uncorrected counts; the test noise is the
+sensor's). Oracle: the true calibration on the same samples (the noise floor).
 
 Reported per seed: the share of scenarios whose prediction is within a factor 2 of the
 measured value, the verdict confusion against the measured error (> 3°: bad; ≤ 1.5° and
@@ -105,17 +105,18 @@ def scenario(rng: np.random.Generator) -> dict:
 
 
 def measured_error(cal: Calibration, truth: Calibration, inc: float, noise: float, rng) -> float:
-    """Random-attitude heading RMSE (deg) of ``cal`` on noisy samples of ``truth``."""
-    ref = truth.as_frame("spd")
-    cal = cal.as_frame("spd")
+    """Random-attitude heading RMSE (deg) of ``cal`` on noisy samples of ``truth``.
+
+    Both in their own frames: ``truth`` maps the raw samples to the body frame.
+    """
     rots = Rotation.random(500, random_state=rng)
     m_n = np.array([math.cos(inc), 0.0, math.sin(inc)])
     h = rots.inv().apply(m_n)
     d = rots.inv().apply([0.0, 0.0, 1.0])
-    y = ref.hard_iron_offset + np.linalg.solve(ref.soft_iron_matrix, h.T).T
+    y = truth.hard_iron_offset + np.linalg.solve(truth.soft_iron_matrix, h.T).T
     y = y + rng.normal(scale=noise, size=y.shape)
     out = []
-    for c in (cal, ref):
+    for c in (cal, truth):
         m = c.apply(y)
         h_h = h - d * np.einsum("ij,ij->i", d, h)[:, None]
         err = np.arctan2(np.einsum("ij,ij->i", np.cross(d, h), m), np.einsum("ij,ij->i", h_h, m))

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, ellipsoid_data, near_planar_data, unit_vectors
+from helpers import F_MG, ellipsoid_data, inertial_data, near_planar_data, unit_vectors
 from magfit.analysis.diagnostics import (
     assess,
     condition_number,
@@ -62,9 +63,11 @@ def test_motioncal_metrics_of_a_perfect_sphere():
 
 
 def test_full_sphere_is_good():
-    y = ellipsoid_data(2300, noise=2.0)
-    q = assess(magfit.fit(y, "quadric", field_strength=F_MG), y)
+    d = inertial_data(2300, noise=2.0)
+    rec = magfit.Recording(mag=d["mag"], acc=d["acc"])
+    q = assess(magfit.fit(rec, "auto", field_strength=F_MG), rec)
     assert q.verdict == "good", q.reasons
+    assert q.metrics["frame_determined"] and q.metrics["frame"]["source"] == "accelerometer"
     assert q.metrics["planarity_index"] > 0.3 and q.metrics["coverage_fraction"] > 0.9
     assert q.success and not q.failures
     assert 0 < q.predicted_heading_error_deg < q.target_deg
@@ -108,11 +111,54 @@ def test_cli_fit_prints_verdict_and_stores_quality(tmp_path, capsys):
     magfit.write_csv(magfit.Recording(mag=y), path)
     assert main(["fit", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "quality         good" in out
+    # magnetometer only: the frame is not determined, so never "good" (docs/verdict.md)
+    assert "quality         poor" in out and "do not determine" in out
     assert main(["fit", str(path), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["diagnostics"]["quality"]["verdict"] == "good"
+    assert doc["diagnostics"]["quality"]["verdict"] == "poor"
+    assert doc["diagnostics"]["quality"]["frame_determined"] is False
     assert doc["diagnostics"]["quality"]["coverage_fraction"] > 0.5
+
+
+def test_magnetometer_only_prediction_carries_the_frame_prior():
+    from magfit.analysis.diagnostics import FRAME_PRIOR_STD_DEG, rotation_heading_error_deg
+
+    y = ellipsoid_data(2300, noise=2.0)
+    q = assess(magfit.fit(y, "quadric", field_strength=F_MG), y)
+    terms = q.metrics["predicted_heading_error_terms_deg"]
+    inc = math.radians(q.metrics["inclination_deg"])
+    prior = rotation_heading_error_deg(np.zeros(3), inc, np.full(3, FRAME_PRIOR_STD_DEG))
+    assert terms["frame"] == pytest.approx(prior)
+    assert q.verdict == "poor" and not q.metrics["frame_determined"]
+    rest = math.sqrt(terms["parameters"] ** 2 + terms["noise_floor"] ** 2 + terms["model"] ** 2)
+    assert q.predicted_heading_error_deg == pytest.approx(math.hypot(rest, prior))
+
+
+def test_rotation_heading_error_matches_a_direct_computation():
+    # independent oracle: headings of the rotated field by atan2 of east/north components
+    from scipy.spatial.transform import Rotation
+
+    from magfit.analysis.diagnostics import rotation_heading_error_deg
+    from magfit.analysis.uncertainty import attitude_set
+
+    inc = math.radians(60.0)
+    vec = np.array([1.0, -2.0, 0.5])
+    rots = attitude_set("random")
+    world = rots.apply(
+        Rotation.from_rotvec(np.radians(vec))
+        .inv()
+        .apply(rots.inv().apply([math.cos(inc), 0.0, math.sin(inc)]))
+    )
+    err = np.arctan2(world[:, 1], world[:, 0])  # NED: heading of the horizontal part
+    err = np.angle(np.exp(1j * (err - np.angle(np.mean(np.exp(1j * err))))))
+    direct = math.degrees(float(np.sqrt(np.mean(err * err))))
+    assert rotation_heading_error_deg(vec, inc) == pytest.approx(direct, rel=1e-9)
+    # the first-order uncertainty term: a small std behaves as random small rotations
+    std = np.array([0.3, 0.2, 0.4])
+    lin = rotation_heading_error_deg(np.zeros(3), inc, std)
+    rng = np.random.default_rng(0)
+    mc = [rotation_heading_error_deg(rng.normal(scale=std), inc) for _ in range(400)]
+    assert lin == pytest.approx(float(np.sqrt(np.mean(np.square(mc)))), rel=0.1)
 
 
 def test_rotation_advice_names_an_axis_only_when_one_is_missing():
@@ -144,27 +190,52 @@ def test_predicted_error_tracks_the_measured_error_of_good_and_too_simple_models
     calib = sc.recordings["calib"]
     inc = math.radians(53.7)
     truth = sc.truth.calibration()
-    for method in ("quadric", "sphere"):
+    for method in ("quadric", "sphere", "auto"):
         cal = magfit.fit(calib, method)
         q = assess(cal, calib, inclination=inc)
-        measured = heading_difference_deg(cal, truth, inc)
+        # measured in the body frame: noise-free raw samples of the truth at random
+        # attitudes, headings of the calibrated field (its own frame) against the truth's
+        measured = _body_frame_heading_rmse(cal, truth, inc)
         # the measured error adds the test noise floor, the prediction includes it
         floor = q.metrics["predicted_heading_error_terms_deg"]["noise_floor"]
         measured = math.hypot(measured, floor)
         assert 0.5 < q.predicted_heading_error_deg / measured < 2.0, (method, measured, q)
     assert assess(magfit.fit(calib, "sphere"), calib, inclination=inc).verdict == "poor"
+    # the frame-free part still tracks the SPD-frame difference
+    cal = magfit.fit(calib, "sphere")
+    terms = assess(cal, calib, inclination=inc).metrics["predicted_heading_error_terms_deg"]
+    spd = math.hypot(heading_difference_deg(cal, truth, inc), terms["noise_floor"])
+    part = math.sqrt(terms["parameters"] ** 2 + terms["noise_floor"] ** 2 + terms["model"] ** 2)
+    assert 0.5 < part / spd < 2.0
 
 
-def test_readme_demo_is_good_and_motioncal_figures_are_advice_only():
+def _body_frame_heading_rmse(cal, truth, inc):
+    from scipy.spatial.transform import Rotation
+
+    rots = Rotation.random(400, random_state=np.random.default_rng(5))
+    h = rots.inv().apply([math.cos(inc), 0.0, math.sin(inc)])
+    y = truth.hard_iron_offset + np.linalg.solve(truth.soft_iron_matrix, h.T).T
+    m = rots.apply(cal.apply(y))  # back to NED with the true attitude
+    err = np.arctan2(m[:, 1], m[:, 0])
+    err = np.angle(np.exp(1j * (err - np.angle(np.mean(np.exp(1j * err))))))
+    return math.degrees(float(np.sqrt(np.mean(err * err))))
+
+
+def test_readme_demo_verdict_and_motioncal_figures_are_advice_only():
     calib = _hand().recordings["calib"]
+    # quadric leaves the soft iron's 3.2° rotation in the SPD frame: the gyro measures it
     q = assess(magfit.fit(calib, "quadric"), calib)
+    assert q.verdict == "poor", q.reasons
+    assert q.metrics["frame"]["source"] == "gyro" and 2.5 < q.metrics["frame"]["rotation_deg"]
+    assert any("`aligned`" in a for a in q.advice)
+    q = assess(magfit.fit(calib, "auto"), calib)
     assert q.verdict == "good", q.reasons
     assert not any("wobble" in r for r in q.reasons)
 
 
 def test_target_sets_the_verdict():
     calib = _hand().recordings["calib"]
-    cal = magfit.fit(calib, "quadric")
+    cal = magfit.fit(calib, "auto")
     pred = assess(cal, calib).predicted_heading_error_deg
     assert assess(cal, calib, target_deg=pred * 1.01).verdict == "good"
     q = assess(cal, calib, target_deg=pred * 0.99)

@@ -40,13 +40,23 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from magfit.analysis.uncertainty import (
     DEFAULT_INCLINATION,
     attitude_set,
     heading_gradient,
+    parameter_covariance,
     predicted_heading_error,
 )
+from magfit.attitude.align import (
+    MIN_DIVERSITY,
+    MIN_STATIC,
+    dot_product_alignment,
+    down_vectors,
+    gyro_alignment,
+)
+from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration, _jsonable, spd_part
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
@@ -73,6 +83,7 @@ __all__ = [
     "difference_noise",
     "disturbance_events",
     "field_mismatch",
+    "frame_error",
     "heading_difference_deg",
     "hemisphere_shares",
     "judge",
@@ -83,6 +94,7 @@ __all__ = [
     "predicted_error",
     "reference_ellipsoid",
     "robust_sigma",
+    "rotation_heading_error_deg",
 ]
 
 VERDICTS = ("good", "poor", "insufficient")
@@ -216,6 +228,7 @@ def predicted_error(
     noise: float | None = None,
     inclination: float | None = None,
     attitudes: str = "random",
+    free: str = "full",
 ) -> float:
     r"""Predicted heading error (deg), :func:`~magfit.analysis.uncertainty.predicted_heading_error`,
     evaluated on samples rescaled to unit RMS radius.
@@ -223,6 +236,8 @@ def predicted_error(
     Heading is invariant to the scale of the raw data; the rescaling keeps offsets (raw
     units) and matrix entries (inverse raw units) of comparable size, so that the
     information matrix is not judged singular merely because the data are in mG or LSB.
+    ``free`` names the parameters the model estimates
+    (:data:`~magfit.analysis.uncertainty.FREE_PARAMETERS`).
     """
 
     _, s = precondition(mag)
@@ -232,13 +247,32 @@ def predicted_error(
         hard_iron_offset=calibration.hard_iron_offset / s,
         soft_iron_matrix=calibration.soft_iron_matrix * s,
     )
+    cov = None
+    if free != "full":
+        if noise is None:
+            raise InputError("a restricted covariance needs `noise`")
+        cov = parameter_covariance(scaled, mag / s, noise / s, free=free)
     return predicted_heading_error(
         scaled,
         mag / s,
         noise=None if noise is None else noise / s,
         inclination=inclination,
         attitudes=attitudes,
+        covariance=cov,
     )
+
+
+#: Models that estimate fewer than the 9 parameters (``FREE_PARAMETERS`` family); any other
+#: method estimates all 9.
+_MODEL_FREE = {"identity": "none", "sphere": "sphere", "nxp7": "diagonal", "minmax": "diagonal"}
+
+
+def _free_parameters(calibration: Calibration) -> str:
+    """The parameter family of the model behind ``calibration`` (``auto``: the chosen one)."""
+    name = calibration.method or ""
+    if name == "auto":
+        name = calibration.diagnostics.get("auto", {}).get("choice", {}).get("model", "")
+    return _MODEL_FREE.get(name, "full")
 
 
 #: Default ``target_deg`` of :func:`assess` (docs/verdict.md): half the 3° heading error
@@ -427,6 +461,36 @@ def _inclination(calibration: Calibration, data: Any, mag: np.ndarray) -> tuple[
     return DEFAULT_INCLINATION, "default"
 
 
+#: Per-axis standard deviation (degrees) of the rotation an SPD calibration leaves
+#: uncorrected when the data cannot measure it (:func:`frame_error`): the issue's range of
+#: users' sensors, a soft-iron rotation of 0–6° and a mounting misalignment of 0–3°
+#: (uniform angles, random axes), has an RMS angle of sqrt(6²/3 + 3²/3) = 3.9°, i.e.
+#: 3.9°/√3 = 2.2° per axis (docs/verdict.md).
+FRAME_PRIOR_STD_DEG = math.sqrt((6.0**2 + 3.0**2) / 3.0) / math.sqrt(3.0)
+
+
+#: :func:`frame_error` uses the gyro form's rotation only when its ellipsoid agrees with
+#: the calibration's within this relative difference of ``WᵀW``: beyond it the gyro system
+#: does not determine ``W`` (rotations about one axis, as in near-planar motion), and its
+#: rotation measures nothing. The alignment gate is stricter (1 %, for applying a rotation):
+#: a few percent of gyro bias or noise still leave the rotation good to a fraction of a degree.
+GYRO_SHAPE_LIMIT = 0.1
+
+
+def _test_field(inclination: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unit Earth field ``h`` and down ``d`` (body frame, shape (500, 3) each) at the
+    random attitudes of :func:`~magfit.analysis.uncertainty.attitude_set`."""
+    rots = attitude_set("random")
+    m_n = np.array([math.cos(inclination), 0.0, math.sin(inclination)])
+    return rots.inv().apply(m_n), rots.inv().apply([0.0, 0.0, 1.0])
+
+
+def _azimuth_error(h: np.ndarray, d: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Signed azimuth (rad) of the horizontal part of ``m`` from that of ``h``, shape (K,)."""
+    h_h = h - d * np.einsum("ij,ij->i", d, h)[:, None]
+    return np.arctan2(np.einsum("ij,ij->i", np.cross(d, h), m), np.einsum("ij,ij->i", h_h, m))
+
+
 def heading_difference_deg(a: Calibration, b: Calibration, inclination: float) -> float:
     r"""Random-attitude heading RMS difference (degrees) between two calibrations.
 
@@ -435,15 +499,118 @@ def heading_difference_deg(a: Calibration, b: Calibration, inclination: float) -
     parts (magnitude data determine no rotation).
     """
     pa, pb = spd_part(a.soft_iron_matrix), spd_part(b.soft_iron_matrix)
-    rots = attitude_set("random")
-    m_n = np.array([math.cos(inclination), 0.0, math.sin(inclination)])
-    h = rots.inv().apply(m_n)
-    d = rots.inv().apply([0.0, 0.0, 1.0])
+    h, d = _test_field(inclination)
     y = b.hard_iron_offset + np.linalg.solve(pb, b.field_strength * h.T).T
-    m = (y - a.hard_iron_offset) @ pa
-    h_h = h - d * np.einsum("ij,ij->i", d, h)[:, None]
-    err = np.arctan2(np.einsum("ij,ij->i", np.cross(d, h), m), np.einsum("ij,ij->i", h_h, m))
+    err = _azimuth_error(h, d, (y - a.hard_iron_offset) @ pa)
     return float(np.degrees(np.sqrt(np.mean(err * err))))
+
+
+def rotation_heading_error_deg(
+    rotation_vector_deg: np.ndarray,
+    inclination: float,
+    std_deg: np.ndarray | None = None,
+) -> float:
+    r"""Random-attitude heading RMSE (degrees) of a frame left rotated by ``R``.
+
+    The calibrated field is ``Rᵀ h`` where the body frame has ``h`` (the calibration's frame
+    is off by ``R``, rotation vector ``rotation_vector_deg``). The error is exact for ``R``
+    (its mean over the attitudes removed, as a constant declination-like offset would be);
+    an uncertainty ``std_deg`` (shape (3,), per rotation-vector component) adds
+    ``σᵢ² (m × ∂ψ/∂m)ᵢ²`` to each attitude's variance, to first order.
+    """
+    h, d = _test_field(inclination)
+    rot = Rotation.from_rotvec(np.radians(np.asarray(rotation_vector_deg, dtype=float)))
+    err = _azimuth_error(h, d, rot.inv().apply(h))
+    err = np.angle(np.exp(1j * (err - np.angle(np.mean(np.exp(1j * err))))))
+    var = err * err
+    if std_deg is not None:
+        cross = np.cross(d, h)
+        dpsi_dm = -cross / np.einsum("ij,ij->i", cross, cross)[:, None]
+        sens = np.cross(h, dpsi_dm)  # ∂ψ/∂ω for m ← m + ω × m
+        var = var + np.sum((sens * np.radians(np.asarray(std_deg, dtype=float))) ** 2, axis=1)
+    return float(np.degrees(np.sqrt(np.mean(var))))
+
+
+def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict:
+    r"""Heading error from the rotation between the calibration's frame and the body frame.
+
+    Magnitude data do not determine that rotation (docs/theory.md §2), so the terms of
+    :func:`predict_heading_error` cannot see it. It is measured when the data can:
+
+    * **accelerometer** (enough static samples, attitudes about two axes): the dot-product
+      rotation of the *calibrated* field onto the down vectors
+      (:func:`~magfit.attitude.align.dot_product_alignment`) is the rotation the calibration
+      leaves uncorrected, and its heading error, with the rotation's own uncertainty, is the
+      term (:func:`rotation_heading_error_deg`). An aligned calibration leaves about its
+      alignment's uncertainty; an SPD one leaves its whole soft-iron rotation and mounting
+      misalignment;
+    * **gyro alignment applied** (no usable accelerometer): the alignment's uncertainty;
+    * otherwise the rotation is **not determined** by the data: the term is that of a
+      rotation drawn from the prior :data:`FRAME_PRIOR_STD_DEG`, and ``determined`` is
+      false (:func:`assess` then never says "good").
+
+    Returns
+    -------
+    dict
+        ``frame`` (degrees), ``determined`` (bool), ``source`` and, when measured,
+        ``rotation_deg`` and ``rotation_std_deg``.
+    """
+    mag = as_mag_array(data.mag if isinstance(data, Recording) else data, "data")
+    acc = getattr(data, "acc", None)
+    if acc is not None and len(acc) == len(mag):
+        gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
+        keep = static_mask(acc, gyr, t)
+        if keep.sum() >= MIN_STATIC:
+            idx = np.flatnonzero(keep)
+            try:
+                al = dot_product_alignment(calibration.apply(mag[idx]), down_vectors(acc[idx]))
+            except InputError:
+                al = None
+            if al is not None and al.diversity >= MIN_DIVERSITY:
+                std = np.where(np.isfinite(al.rotation_std_deg), al.rotation_std_deg, 180.0)
+                return {
+                    "frame": rotation_heading_error_deg(al.rotation_vector_deg, inclination, std),
+                    "determined": True,
+                    "source": "accelerometer",
+                    "rotation_deg": float(np.linalg.norm(al.rotation_vector_deg)),
+                    "rotation_std_deg": [float(v) for v in std],
+                }
+    gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
+    if gyr is not None and t is not None and len(gyr) == len(mag):
+        try:
+            g = gyro_alignment(calibration, mag, gyr, t)
+        except (InputError, np.linalg.LinAlgError):
+            g = None
+        if (
+            g is not None
+            and np.all(np.isfinite(g.rotation_vector_deg))
+            and g.extra["shape_mismatch"] <= GYRO_SHAPE_LIMIT
+        ):
+            std = np.where(np.isfinite(g.rotation_std_deg), g.rotation_std_deg, 180.0)
+            return {
+                "frame": rotation_heading_error_deg(g.rotation_vector_deg, inclination, std),
+                "determined": True,
+                "source": "gyro",
+                "rotation_deg": float(np.linalg.norm(g.rotation_vector_deg)),
+                "rotation_std_deg": [float(v) for v in std],
+                "shape_mismatch": float(g.extra["shape_mismatch"]),
+            }
+    al = calibration.diagnostics.get("alignment", {})
+    if al.get("applied") and al.get("rotation_std_deg") is not None:
+        std = np.asarray(al["rotation_std_deg"], dtype=float)
+        return {
+            "frame": rotation_heading_error_deg(np.zeros(3), inclination, std),
+            "determined": True,
+            "source": f"{al.get('source', '')} alignment",
+            "rotation_std_deg": std.tolist(),
+        }
+    prior = np.full(3, FRAME_PRIOR_STD_DEG)
+    return {
+        "frame": rotation_heading_error_deg(np.zeros(3), inclination, prior),
+        "determined": False,
+        "source": "not determined: prior",
+        "rotation_std_deg": prior.tolist(),
+    }
 
 
 def predict_heading_error(
@@ -508,7 +675,9 @@ def predict_heading_error(
         sigma = max(min(rms_ref, difference_noise(mag)), 1e-9 * radius)
     resid_noise = max(rms_ref, sigma)
     try:
-        param = predicted_error(calibration, mag, resid_noise, inclination, "random")
+        param = predicted_error(
+            calibration, mag, resid_noise, inclination, "random", _free_parameters(calibration)
+        )
     except (InputError, np.linalg.LinAlgError):
         param = math.inf
     try:
@@ -779,8 +948,9 @@ def assess(
     >>> rng = np.random.default_rng(0)
     >>> u = rng.normal(size=(2000, 3)); u /= np.linalg.norm(u, axis=1, keepdims=True)
     >>> raw = u * 50.0 + [10.0, -5.0, 3.0] + rng.normal(scale=0.2, size=u.shape)
-    >>> assess(magfit.fit(raw, "quadric", field_strength=50.0), raw).verdict
-    'good'
+    >>> q = assess(magfit.fit(raw, "quadric", field_strength=50.0), raw)
+    >>> q.verdict, q.metrics["frame_determined"]  # magnetometer only: the frame is unknown
+    ('poor', False)
     """
     if not isinstance(calibration, Calibration):
         raise InputError(f"`calibration` must be a Calibration, got {type(calibration).__name__}")
@@ -893,15 +1063,37 @@ def assess(
         parts = predict_heading_error(calibration, mag, inclination=inc, noise=noise, reference=ref)
     except (InputError, np.linalg.LinAlgError) as exc:
         parts = {"total": math.inf, "error": str(exc)}
+    frame = frame_error(calibration, data, inc)
+    parts["frame"] = frame["frame"]
+    parts["frame_source"] = frame["source"]
+    parts["total"] = math.hypot(float(parts["total"]), frame["frame"])
     metrics["predicted_heading_error_terms_deg"] = parts
+    metrics["frame_determined"] = frame["determined"]
+    metrics["frame"] = frame
     pred = float(parts["total"])
     metrics["predicted_heading_error_deg"] = pred
     if not math.isfinite(pred):
         flag(2, "the data do not determine the calibration (infinite predicted error)", rot_tip)
     elif pred > target:
-        flag(1, f"predicted heading error {pred:.2f}° > target {target:g}°", rot_tip)
+        tip_text = rot_tip
+        if frame["determined"] and frame["frame"] > target and "rotation_deg" in frame:
+            tip_text = (
+                f"the calibration leaves a {frame['rotation_deg']:.1f}° rotation to the "
+                f"{frame['source']} frame ({frame['frame']:.2f}° of heading): fit with "
+                "`auto` or `aligned`, which rotate into that frame when the data determine it"
+            )
+        flag(1, f"predicted heading error {pred:.2f}° > target {target:g}°", tip_text)
     else:
         reasons.append(f"predicted heading error {pred:.2f}° ≤ target {target:g}°")
+    if math.isfinite(pred) and not frame["determined"]:
+        flag(
+            1,
+            "these data do not determine the rotation from the magnetometer to the body "
+            "frame (no accelerometer with static samples, no usable gyro): the prediction "
+            f"assumes {FRAME_PRIOR_STD_DEG:.1f}° per axis, and the verdict cannot be good",
+            "record the accelerometer (and gyro) with the magnetometer, so that the frame can "
+            "be measured (and aligned by `auto` or `aligned`)",
+        )
     return done(pred)
 
 

@@ -53,6 +53,7 @@ from magfit.core.recording import as_mag_array
 
 __all__ = [
     "DEFAULT_INCLINATION",
+    "FREE_PARAMETERS",
     "PARAM_NAMES",
     "attitude_set",
     "estimate_noise",
@@ -207,20 +208,49 @@ def _inverse(info: np.ndarray) -> np.ndarray:
     return 0.5 * (cov + cov.T)
 
 
-def parameter_covariance(calibration: Calibration, mag, noise: float | None = None) -> np.ndarray:
+#: The parameters each family of models estimates, as columns of ``θ = B φ``
+#: (:func:`parameter_covariance`): ``"full"`` all 9, ``"diagonal"`` the offset and the
+#: diagonal of ``P``, ``"sphere"`` the offset and one scale, ``"none"`` nothing.
+FREE_PARAMETERS = {
+    "full": np.eye(9),
+    "diagonal": np.eye(9)[:, [0, 1, 2, 3, 6, 8]],
+    "sphere": np.column_stack([np.eye(9)[:, :3], [0, 0, 0, 1, 0, 0, 1, 0, 1]]),
+    "none": np.zeros((9, 0)),
+}
+
+
+def parameter_covariance(
+    calibration: Calibration, mag, noise: float | None = None, free: str = "full"
+) -> np.ndarray:
     r"""Cramér–Rao covariance ``F_θ⁻¹`` of the 9 parameters (order :data:`PARAM_NAMES`).
 
     Parameters
     ----------
     calibration, mag, noise
         As for :func:`fisher_information`.
+    free : {"full", "diagonal", "sphere", "none"}
+        The parameters the model estimates (:data:`FREE_PARAMETERS`, ``θ = B φ``): the
+        covariance is ``B (Bᵀ F_θ B)⁻¹ Bᵀ``. A model with fewer parameters has a smaller
+        covariance; what it cannot represent is a bias, not a variance.
 
     Returns
     -------
     ndarray, shape (9, 9)
-        Infinite everywhere when the samples do not determine all parameters (planar data).
+        Infinite everywhere when the samples do not determine the free parameters (planar
+        data).
     """
-    return _inverse(fisher_information(calibration, mag, noise))
+    if free not in FREE_PARAMETERS:
+        raise InputError(f"`free` must be one of {sorted(FREE_PARAMETERS)}, got {free!r}")
+    basis = FREE_PARAMETERS[free]
+    if basis.shape[1] == 0:
+        return np.zeros((9, 9))
+    info = fisher_information(calibration, mag, noise)
+    if free == "full":
+        return _inverse(info)
+    sub = _inverse(basis.T @ info @ basis)
+    if not np.all(np.isfinite(sub)):
+        return np.full((9, 9), np.inf)
+    return basis @ sub @ basis.T
 
 
 def parameter_std(
