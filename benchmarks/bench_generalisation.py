@@ -56,6 +56,8 @@ def summarise(results: list[dict], mode: str) -> dict:
     fails = 0
     confusion: dict = {}
     good_eligible = good_hits = good_bad = 0
+    clean_eligible = clean_hits = 0
+    pred_groups: dict = {"frame determined": [], "frame not determined": [], "not near-planar": []}
     for r, m in rows:
         a, b, o = m["auto_deg"], m["best_fixed_deg"], r["oracle_deg"]
         if a is None:
@@ -85,10 +87,17 @@ def summarise(results: list[dict], mode: str) -> dict:
         if a is not None and a <= 1.5 and a <= 1.5 * o:
             good_eligible += 1
             good_hits += v == "good"
+            if not m.get("hard_failure"):
+                clean_eligible += 1
+                clean_hits += v == "good"
         if a is not None and a > 3 and v == "good":
             good_bad += 1
         if a is not None and m["predicted_deg"] is not None and a > 0:
             pred_ratio.append(m["predicted_deg"] / a)
+            det = "frame determined" if m.get("frame_determined") else "frame not determined"
+            pred_groups[det].append(m["predicted_deg"] / a)
+            if r["params"]["coverage"] != "near-planar":
+                pred_groups["not near-planar"].append(m["predicted_deg"] / a)
     n = len(rows)
     pr = np.asarray(pred_ratio, float)
     return {
@@ -106,6 +115,14 @@ def summarise(results: list[dict], mode: str) -> dict:
         "good_when_measured_above_3deg": good_bad,
         "predicted_over_measured": _quantiles(pred_ratio),
         "predicted_within_factor_2": float(np.mean((pr >= 0.5) & (pr <= 2.0))) if len(pr) else None,
+        "good_when_eligible_without_hard_failure": clean_hits / clean_eligible
+        if clean_eligible
+        else None,
+        "eligible_without_hard_failure": clean_eligible,
+        "predicted_within_factor_2_by_group": {
+            k: {"n": len(v), "share": float(np.mean([0.5 <= x <= 2.0 for x in v])) if v else None}
+            for k, v in pred_groups.items()
+        },
     }
 
 
@@ -135,17 +152,23 @@ def markdown(doc: dict) -> str:
                 for v in ("good", "poor", "insufficient")
             )
             pr = m["predicted_over_measured"]
+            groups = m.get("predicted_within_factor_2_by_group", {})
+            cut = [groups.get(k, {}) for k in ("frame determined", "frame not determined")]
+            by = " / ".join(f"{100 * (g.get('share') or 0):.0f} % ({g.get('n', 0)})" for g in cut)
             conf.append(
                 f"| {seed} | {mode} | {cells} | {m['good_when_measured_above_3deg']} "
                 f"| {m['good_when_eligible'] or 0:.2f} ({m['eligible_for_good']}) "
+                f"| {m.get('good_when_eligible_without_hard_failure') or 0:.2f} "
+                f"({m.get('eligible_without_hard_failure', 0)}) "
                 f"| {pr.get('median', float('nan')):.2f} "
-                f"| {100 * (m['predicted_within_factor_2'] or 0):.0f} % |"
+                f"| {100 * (m['predicted_within_factor_2'] or 0):.1f} % | {by} |"
             )
     lines += [
         "",
         "| seed | mode | good (≤1.5° / ≤3° / >3°) | poor | insufficient | good but >3° "
-        "| good when eligible | predicted/measured p50 | within ×2 |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| good when eligible | … and no hard failure | predicted/measured p50 | within ×2 "
+        "| within ×2: frame determined / not |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *conf,
     ]
     return "\n".join(lines) + "\n"
@@ -162,7 +185,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.markdown:
         with open(args.markdown, encoding="utf-8") as fh:
-            sys.stdout.write(markdown(json.load(fh)))
+            doc = json.load(fh)
+        for entry in doc["by_seed"].values():  # a --raw run: summarise again
+            if "raw" in entry:
+                entry.update({mode: summarise(entry["raw"], mode) for mode in ("field", "nofield")})
+        sys.stdout.write(markdown(doc))
         return 0
     if args.quick:
         args.scenarios, args.seeds = 20, [args.seeds[0]]

@@ -53,6 +53,10 @@ def test_run_scenario_reports_both_modes():
         assert set(m["fixed_deg"]) >= {"identity", "sphere", "quadric", "ml"}
         assert m["best_fixed"] in m["fixed_deg"]
         assert m["auto_deg"] is None or m["auto_deg"] >= 0
+        # scenario 3 has no accelerometer or gyro: the frame is not determined, and the
+        # verdict (judged on the whole recording, as `magfit fit` does) cannot be good
+        assert not out["params"]["inertial"]
+        assert m["frame_determined"] is False and m["verdict"] != "good"
 
 
 def test_quick_benchmark_runs_and_prints_json():

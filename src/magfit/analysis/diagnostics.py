@@ -531,6 +531,18 @@ def rotation_heading_error_deg(
     return float(np.degrees(np.sqrt(np.mean(var))))
 
 
+def _measured_frame(al: Any, inclination: float, source: str) -> dict:
+    """:func:`frame_error`'s result for a measured rotation (an ``Alignment``)."""
+    std = np.where(np.isfinite(al.rotation_std_deg), al.rotation_std_deg, 180.0)
+    return {
+        "frame": rotation_heading_error_deg(al.rotation_vector_deg, inclination, std),
+        "determined": True,
+        "source": source,
+        "rotation_deg": float(np.linalg.norm(al.rotation_vector_deg)),
+        "rotation_std_deg": [float(v) for v in std],
+    }
+
+
 def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict:
     r"""Heading error from the rotation between the calibration's frame and the body frame.
 
@@ -557,8 +569,8 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
     """
     mag = as_mag_array(data.mag if isinstance(data, Recording) else data, "data")
     acc = getattr(data, "acc", None)
+    gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
     if acc is not None and len(acc) == len(mag):
-        gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
         keep = static_mask(acc, gyr, t)
         if keep.sum() >= MIN_STATIC:
             idx = np.flatnonzero(keep)
@@ -567,15 +579,7 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
             except InputError:
                 al = None
             if al is not None and al.diversity >= MIN_DIVERSITY:
-                std = np.where(np.isfinite(al.rotation_std_deg), al.rotation_std_deg, 180.0)
-                return {
-                    "frame": rotation_heading_error_deg(al.rotation_vector_deg, inclination, std),
-                    "determined": True,
-                    "source": "accelerometer",
-                    "rotation_deg": float(np.linalg.norm(al.rotation_vector_deg)),
-                    "rotation_std_deg": [float(v) for v in std],
-                }
-    gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
+                return _measured_frame(al, inclination, "accelerometer")
     if gyr is not None and t is not None and len(gyr) == len(mag):
         try:
             g = gyro_alignment(calibration, mag, gyr, t)
@@ -586,15 +590,9 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
             and np.all(np.isfinite(g.rotation_vector_deg))
             and g.extra["shape_mismatch"] <= GYRO_SHAPE_LIMIT
         ):
-            std = np.where(np.isfinite(g.rotation_std_deg), g.rotation_std_deg, 180.0)
-            return {
-                "frame": rotation_heading_error_deg(g.rotation_vector_deg, inclination, std),
-                "determined": True,
-                "source": "gyro",
-                "rotation_deg": float(np.linalg.norm(g.rotation_vector_deg)),
-                "rotation_std_deg": [float(v) for v in std],
-                "shape_mismatch": float(g.extra["shape_mismatch"]),
-            }
+            out = _measured_frame(g, inclination, "gyro")
+            out["shape_mismatch"] = float(g.extra["shape_mismatch"])
+            return out
     al = calibration.diagnostics.get("alignment", {})
     if al.get("applied") and al.get("rotation_std_deg") is not None:
         std = np.asarray(al["rotation_std_deg"], dtype=float)

@@ -321,18 +321,20 @@ def run_scenario(seed: int, index: int) -> dict:
             fixed[m] = fixed_cache[key]
         cal = _fit(rec, "auto", info, sensor)
         a = err(cal)
-        verdict, predicted = None, None
+        verdict, predicted, frame_determined, hard_failure = None, None, None, None
         if cal is not None and cal.success:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     q = assess(
                         cal,
-                        rec.mag,
+                        rec,  # as `magfit fit` does: time stamps, accelerometer and gyro
                         inclination=math.radians(sensor.inclination_deg) if info else None,
                     )
                 verdict = q.verdict
                 predicted = q.metrics.get("predicted_heading_error_deg")
+                frame_determined = q.metrics.get("frame_determined")
+                hard_failure = bool(q.failures)
             except (MagfitError, ValueError, np.linalg.LinAlgError):
                 pass
         finite = {k: v for k, v in fixed.items() if math.isfinite(v)}
@@ -350,5 +352,7 @@ def run_scenario(seed: int, index: int) -> dict:
             "predicted_deg": None
             if predicted is None or not math.isfinite(float(predicted))
             else float(predicted),
+            "frame_determined": frame_determined,
+            "hard_failure": hard_failure,
         }
     return out
