@@ -63,7 +63,7 @@ def main() -> int:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 al = gyro_alignment(cal, rec.mag, rec.gyr, rec.t, estimate_bias=estimate)
-            rotated = cal._replace(
+            rotated = cal.replace(
                 soft_iron_matrix=al.rotation @ cal.soft_iron_matrix, frame="aligned"
             )
             row[name] = {

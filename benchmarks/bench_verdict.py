@@ -3,8 +3,9 @@
 Random scenarios (seeded; ``--seeds 1 2`` by default, never the seed 0 the inadequacy gain
 was looked at on): hand-held tumbling or i.i.d. attitudes restricted to a cap of the
 sphere (coverage), N 300-3000, noise 0.2-1.5 % of F, inclination ±72°, soft iron with a
-0-6° rotational part, 0-6 % disturbed samples, and a method drawn from quadric, sphere,
-nxp7, ml, robust-quadric and auto (model mismatch for the simpler ones).
+0-6° rotational part, 0-6 % disturbed samples, an accelerometer (a gyro too on the
+hand-held ones), and a method drawn from quadric, sphere, nxp7, ml, robust-quadric and
+auto (model mismatch for the simpler ones).
 
 Measured error: the random-attitude heading RMSE of the fitted calibration on 500 noisy
 raw samples of the true sensor, in the calibration's own frame against the body frame (the
@@ -32,6 +33,7 @@ from scipy.spatial.transform import Rotation
 import magfit
 from magfit.analysis.diagnostics import assess
 from magfit.core.calibration import Calibration
+from magfit.studies.generalisation import trajectory_from_rotations
 from magfit.studies.simulate import hand_trajectory
 
 METHODS = ("quadric", "sphere", "nxp7", "ml", "robust-quadric", "auto")
@@ -83,7 +85,10 @@ def scenario(rng: np.random.Generator) -> dict:
         d = rng.normal(size=(k, 3))
         raw[idx] += 0.25 * f * d / np.linalg.norm(d, axis=1, keepdims=True)
     acc = 9.81 * down
-    rec = magfit.Recording(mag=raw, t=np.arange(n) / 100.0, acc=acc)
+    # a gyro on the hand-held recordings (body rates between successive attitudes); i.i.d.
+    # attitudes have no meaningful rate, so none there
+    gyr = trajectory_from_rotations(rots, 100.0).rate if kind == "hand" else None
+    rec = magfit.Recording(mag=raw, t=np.arange(n) / 100.0, acc=acc, gyr=gyr)
     truth = Calibration(offset, np.linalg.inv(t_mat) / f, field_strength=1.0)
     return {
         "rec": rec,
