@@ -18,7 +18,7 @@ Endpoints
     ``GET /`` (the page, carrying a per-server token), ``GET /static/<file>``,
     ``GET /api/config`` (grid edges, formats, writers), ``GET /events`` (the stream),
     ``POST /api/reset``, ``/api/freeze`` ``{"frozen": bool}``, ``/api/export``
-    ``{"format": fmt}`` (the file as an attachment), ``/api/send``
+    ``{"format": fmt, "force": bool}`` (the file as an attachment), ``/api/send``
     ``{"writer": "motioncal" | "template", "template": str, "force": bool}``.
 Protection
     A page on any other site can make the browser send requests to a loopback server.
@@ -328,7 +328,9 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         fmt = doc.get("format")
         if not isinstance(fmt, str) or fmt not in self.server.config["formats"]:
             raise InputError(f"unknown export format {message_text(fmt, 40)!r}")
-        name, content = self.server.engine.export(fmt)
+        engine = self.server.engine
+        force = doc.get("force") is True
+        name, content = engine.export(fmt, force=True) if force else engine.export(fmt)
         safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in str(name))[:100]
         disposition = f'attachment; filename="{safe or "calibration"}"'
         self._send(

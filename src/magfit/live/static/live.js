@@ -156,7 +156,12 @@
     const raw = state.rawPts, cal = state.calPts;
     const c0 = mean(raw), s0 = extent(raw, c0);
     const pRaw = panel(ctx, 0, half, h, c0, s0);
-    drawAxes(ctx, panel(ctx, 0, half, h, [0, 0, 0], 4 * s0), s0);
+    // orientation triad in the corner: the raw cloud's centre is the offset, not an origin
+    const triad = (p0, p1, p2) => {
+      const r = rotate(p0, p1, p2);
+      return [40 + r[0], h - 40 - r[2], r[1]];
+    };
+    drawAxes(ctx, triad, 28);
     drawPoints(ctx, pRaw, raw, "rgba(31,95,191,0.75)");
     const radius = medianNorm(cal);
     const pCal = panel(ctx, half, half, h, [0, 0, 0], 1.25 * radius);
@@ -311,7 +316,7 @@
   }
 
   async function download(format) {
-    const response = await post("/api/export", { format });
+    const response = await post("/api/export", { format, force: $("force").checked });
     const blob = await response.blob();
     const match = /filename="([^"]+)"/.exec(response.headers.get("Content-Disposition") || "");
     const name = match ? match[1] : "calibration." + format;

@@ -1,0 +1,263 @@
+"""The browser view in headless Chromium (the system package), driven by the DevTools
+protocol over the ``websockets`` package.
+
+A real :class:`~magfit.live.engine.LiveEngine` is fed a simulated hand-held tumble
+(``paper-cb``, 100 Hz in the simulation, replayed at 500 Hz) while the page is open. The
+test checks that the page loads without a console message, that the point count and the
+coverage it shows rise, that "Save JSON" and "Export" download files with the engine's
+calibration, and saves a screenshot. It also records the sample-to-screen latency
+(``last_sample_time`` of each drawn snapshot against the page's clock at the end of the
+draw, both this machine's wall clock); ``benchmarks/bench_live_latency.py`` reports it.
+
+Environment: ``MAGFIT_LIVE_SCREENSHOT=<path>`` also writes the screenshot there,
+``MAGFIT_LIVE_REPORT=<path>`` writes the latency figures as JSON.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import itertools
+import json
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magfit.core.calibration import Calibration
+from magfit.live.engine import LiveEngine
+from magfit.live.formats import Samples
+from magfit.live.server import serve
+from magfit.studies.simulate import simulate_scenario
+
+websockets_sync = pytest.importorskip("websockets.sync.client")
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+pytestmark = pytest.mark.skipif(
+    not os.access(CHROMIUM, os.X_OK),
+    reason="headless Chromium not installed (Debian package `chromium`): browser view untested",
+)
+TIMEOUT = 60.0
+
+
+class Chromium:
+    """One headless Chromium with one page, driven over its DevTools web socket."""
+
+    def __init__(self, profile: Path) -> None:
+        self.proc = subprocess.Popen(
+            [
+                CHROMIUM,
+                "--headless=new",
+                "--remote-debugging-port=0",
+                "--remote-debugging-address=127.0.0.1",
+                f"--user-data-dir={profile}",
+                "--no-first-run",
+                "--no-default-browser-check",
+                "--disable-extensions",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-sandbox",
+                "--window-size=1280,860",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        port_file = profile / "DevToolsActivePort"
+        deadline = time.monotonic() + TIMEOUT
+        while not (port_file.exists() and len(port_file.read_text().split()) >= 2):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.close()
+                pytest.fail("Chromium did not start its DevTools endpoint")
+            time.sleep(0.05)
+        port, path = port_file.read_text().split()[:2]
+        self._stack = contextlib.ExitStack()
+        url = f"ws://127.0.0.1:{port}{path}"
+        self.ws = self._stack.enter_context(websockets_sync.connect(url, max_size=None))
+        self.ids = itertools.count(1)
+        self.events: list[dict] = []
+        target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)[
+            "sessionId"
+        ]
+        for domain in ("Runtime", "Log", "Page"):
+            self.call(f"{domain}.enable", session=True)
+
+    def call(self, method: str, *, session: bool = False, **params) -> dict:
+        msg_id = next(self.ids)
+        msg = {"id": msg_id, "method": method, "params": params}
+        if session:
+            msg["sessionId"] = self.session
+        self.ws.send(json.dumps(msg))
+        deadline = time.monotonic() + TIMEOUT
+        while time.monotonic() < deadline:
+            reply = json.loads(self.ws.recv(timeout=TIMEOUT))
+            if reply.get("id") == msg_id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply.get("result", {})
+            if "method" in reply:
+                self.events.append(reply)
+        raise TimeoutError(method)
+
+    def js(self, expression: str):
+        result = self.call(
+            "Runtime.evaluate",
+            session=True,
+            expression=expression,
+            returnByValue=True,
+            awaitPromise=True,
+        )
+        if "exceptionDetails" in result:
+            raise RuntimeError(f"{expression}: {result['exceptionDetails']}")
+        return result["result"].get("value")
+
+    def wait_for(self, expression: str, timeout: float = 20.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = self.js(expression)
+            if value:
+                return value
+            time.sleep(0.1)
+        raise AssertionError(f"timed out waiting for {expression}")
+
+    def messages(self) -> list[str]:
+        """Every console call, uncaught exception and log entry seen so far."""
+        out = []
+        for e in self.events:
+            p = e.get("params", {})
+            if e["method"] == "Runtime.consoleAPICalled":
+                out.append(f"console.{p['type']}: {[a.get('value') for a in p['args']]}")
+            elif e["method"] == "Runtime.exceptionThrown":
+                out.append(f"exception: {p['exceptionDetails'].get('text')}")
+            elif e["method"] == "Log.entryAdded":
+                out.append(f"log {p['entry']['level']}: {p['entry']['text']}")
+        return out
+
+    def close(self) -> None:
+        if getattr(self, "_stack", None) is not None:
+            self._stack.close()
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+def _feed(engine: LiveEngine, rec, stop: threading.Event, rate_hz: float = 500.0) -> None:
+    """Replay the recording in blocks of 10 samples at ``rate_hz``, stamped when fed."""
+    block = 10
+    start = time.monotonic()
+    for k in range(0, len(rec.mag), block):
+        if stop.is_set():
+            return
+        sl = slice(k, k + block)
+        engine.feed(Samples(rec.mag[sl], rec.acc[sl], read_time=time.time()))
+        delay = start + (k + block) / rate_hz - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+
+def _downloaded(folder: Path, suffix: str, timeout: float = 20.0) -> Path:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        done = [p for p in folder.glob(f"*{suffix}") if p.stat().st_size > 0]
+        if done:
+            return done[0]
+        time.sleep(0.1)
+    raise AssertionError(f"no *{suffix} file downloaded into {folder}")
+
+
+def _latency(latencies: list[float]) -> dict:
+    lat = np.asarray(latencies, float)
+    return {
+        "n_frames": int(lat.size),
+        "median_ms": float(np.median(lat)),
+        "p95_ms": float(np.percentile(lat, 95)),
+        "max_ms": float(lat.max()),
+        "target_ms": 100.0,
+    }
+
+
+def test_page_in_headless_chromium(tmp_path):
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    engine = LiveEngine(unit=rec.unit)
+    handle = serve(engine, open_browser=False)
+    profile, downloads = tmp_path / "profile", tmp_path / "downloads"
+    profile.mkdir()
+    downloads.mkdir()
+    browser = Chromium(profile)
+    stop = threading.Event()
+    feeder = threading.Thread(target=_feed, args=(engine, rec, stop), daemon=True)
+    try:
+        browser.call("Browser.setDownloadBehavior", behavior="allow", downloadPath=str(downloads))
+        browser.call("Page.navigate", session=True, url=handle.url)
+        browser.wait_for("document.readyState === 'complete' && window.magfitLive !== undefined")
+        browser.wait_for("document.getElementById('format').options.length > 0")
+        time.sleep(0.5)
+        assert browser.messages() == []  # nothing on the console on load
+        assert browser.js("document.getElementById('n-points').textContent") == "0"
+
+        feeder.start()
+        seen = []
+        deadline = time.monotonic() + TIMEOUT
+        while feeder.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.5)
+            seen.append(
+                browser.js(
+                    "[+document.getElementById('n-points').textContent,"
+                    " +document.getElementById('coverage').textContent]"
+                )
+            )
+        feeder.join(TIMEOUT)
+        browser.wait_for(f"window.magfitLive.seq === {engine.snapshot()['seq']}")
+        points = [s[0] for s in seen]
+        coverage = [s[1] for s in seen]
+        assert points == sorted(points) and points[-1] > points[0] > 0
+        assert coverage == sorted(coverage) and coverage[-1] > coverage[0]
+        snap = engine.snapshot()
+        final = browser.js(
+            "[+document.getElementById('n-points').textContent,"
+            " +document.getElementById('coverage').textContent,"
+            " document.getElementById('verdict').textContent]"
+        )
+        assert final == [len(snap["raw"]), round(snap["coverage"]["percent"], 1), snap["verdict"]]
+        assert snap["has_acc"] and browser.js("!document.getElementById('dial-box').hidden")
+        assert browser.messages() == []
+
+        shot = base64.b64decode(browser.call("Page.captureScreenshot", session=True)["data"])
+        assert shot[:8] == b"\x89PNG\r\n\x1a\n"
+        (tmp_path / "live.png").write_bytes(shot)
+        if os.environ.get("MAGFIT_LIVE_SCREENSHOT"):
+            Path(os.environ["MAGFIT_LIVE_SCREENSHOT"]).write_bytes(shot)
+
+        browser.js("document.getElementById('save-json').click()")
+        saved = _downloaded(downloads, ".json")
+        cal = Calibration.from_json_text(saved.read_text())
+        assert cal.allclose(engine.calibration())
+        browser.js(
+            "document.getElementById('format').value = 'c-header';"
+            "document.getElementById('force').checked = true;"
+            "document.getElementById('export').click()"
+        )
+        header = _downloaded(downloads, ".h").read_text()
+        assert "magfit_cal_apply" in header
+        browser.wait_for("document.getElementById('message').textContent.startsWith('saved')")
+
+        latencies = browser.js("window.magfitLive.latencies_ms")
+        report = _latency(latencies)
+        assert report["n_frames"] >= 10 and min(latencies) > -5.0  # one clock: never early
+        print("\nlive latency", json.dumps(report))
+        if os.environ.get("MAGFIT_LIVE_REPORT"):
+            Path(os.environ["MAGFIT_LIVE_REPORT"]).write_text(json.dumps(report))
+    finally:
+        stop.set()
+        browser.close()
+        handle.stop()
