@@ -10,7 +10,8 @@ calibration, and saves a screenshot. It also records the sample-to-screen latenc
 draw, both this machine's wall clock); ``benchmarks/bench_live_latency.py`` reports it.
 
 Environment: ``MAGFIT_LIVE_SCREENSHOT=<path>`` also writes the screenshot there,
-``MAGFIT_LIVE_REPORT=<path>`` writes the latency figures as JSON.
+``MAGFIT_LIVE_REPORT=<path>`` writes the latency figures as JSON, ``MAGFIT_LIVE_SEED``
+picks the simulation's seed (default 1).
 """
 
 from __future__ import annotations
@@ -187,7 +188,8 @@ def _latency(latencies: list[float]) -> dict:
 
 
 def test_page_in_headless_chromium(tmp_path):
-    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    seed = int(os.environ.get("MAGFIT_LIVE_SEED", "1"))
+    rec = simulate_scenario("paper-cb", seed=seed).recordings["calib"]
     engine = LiveEngine(unit=rec.unit)
     handle = serve(engine, open_browser=False)
     profile, downloads = tmp_path / "profile", tmp_path / "downloads"
@@ -220,8 +222,11 @@ def test_page_in_headless_chromium(tmp_path):
         browser.wait_for(f"window.magfitLive.seq === {engine.snapshot()['seq']}")
         points = [s[0] for s in seen]
         coverage = [s[1] for s in seen]
-        assert points == sorted(points) and points[-1] > points[0] > 0
-        assert coverage == sorted(coverage) and coverage[-1] > coverage[0]
+        # both grow as the board turns; coverage (of the calibrated directions) may dip a
+        # little when a refit moves the centre, so only the overall rise is required
+        assert len(seen) >= 5
+        assert points[-1] > 2 * points[0] > 0 and max(points) == points[-1]
+        assert coverage[-1] > 2 * coverage[0] > 0
         snap = engine.snapshot()
         final = browser.js(
             "[+document.getElementById('n-points').textContent,"
@@ -252,7 +257,7 @@ def test_page_in_headless_chromium(tmp_path):
         browser.wait_for("document.getElementById('message').textContent.startsWith('saved')")
 
         latencies = browser.js("window.magfitLive.latencies_ms")
-        report = _latency(latencies)
+        report = {"seed": seed, **_latency(latencies)}
         assert report["n_frames"] >= 10 and min(latencies) > -5.0  # one clock: never early
         print("\nlive latency", json.dumps(report))
         if os.environ.get("MAGFIT_LIVE_REPORT"):
