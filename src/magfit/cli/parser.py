@@ -2,13 +2,15 @@ r"""Every argument of the ``magfit`` command line (argparse only, nothing runs h
 
 :func:`build_parser` declares the commands in the order ``magfit --help`` lists them;
 each command has an ``_add_<name>`` function. The module imports argparse, the core
-errors/version and two tables of plain names (the simulated scenarios and the export
-formats), so building the parser loads none of the code the commands call.
+errors/version and three tables of plain names (the simulated scenarios, the export
+formats and the live line formats), so building the parser loads none of the code the
+commands call.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 from collections.abc import Callable
 from typing import Any
@@ -16,6 +18,7 @@ from typing import Any
 from magfit.cli.exitcodes import EXIT_USAGE
 from magfit.core.files import message_text
 from magfit.core.version import __version__
+from magfit.live.names import LINE_FORMATS
 from magfit.outputs.formats import FORMATS
 from magfit.studies.scenarios import SCENARIOS
 
@@ -309,6 +312,79 @@ def _add_report(sub: _Sub) -> None:
     _add_column_args(p)
 
 
+def loopback(text: str) -> str:
+    r"""An argparse ``type``: a loopback address (``127.0.0.1``, ``::1``, ``localhost``)."""
+    try:
+        ok = text == "localhost" or ipaddress.ip_address(text).is_loopback
+    except ValueError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(
+            f"the browser view serves this machine only: expected a loopback address "
+            f"(127.0.0.1, ::1, localhost), got {text!r}"
+        )
+    return text
+
+
+def _add_live(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "live",
+        help="calibrate while you rotate the board: serial, UDP, TCP, stdin or a file",
+        description="Read a live stream of samples, fit and judge it as it grows, show it "
+        "in the browser (or, with --no-browser, on one status line) and write the final "
+        "calibration to -o at the end of the input or on Ctrl-C (docs/live.md).",
+    )
+    p.add_argument(
+        "data",
+        nargs="?",
+        metavar="SOURCE",
+        help="serial port, '-' (stdin), udp://[host]:port, tcp://host:port or a file",
+    )
+    p.add_argument("--list-ports", action="store_true", help="list the serial ports and exit")
+    p.add_argument("--baud", type=count(1), default=115200, help="serial baud rate (115200)")
+    p.add_argument("--follow", action="store_true", help="file: keep reading as it grows")
+    p.add_argument(
+        "--format",
+        choices=LINE_FORMATS,
+        help="line format (default: detected): raw (MotionCal Raw:), uni (Uni:), json, kv, csv",
+    )
+    p.add_argument(
+        "--columns", metavar="N1,N2,...", help="csv: names of the fields, e.g. t,mx,my,mz"
+    )
+    p.add_argument("--unit", help="unit label of the field (raw and uni are uT)")
+    p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
+    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
+    p.add_argument(
+        "--field-strength",
+        type=real(0, low_open=True),
+        help="target |m| in the data's unit (default 1: normalised)",
+    )
+    p.add_argument("--inclination", type=real(-90, 90), help="magnetic inclination, degrees")
+    p.add_argument(
+        "--target-deg",
+        type=real(0, None, low_open=True),
+        default=1.5,
+        help="heading RMSE a 'good' verdict must be predicted to reach, degrees (default 1.5)",
+    )
+    p.add_argument("--until", choices=("good",), help="stop when the verdict is good")
+    p.add_argument(
+        "--duration", type=real(0, low_open=True), metavar="S", help="stop after S seconds"
+    )
+    p.add_argument("--record", metavar="FILE.csv", help="save the accepted stream as a CSV")
+    p.add_argument("-o", "--output", metavar="CAL.json", help="write the final calibration")
+    p.add_argument("--json", action="store_true", help="print the final calibration JSON")
+    p.add_argument("--no-browser", action="store_true", help="terminal mode: no browser view")
+    p.add_argument(
+        "--host",
+        type=loopback,
+        default="127.0.0.1",
+        help="browser view address (loopback only, default 127.0.0.1)",
+    )
+    p.add_argument(
+        "--port", type=count(0), default=0, help="browser view port (default: a free one)"
+    )
+
+
 # ---------------------------------------------------------------------- the parser
 _ADDERS = {
     "methods": _add_methods,
@@ -321,6 +397,7 @@ _ADDERS = {
     "export": _add_export,
     "field": _add_field,
     "report": _add_report,
+    "live": _add_live,
 }
 
 #: Command names in ``magfit --help`` order; ``magfit.cli.commands.<name>`` runs each.

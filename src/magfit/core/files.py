@@ -1,6 +1,7 @@
 r"""Writing output files: one mechanism for every writer of magfit.
 
-:func:`atomic_write_bytes` is the only way magfit writes a file. Its rules
+:func:`atomic_write_bytes` (or, for content written piece by piece,
+:func:`atomic_open`) is the only way magfit writes a file. Its rules
 (docs/inputs.md "Outputs"):
 
 * ``"-"`` is standard output.
@@ -28,11 +29,13 @@ import tempfile
 import unicodedata
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any, BinaryIO
 
 from magfit.core.errors import InputError
 
 __all__ = [
     "STDIO",
+    "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
     "check_not_input",
@@ -145,15 +148,33 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     InputError
         ``path`` is an input of the command, or cannot be written; no partial file is left.
     """
+    with atomic_open(path) as handle:
+        handle.write(data)
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike) -> Iterator[BinaryIO]:
+    r"""A binary handle whose content replaces ``path`` when the block ends normally.
+
+    The rules of :func:`atomic_write_bytes`, for content written piece by piece (a
+    stream recorded as it arrives): a regular file appears whole when the block ends,
+    and not at all when it ends with an exception (Ctrl-C included); ``"-"`` is standard
+    output and a device or FIFO is written in place.
+
+    Raises
+    ------
+    InputError
+        ``path`` is an input of the command, or cannot be written; no partial file is left.
+    """
     check_not_input(path)
     if os.fspath(path) == STDIO:
         out = getattr(sys.stdout, "buffer", None)
         if out is None:
-            sys.stdout.write(data.decode("utf-8"))
-        else:
-            sys.stdout.flush()
-            out.write(data)
-            out.flush()
+            yield _TextSink(sys.stdout)
+            return
+        sys.stdout.flush()
+        yield out
+        out.flush()
         return
     shown = message_text(os.fspath(path))
     try:
@@ -166,8 +187,12 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise InputError(f"cannot write {shown}: it is a folder")
     if info is not None and not stat.S_ISREG(info.st_mode):
         try:
-            with open(path, "wb") as handle:  # device, FIFO: written in place, never replaced
-                handle.write(data)
+            handle = open(path, "wb")  # device, FIFO: written in place, never replaced
+        except OSError as exc:
+            raise InputError(f"cannot write {shown}: {exc.strerror or exc}") from None
+        try:
+            with handle:
+                yield handle
         except OSError as exc:
             raise InputError(f"cannot write {shown}: {exc.strerror or exc}") from None
         return
@@ -185,7 +210,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise InputError(f"cannot write {shown}: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            yield handle
         os.chmod(tmp, mode)
         os.replace(tmp, target)
     except BaseException as exc:
@@ -194,6 +219,17 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         if isinstance(exc, OSError):
             raise InputError(f"cannot write {shown}: {exc.strerror or exc}") from None
         raise
+
+
+class _TextSink:
+    """A binary ``write`` onto a text stream (standard output replaced by a test)."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, data: bytes) -> int:
+        self._stream.write(data.decode("utf-8"))
+        return len(data)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

@@ -42,6 +42,7 @@ from magfit.core.recording import Recording
 from magfit.live.buffer import PER_CELL, STORE_CAP, BinnedBuffer, SampleStore
 from magfit.live.formats import Row, Samples
 from magfit.methods.fitting import fit
+from magfit.methods.registry import check_options, resolve
 from magfit.outputs.export import export_calibration
 from magfit.outputs.formats import FORMATS
 
@@ -180,6 +181,8 @@ class LiveEngine:
         if target_deg is not None:
             self._assess["target_deg"] = float(target_deg)
         self.writer = writer
+        spec, preset = resolve(method)  # an unknown method or option fails here, not later
+        check_options(spec, {**preset, **dict(options or {})})
         self.method = method
         self.options = dict(options or {})
         self.fit_interval = float(fit_interval)
@@ -285,6 +288,10 @@ class LiveEngine:
         self._maybe_fit()
 
     # ------------------------------------------------------------------ fitting
+    def tick(self) -> None:
+        r"""Refit if one is due (:meth:`feed` does this itself; call it while input is quiet)."""
+        self._maybe_fit()
+
     def _maybe_fit(self) -> None:
         with self._lock:
             due = (

@@ -46,6 +46,7 @@ import numpy as np
 
 from magfit.core.errors import InputError
 from magfit.core.files import message_text
+from magfit.live.names import LINE_FORMATS
 
 __all__ = [
     "DETECT_LINES",
@@ -64,8 +65,6 @@ MAX_LINE = 1024
 DETECT_LINES = 5
 #: Candidate lines kept while detecting (older ones are skipped).
 DETECT_KEEP = 64
-#: Format names, in the order detection prefers them.
-LINE_FORMATS = ("raw", "uni", "json", "kv", "csv")
 
 #: MotionCal's scales (m/s², rad/s and µT per count of a ``Raw:`` line).
 RAW_ACC = 9.8 / 8192.0

@@ -1,0 +1,113 @@
+r"""``magfit live``: calibrate while the board turns (docs/live.md).
+
+The command opens the source, starts the browser view (unless ``--no-browser``; then
+the terminal status line), runs :func:`magfit.live.session.run_session` and writes the
+final calibration to ``-o`` when it succeeded. Exit code 0 when the final fit succeeded
+(also after Ctrl-C, which ends a session normally), 1 when it failed; a failed fit never
+writes ``-o``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from magfit.cli.commands.fit import summary
+from magfit.cli.common import options
+from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
+from magfit.core.errors import InputError
+from magfit.core.files import check_not_input, message_text, protect_inputs
+from magfit.live.engine import LiveEngine
+from magfit.live.formats import LineDecoder
+from magfit.live.server import serve
+from magfit.live.session import run_session
+from magfit.live.sources import list_ports, open_source
+from magfit.live.terminal import StatusLine
+
+__all__ = ["run"]
+
+
+def _list_ports() -> int:
+    ports = list_ports()
+    for device, description in ports:
+        print(f"{message_text(device, 200)}\t{message_text(description, 200)}")
+    if not ports:
+        print("magfit: no serial ports found", file=sys.stderr)
+    return EXIT_OK
+
+
+def run(args: argparse.Namespace) -> int:
+    r"""Run one live session; write ``-o``; print the summary (or ``--json``)."""
+    if args.list_ports:
+        return _list_ports()
+    if args.data is None:
+        raise InputError(
+            "give a SOURCE: a serial port, '-' (stdin), udp://[host]:port, tcp://host:port "
+            "or a file (magfit live --list-ports lists the serial ports)"
+        )
+    if args.record:
+        check_not_input(args.record)
+        if args.output:
+            with protect_inputs([args.record]):
+                check_not_input(args.output)
+    source = open_source(args.data, baud=args.baud, follow=args.follow)
+    decoder = LineDecoder(args.format, args.columns)
+    engine = LiveEngine(
+        unit=args.unit,
+        field=args.field_strength,
+        target_deg=args.target_deg,
+        writer=source,
+        method=args.method,
+        options=options(args.option),
+        inclination=None if args.inclination is None else math.radians(args.inclination),
+    )
+    view = None
+    status = StatusLine(tty=False if not args.no_browser else None)
+    if not args.no_browser:
+        view = serve(engine, host=args.host, port=args.port, open_browser=True)
+        print(f"magfit: live view at {view.url} (Ctrl-C ends)", file=sys.stderr, flush=True)
+    try:
+        result = run_session(
+            source,
+            engine,
+            decoder,
+            record=args.record,
+            until=args.until,
+            duration=args.duration,
+            status=status,
+        )
+    finally:
+        status.close()
+        if view is not None:
+            view.stop()
+    cal = result.calibration
+    print(
+        f"magfit: {result.reason}: {result.n_accepted} samples accepted, "
+        f"{result.n_skipped} lines skipped (format {result.format or 'not detected'})",
+        file=sys.stderr,
+    )
+    if result.source_error:
+        print(f"magfit: the source failed: {message_text(result.source_error)}", file=sys.stderr)
+    if args.record:
+        print(f"wrote {message_text(args.record)} ({result.n_recorded} samples)", file=sys.stderr)
+    written = bool(args.output) and cal.success
+    if written:
+        cal.to_json(args.output)
+    elif args.output:
+        print(f"magfit: the fit failed: {message_text(args.output)} not written", file=sys.stderr)
+    if args.json:
+        sys.stdout.write(cal.to_json())
+    else:
+        print(summary(cal))
+        quality = result.quality
+        if quality is not None:
+            print(
+                f"verdict         {quality.verdict}: predicted heading error "
+                f"{quality.predicted_heading_error_deg:.2f} deg (target {quality.target_deg:g})"
+            )
+            for tip in quality.advice:
+                print(f"advice          {tip}")
+        if written and args.output != "-":
+            print(f"wrote {message_text(args.output)}")
+    return EXIT_OK if cal.success else EXIT_FAILED
