@@ -88,6 +88,8 @@ class FakeEngine:
         return "magfit_cal.json", self.cal.to_json().encode()
 
     def send(self, payload: bytes) -> None:
+        if self.writable is None:
+            raise BrokenPipeError(32, "Broken pipe")
         if not self.writable:
             raise InputError("the source is not writable (stdin)")
         self.sent.append(payload)
@@ -243,6 +245,9 @@ def test_export_and_send(live):
     engine.writable = False
     r, body = _post(handle, "/api/send", {"writer": "motioncal"}, token=token)
     assert r.status == 400 and "not writable" in json.loads(body)["error"]
+    engine.writable = None  # unplugged while writing
+    r, body = _post(handle, "/api/send", {"writer": "motioncal"}, token=token)
+    assert r.status == 502 and "Broken pipe" in json.loads(body)["error"]
 
 
 def test_stream_pushes_new_snapshots(live):

@@ -42,6 +42,7 @@ import math
 import secrets
 import socket
 import socketserver
+import sys
 import threading
 import time
 import webbrowser
@@ -311,6 +312,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
                 action(doc)
         except MagfitError as exc:
             self._error(400, str(exc))
+        except OSError as exc:  # the device went away while writing to it
+            self._error(502, f"the device write failed: {exc.strerror or exc}")
         return None
 
     def _reset(self, doc: dict) -> None:
@@ -351,6 +354,11 @@ class _HTTPServer(http.server.ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = False
     request_queue_size = 16
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        """A page that went away is not an error; anything else is reported as usual."""
+        if not isinstance(sys.exc_info()[1], OSError):
+            super().handle_error(request, client_address)
 
     def server_bind(self) -> None:
         """Bind without :func:`socket.getfqdn` (a reverse DNS look-up of the address)."""
