@@ -70,11 +70,17 @@ class Chromium:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
+        try:
+            self._connect(profile)
+        except BaseException:
+            self.close()
+            raise
+
+    def _connect(self, profile: Path) -> None:
         port_file = profile / "DevToolsActivePort"
         deadline = time.monotonic() + TIMEOUT
         while not (port_file.exists() and len(port_file.read_text().split()) >= 2):
             if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.close()
                 pytest.fail("Chromium did not start its DevTools endpoint")
             time.sleep(0.05)
         port, path = port_file.read_text().split()[:2]
@@ -195,10 +201,11 @@ def test_page_in_headless_chromium(tmp_path):
     profile, downloads = tmp_path / "profile", tmp_path / "downloads"
     profile.mkdir()
     downloads.mkdir()
-    browser = Chromium(profile)
+    browser = None
     stop = threading.Event()
     feeder = threading.Thread(target=_feed, args=(engine, rec, stop), daemon=True)
     try:
+        browser = Chromium(profile)
         browser.call("Browser.setDownloadBehavior", behavior="allow", downloadPath=str(downloads))
         browser.call("Page.navigate", session=True, url=handle.url)
         browser.wait_for("document.readyState === 'complete' && window.magfitLive !== undefined")
@@ -264,5 +271,6 @@ def test_page_in_headless_chromium(tmp_path):
             Path(os.environ["MAGFIT_LIVE_REPORT"]).write_text(json.dumps(report))
     finally:
         stop.set()
-        browser.close()
+        if browser is not None:
+            browser.close()
         handle.stop()
