@@ -5,9 +5,11 @@ A real :class:`~magfit.live.engine.LiveEngine` is fed a simulated hand-held tumb
 (``paper-cb``, 100 Hz in the simulation, replayed at 500 Hz) while the page is open. The
 test checks that the page loads without a console message, that the point count and the
 coverage it shows rise, that "Save JSON" and "Export" download files with the engine's
-calibration, and saves a screenshot. It also records the sample-to-screen latency
-(``last_sample_time`` of each drawn snapshot against the page's clock at the end of the
-draw, both this machine's wall clock); ``benchmarks/bench_live_latency.py`` reports it.
+calibration, that "Send to device" writes MotionCal's packet and a template line to the
+engine's device, that "Freeze" and "Reset" reach the engine, and saves a screenshot. It
+also records the sample-to-screen latency (``last_sample_time`` of each drawn snapshot
+against the page's clock at the end of the draw, both this machine's wall clock);
+``benchmarks/bench_live_latency.py`` reports it.
 
 Environment: ``MAGFIT_LIVE_SCREENSHOT=<path>`` also writes the screenshot there,
 ``MAGFIT_LIVE_REPORT=<path>`` writes the latency figures as JSON, ``MAGFIT_LIVE_SEED``
@@ -158,6 +160,19 @@ class Chromium:
             self.proc.wait(10)
 
 
+class _Device:
+    """A writable source that keeps what the engine sends to it."""
+
+    name = "test device"
+    writable = True
+
+    def __init__(self) -> None:
+        self.written: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.written.append(data)
+
+
 def _feed(engine: LiveEngine, rec, stop: threading.Event, rate_hz: float = 500.0) -> None:
     """Replay the recording in blocks of 10 samples at ``rate_hz``, stamped when fed."""
     block = 10
@@ -196,7 +211,8 @@ def _latency(latencies: list[float]) -> dict:
 def test_page_in_headless_chromium(tmp_path):
     seed = int(os.environ.get("MAGFIT_LIVE_SEED", "1"))
     rec = simulate_scenario("paper-cb", seed=seed).recordings["calib"]
-    engine = LiveEngine(unit=rec.unit)
+    device = _Device()
+    engine = LiveEngine(unit=rec.unit, writer=device)
     handle = serve(engine, open_browser=False)
     profile, downloads = tmp_path / "profile", tmp_path / "downloads"
     profile.mkdir()
@@ -263,12 +279,40 @@ def test_page_in_headless_chromium(tmp_path):
         assert "magfit_cal_apply" in header
         browser.wait_for("document.getElementById('message').textContent.startsWith('saved')")
 
+        browser.js(
+            "document.getElementById('writer').value = 'motioncal';"
+            "document.getElementById('send').click()"
+        )
+        browser.wait_for("document.getElementById('message').textContent.startsWith('sent 68')")
+        assert len(device.written) == 1 and device.written[0][:2] == b"uT"
+        browser.js(
+            "const w = document.getElementById('writer'); w.value = 'template';"
+            "w.dispatchEvent(new Event('change'));"
+            "document.getElementById('template').value = 'OFS {ox:.1f} {oy:.1f} {oz:.1f}';"
+            "document.getElementById('send').click()"
+        )
+        browser.wait_for("document.getElementById('message').textContent.includes('template')")
+        o = engine.calibration().hard_iron_offset
+        assert device.written[1] == f"OFS {o[0]:.1f} {o[1]:.1f} {o[2]:.1f}\n".encode()
+
+        browser.js("document.getElementById('freeze').click()")
+        browser.wait_for("document.getElementById('connection').textContent === 'frozen'")
+        assert engine.frozen
+        browser.js("document.getElementById('freeze').click()")
+        browser.wait_for("document.getElementById('connection').textContent === 'live'")
+        assert not engine.frozen
+        assert browser.messages() == []
+
         latencies = browser.js("window.magfitLive.latencies_ms")
         report = {"seed": seed, **_latency(latencies)}
         assert report["n_frames"] >= 10 and min(latencies) > -5.0  # one clock: never early
         print("\nlive latency", json.dumps(report))
         if os.environ.get("MAGFIT_LIVE_REPORT"):
             Path(os.environ["MAGFIT_LIVE_REPORT"]).write_text(json.dumps(report))
+
+        browser.js("document.getElementById('reset').click()")
+        browser.wait_for("document.getElementById('n-points').textContent === '0'")
+        assert engine.snapshot()["n_accepted"] == 0
     finally:
         stop.set()
         if browser is not None:
