@@ -6,6 +6,9 @@ These build noise-free or noisy ellipsoid data directly from the model
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -147,3 +150,86 @@ def near_planar_data(
     y = h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
     acc = rot.inv().apply([0, 0, -9.81]) + rng.normal(scale=acc_noise, size=(n, 3))
     return y, acc
+
+
+# ---------------------------------------------------------------------- live streams
+#: Lines a board prints before its data (ESP32 ROM, an Arduino sketch's banner).
+BOOT_LINES = (
+    "ets Jun  8 2016 00:22:57",
+    "rst:0x1 (POWERON_RESET),boot:0x13 (SPI_FAST_FLASH_BOOT)",
+    "load:0x3fff0018,len:4",
+    "Adafruit LIS3MDL test!",
+    "LIS3MDL Found!",
+    "Range set to: +-4 gauss",
+)
+
+
+def motioncal_raw(rec) -> tuple[list[str], np.ndarray]:
+    """MotionCal ``Raw:`` lines of a simulated recording (mG) and the field each encodes, µT.
+
+    An independent copy of MotionCal's scales: acceleration ``a·8192/9.8`` counts,
+    rate ``°/s·16``, field ``µT·10`` (= mG) counts, each rounded to an integer.
+    """
+    acc = np.round(rec.acc * 8192.0 / 9.8).astype(int)
+    gyr = np.round(np.degrees(rec.gyr) * 16.0).astype(int)
+    mag = np.round(rec.mag).astype(int)
+    lines = [
+        "Raw:" + ",".join(str(v) for v in (*acc[i], *gyr[i], *mag[i])) for i in range(len(rec))
+    ]
+    return lines, mag / 10.0
+
+
+def with_junk(lines: list[str], seed: int = 0, every: int = 37) -> tuple[list[str], np.ndarray]:
+    """Boot lines first, then ``lines`` with about one in ``every`` torn in half.
+
+    Returns the stream and a mask of the lines of ``lines`` that stayed whole. A torn
+    line keeps its first half (too few fields), as a serial port read mid-line gives.
+    """
+    rng = np.random.default_rng(seed)
+    torn = rng.random(len(lines)) < 1.0 / every
+    out = list(BOOT_LINES)
+    for line, cut in zip(lines, torn, strict=True):
+        out.append(line[: max(4, len(line) // 3)] if cut else line)
+    return out, ~torn
+
+
+class PtyDevice:
+    """A simulated serial device: a pseudo-terminal whose master side emits lines.
+
+    ``path`` is the slave's name (what pyserial opens). ``emit(lines, rate)`` writes the
+    lines with CR LF at ``rate`` Hz in a thread; ``done`` is set after the last one.
+    """
+
+    def __init__(self) -> None:
+        import threading
+        import tty
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)  # no echo, no line editing: what a USB serial port gives
+        self.path = os.ttyname(self.slave)
+        self.done = threading.Event()
+        self._thread = None
+
+    def emit(self, lines: list[str], rate: float = 100.0) -> None:
+        import threading
+        import time
+
+        def run() -> None:
+            start = time.monotonic()
+            for i, line in enumerate(lines):
+                wait = start + i / rate - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                try:
+                    os.write(self.master, (line + "\r\n").encode("ascii"))
+                except OSError:  # closed: the test is over
+                    return
+            self.done.set()
+
+        self._thread = threading.Thread(target=run, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)

@@ -453,8 +453,10 @@ class LiveEngine:
             directions = calibrated
         else:
             calibrated = np.empty((0, 3))
-            centre = self._centre if self._centre is not None else raw.mean(axis=0)
-            directions = raw - centre if len(raw) else raw
+            centre = self._centre
+            if centre is None:
+                centre = raw.mean(axis=0) if len(raw) else np.zeros(3)
+            directions = raw - centre
         cells = COVERAGE_GRID.counts(directions) if len(raw) else np.zeros(COVERAGE_GRID.n_cells)
         metrics = quality.metrics if quality is not None else {}
         gauges = [

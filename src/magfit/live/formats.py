@@ -21,11 +21,12 @@ Formats (docs/live.md "Line formats")
         One JSON object per line: ``{"mx": …, "my": …, "mz": …}``, ``{"x": …}`` or
         ``{"mag": [x, y, z], "acc": […], "gyr": […], "t": …}``.
 Detection
-    Until a format is chosen, each line that some format can decode is kept (at most
-    :data:`DETECT_KEEP` of them); the first format that decodes :data:`DETECT_LINES`
-    of them wins, ties going to the order of :data:`LINE_FORMATS` (``Raw:`` before
-    ``Uni:`` when a sketch prints both, as MotionCal reads ``Raw:``). The kept lines are
-    then decoded with it. ``format=`` skips the detection.
+    Until a format is chosen, each line that some format can decode is kept; the first
+    format that decodes :data:`DETECT_LINES` of them wins (so at most
+    ``5·(DETECT_LINES − 1) + 1`` = 21 lines are ever kept), ties going to the order of
+    :data:`LINE_FORMATS` (``Raw:`` before ``Uni:`` when a sketch prints both, as
+    MotionCal reads ``Raw:``). The kept lines are then decoded with it. ``format=``
+    skips the detection.
 Skipped lines
     A line that is too long (:data:`MAX_LINE` bytes), not text, not of the chosen format
     (boot messages, ``Cal1:`` echoes, a torn line with too few or too many fields, a
@@ -63,8 +64,6 @@ __all__ = [
 MAX_LINE = 1024
 #: Lines a format must decode before detection chooses it.
 DETECT_LINES = 5
-#: Candidate lines kept while detecting (older ones are skipped).
-DETECT_KEEP = 64
 
 #: MotionCal's scales (m/s², rad/s and µT per count of a ``Raw:`` line).
 RAW_ACC = 9.8 / 8192.0
@@ -499,9 +498,6 @@ class LineDecoder:
         if not hits:
             self.n_skipped += 1
             return
-        if len(self._held) == DETECT_KEEP:
-            self._held.popleft()
-            self.n_skipped += 1
         self._held.append(text)
         for f in hits:
             self._votes[f] += 1
