@@ -5,7 +5,8 @@ the test feeds the real live engine at 500 Hz and the page records, for every sn
 draws, its own clock at the end of the draw minus the snapshot's ``last_sample_time``
 (the same machine's wall clock). Prints one JSON document: per seed the number of drawn
 frames, the median, 95th percentile and maximum latency (ms), and whether the 95th
-percentile meets the 100 ms target.
+percentile meets the 100 ms target; and the median time the server takes to encode one
+full snapshot (2 × 2000 points) into a frame.
 
     python benchmarks/bench_live_latency.py [--seeds 1 2] [--screenshot docs/img/live.png]
 """
@@ -18,9 +19,16 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from magfit.live.server import encode_snapshot  # noqa: E402 - after the path set-up
+
 TEST = ROOT / "tests" / "live" / "test_page.py"
 TARGET_MS = 100.0
 
@@ -44,13 +52,27 @@ def run(seed: int, screenshot: str | None) -> dict:
         return out
 
 
+def encode_cost(repeats: int = 50) -> dict:
+    """Median time to encode one full snapshot (2 × 2000 points) into an SSE frame."""
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(2, 2000, 3)) * 500.0
+    snap = {"seq": 1, "raw": pts[0].tolist(), "calibrated": pts[1].tolist(), "gauges": []}
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        frame = encode_snapshot(snap)
+        times.append(time.perf_counter() - t0)
+    return {"encode_ms_median": 1e3 * float(np.median(times)), "frame_bytes": len(frame)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--screenshot", help="also save the first run's screenshot here")
     args = parser.parse_args()
     runs = [run(s, args.screenshot if i == 0 else None) for i, s in enumerate(args.seeds)]
-    print(json.dumps({"benchmark": "live_latency", "target_ms": TARGET_MS, "runs": runs}, indent=2))
+    doc = {"benchmark": "live_latency", "target_ms": TARGET_MS, "runs": runs, **encode_cost()}
+    print(json.dumps(doc, indent=2))
 
 
 if __name__ == "__main__":

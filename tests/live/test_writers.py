@@ -7,6 +7,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data
 from magfit.core.calibration import Calibration
@@ -150,3 +152,21 @@ def test_write_for_device_dispatch():
         write_for_device(None, "motioncal", {})
     with pytest.raises(InputError, match="empty"):
         write_for_device(cal, "template", {"template": 5})
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.text(max_size=80)
+    | st.lists(st.sampled_from([*TEMPLATE_FIELDS, "x"])).map(
+        lambda names: " ".join("{" + n + "}" for n in names)
+    )
+)
+def test_template_output_is_one_ascii_line_or_refused(template):
+    cal = _cal()
+    try:
+        line = line_template(cal, template)
+    except InputError:
+        return
+    text = line.decode("ascii")
+    assert text.endswith("\n") and text.count("\n") == 1
+    assert all(32 <= ord(c) < 127 for c in text[:-1])

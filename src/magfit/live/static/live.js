@@ -13,7 +13,7 @@
   let config = null;
   let state = null;
   let drawPending = false;
-  let lastLatencySeq = null;
+  let lastSampleTime = null;
 
   // ------------------------------------------------------------------ data
   function decodePoints(packed) {
@@ -191,10 +191,12 @@
     if (typeof g === "number") return num(g, 2);
     if (g === null || g === undefined) return "–";
     if (typeof g !== "object") return String(g);
+    // the engine's gauges are percentages when their key says so (gaps_percent, ...)
+    const unit = g.unit || (/_percent$/.test(String(g.key || "")) ? "%" : "");
     let text = typeof g.value === "number" ? num(g.value, 2) : String(g.value ?? "–");
-    if (g.unit) text += " " + g.unit;
     const lim = g.limit ?? g.target ?? g.threshold;
-    if (typeof lim === "number") text += " (limit " + num(lim, 2) + ")";
+    if (typeof lim === "number") text += " " + unit + " (limit " + num(lim, 2) + " " + unit + ")";
+    else if (unit) text += " " + unit;
     return text;
   }
 
@@ -281,8 +283,10 @@
     stats.n_points = state.rawPts.length / 3;
     stats.coverage = state.coverage ? state.coverage.percent : 0;
     stats.seq = state.seq;
-    if (typeof state.last_sample_time === "number" && !state.frozen && state.seq !== lastLatencySeq) {
-      lastLatencySeq = state.seq;
+    // a frame counts once per newest sample: a refit, freeze or resume redraws old samples
+    const t = state.last_sample_time;
+    if (typeof t === "number" && !state.frozen && t !== lastSampleTime) {
+      lastSampleTime = t;
       stats.latencies_ms.push(now - 1000 * state.last_sample_time);
       if (stats.latencies_ms.length > 5000) stats.latencies_ms.splice(0, 1000);
     }
