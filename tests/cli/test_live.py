@@ -243,3 +243,24 @@ def test_list_ports(capsys, monkeypatch):
     )
     assert main(["live", "--list-ports"]) == 0
     assert capsys.readouterr().out == "/dev/ttyACM0\tTeensy\\x1b[2J\n"
+
+
+def test_browser_view_is_served_and_stopped(tmp_path, capsys, monkeypatch):
+    calls = []
+
+    class View:
+        url = "http://127.0.0.1:5555/?t=x"
+
+        def stop(self) -> None:
+            calls.append("stop")
+
+    def serve(engine, *, host, port, open_browser):
+        calls.append((host, port, open_browser, engine.snapshot()["n_accepted"]))
+        return View()
+
+    monkeypatch.setattr("magfit.cli.commands.live.serve", serve)
+    data = tmp_path / "s.csv"
+    data.write_text("".join(f"{x},{y},{z}\n" for x, y, z in np.round(_calibration().mag, 2)))
+    assert main(["live", str(data), "--port", "5555", "-o", str(tmp_path / "c.json")]) == 0
+    assert calls == [("127.0.0.1", 5555, True, 0), "stop"]
+    assert "live view at http://127.0.0.1:5555/" in capsys.readouterr().err
