@@ -79,18 +79,24 @@ class BinnedBuffer:
         if self._cols is None:
             self._cols = _empty(cols, self.capacity)
         cells = self.grid.cell_index(block.mag - centre)
-        placed = 0
+        index = np.flatnonzero(cells >= 0)
+        cells = cells[index]
         k = self.per_cell
-        for i, cell in enumerate(cells.tolist()):
-            if cell < 0:
-                continue
-            slot = cell * k + int(self._next[cell])
-            self._next[cell] = (self._next[cell] + 1) % k
-            for name, arr in cols.items():
-                self._cols[name][slot] = arr[i]
-            self._seq[slot] = first_seq + i
-            placed += 1
-        return placed
+        # the j-th sample of a cell in this block goes to ring position next + j (mod k);
+        # only the last k of a cell survive, so earlier ones are not written at all
+        order = np.argsort(cells, kind="stable")
+        index, cells = index[order], cells[order]
+        counts = np.bincount(cells, minlength=self.grid.n_cells)
+        starts = np.cumsum(counts) - counts
+        rank = np.arange(len(cells)) - starts[cells]
+        keep = rank >= counts[cells] - k
+        index, cells, rank = index[keep], cells[keep], rank[keep]
+        slots = cells * k + (self._next[cells] + rank) % k
+        for name, arr in cols.items():
+            self._cols[name][slots] = arr[index]
+        self._seq[slots] = first_seq + index
+        self._next = (self._next + counts) % k
+        return int(counts.sum())
 
     def contents(self) -> Samples:
         r"""The kept samples in arrival order."""

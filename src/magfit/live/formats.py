@@ -71,8 +71,6 @@ RAW_GYR = math.pi / 180.0 / 16.0
 RAW_MAG = 0.1
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_FLOAT = re.compile(rf"^{_NUMBER}$")
-_INT = re.compile(r"^[-+]?\d{1,6}$")
 _SPLIT = re.compile(r"[,;\s]+")
 _PAIR = re.compile(rf"([A-Za-z_][A-Za-z0-9_.]*)\s*[:=]\s*({_NUMBER})(?=[\s,;]|$)")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
@@ -232,23 +230,29 @@ def parse_columns(text: str | Sequence[str] | None) -> tuple[str, ...] | None:
 
 
 # ---------------------------------------------------------------------- one line, one format
-def _numbers(fields: Sequence[str], pattern: re.Pattern = _FLOAT) -> list[float] | None:
-    if not all(pattern.match(f) for f in fields):
+def _numbers(fields: Sequence[str], kind: type = float) -> list[float] | None:
+    """The fields as numbers (``int`` or ``float`` syntax of ASCII digits), else ``None``."""
+    try:
+        values = [kind(f) for f in fields]
+    except ValueError:
         return None
-    return [float(f) for f in fields]
+    # int() and float() also take "1_000" and non-ASCII digits: not what a board prints
+    if any(not f.isascii() or "_" in f for f in fields):
+        return None
+    return [float(v) for v in values]
 
 
-def _prefixed(text: str, prefix: str, pattern: re.Pattern) -> list[float] | None:
+def _prefixed(text: str, prefix: str, kind: type) -> list[float] | None:
     if not text.startswith(prefix):
         return None
-    fields = [f.strip() for f in text[len(prefix) :].split(",")]
+    fields = text[len(prefix) :].split(",")
     if len(fields) != 9:
         return None
-    return _numbers(fields, pattern)
+    return _numbers(fields, kind)
 
 
 def _parse_raw(text: str, columns: object = None) -> Row | None:
-    v = _prefixed(text, "Raw:", _INT)
+    v = _prefixed(text, "Raw:", int)
     if v is None or not all(-32768 <= x <= 32767 for x in v):
         return None
     return Row(
@@ -259,7 +263,7 @@ def _parse_raw(text: str, columns: object = None) -> Row | None:
 
 
 def _parse_uni(text: str, columns: object = None) -> Row | None:
-    v = _prefixed(text, "Uni:", _FLOAT)
+    v = _prefixed(text, "Uni:", float)
     if v is None:
         return None
     return _checked(Row(tuple(v[6:9]), tuple(v[0:3]), tuple(v[3:6])))

@@ -27,10 +27,14 @@ from magfit.live.formats import LineDecoder, Samples
 from magfit.live.record import Recorder
 from magfit.live.sources import Source
 
-__all__ = ["TICK", "UNTIL", "SessionResult", "run_session"]
+__all__ = ["DRAIN_BLOCKS", "STATUS_INTERVAL", "TICK", "UNTIL", "SessionResult", "run_session"]
 
 #: Longest wait for input before the engine and the status line are updated anyway, s.
 TICK = 0.1
+#: Seconds between status updates (snapshots) at most.
+STATUS_INTERVAL = 0.1
+#: Queued blocks decoded together at most (what piled up while the last one was handled).
+DRAIN_BLOCKS = 64
 #: Values of ``until``.
 UNTIL = ("good",)
 
@@ -103,7 +107,7 @@ def run_session(
     duration : float, optional
         Stop after this many seconds.
     status : callable, optional
-        Called with :meth:`LiveEngine.snapshot` after each block and every :data:`TICK`.
+        Called with :meth:`LiveEngine.snapshot` at most every :data:`STATUS_INTERVAL`.
     stop : threading.Event, optional
         Set by another thread to end the session.
 
@@ -115,12 +119,20 @@ def run_session(
     started = time.monotonic()
     reason = "end of input"
     seen_skipped = 0
+    shown = -float("inf")
     try:
         with source:
             while True:
                 chunk = source.get(TICK)
                 if chunk is not None:
-                    rows = decoder.decode(chunk.lines)
+                    lines = list(chunk.lines)
+                    for _ in range(DRAIN_BLOCKS):
+                        more = source.get(0.0) if not source.ended else None
+                        if more is None:
+                            break
+                        lines += more.lines
+                        chunk = more
+                    rows = decoder.decode(lines)
                     block = _feed(
                         engine, decoder, rows, chunk.read_time, decoder.n_skipped - seen_skipped
                     )
@@ -136,13 +148,15 @@ def run_session(
                     break
                 else:
                     engine.tick()
-                snap = engine.snapshot()
-                if status is not None:
-                    status(snap)
-                if until == "good" and snap["verdict"] == "good":
+                now = time.monotonic()
+                if status is not None and now - shown >= STATUS_INTERVAL:
+                    shown = now
+                    status(engine.snapshot())
+                quality = engine.quality
+                if until == "good" and quality is not None and quality.verdict == "good":
                     reason = "verdict good"
                     break
-                if duration is not None and time.monotonic() - started >= duration:
+                if duration is not None and now - started >= duration:
                     reason = "duration"
                     break
                 if stop is not None and stop.is_set():

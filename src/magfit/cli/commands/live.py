@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             record=args.record,
             until=args.until,
             duration=args.duration,
-            status=status,
+            status=status if status.tty else None,
         )
     finally:
         status.close()
