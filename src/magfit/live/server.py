@@ -117,7 +117,6 @@ def encode_snapshot(snapshot: dict) -> bytes:
     doc = _finite(doc)
     for key in _POINT_KEYS:
         doc[key] = _points_b64(snapshot.get(key))
-    doc["sent_time"] = time.time()
     text = json.dumps(doc, separators=(",", ":"), allow_nan=False)
     return b"data: " + text.encode("utf-8") + b"\n\n"
 
