@@ -334,3 +334,20 @@ def test_encode_snapshot_is_strict_json():
     doc = json.loads(frame[6:])
     assert doc["x"] is None and doc["raw"]["n"] == 1 and doc["calibrated"]["n"] == 0
     assert live_server.PUSH_HZ >= 10
+
+
+def test_localhost_and_ipv6_loopback():
+    with serve(FakeEngine(), host="localhost", open_browser=False) as handle:
+        assert handle.url.startswith("http://127.0.0.1:")
+        assert _get(handle, "/")[0].status == 200
+    try:
+        handle = serve(FakeEngine(), host="::1", open_browser=False)
+    except InputError as exc:
+        pytest.skip(f"no IPv6 loopback here: {exc}")
+    with handle:
+        assert handle.url == f"http://[::1]:{handle.port}/"
+        c = http.client.HTTPConnection("::1", handle.port, timeout=5)
+        c.request("GET", "/api/config")
+        r = c.getresponse()
+        assert r.status == 200 and json.loads(r.read())["writers"]
+        c.close()
