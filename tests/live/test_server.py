@@ -351,3 +351,30 @@ def test_localhost_and_ipv6_loopback():
         r = c.getresponse()
         assert r.status == 200 and json.loads(r.read())["writers"]
         c.close()
+
+
+@pytest.mark.parametrize(
+    "env, platform, opens",
+    [
+        ({}, "linux", False),  # SSH or a container: no text browser over the status line
+        ({"DISPLAY": ":0"}, "linux", True),
+        ({"WAYLAND_DISPLAY": "wayland-0"}, "linux", True),
+        ({"BROWSER": "firefox"}, "linux", True),
+        ({}, "darwin", True),
+        ({}, "win32", True),
+    ],
+)
+def test_browser_opened_only_where_a_graphical_one_is_expected(monkeypatch, env, platform, opens):
+    for key in ("DISPLAY", "WAYLAND_DISPLAY", "BROWSER"):
+        monkeypatch.delenv(key, raising=False)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    monkeypatch.setattr(live_server.sys, "platform", platform)
+    opened = threading.Event()
+    urls = []
+    monkeypatch.setattr(
+        live_server.webbrowser, "open", lambda url: (urls.append(url), opened.set())
+    )
+    with serve(FakeEngine(), open_browser=True) as handle:
+        assert opened.wait(2.0) is opens
+        assert urls == ([handle.url] if opens else [])

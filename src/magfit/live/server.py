@@ -39,6 +39,7 @@ import http.server
 import ipaddress
 import json
 import math
+import os
 import secrets
 import socket
 import socketserver
@@ -422,6 +423,21 @@ class LiveServer:
         self.stop()
 
 
+def _has_gui_browser() -> bool:
+    """Whether :mod:`webbrowser` would open a graphical browser, not take over the terminal.
+
+    On Linux and the BSDs without ``DISPLAY`` or ``WAYLAND_DISPLAY`` (an SSH session, a
+    container), :mod:`webbrowser` falls back to text browsers such as lynx or w3m, which
+    would fight the status line for the terminal; then the URL is only printed. An
+    explicit ``BROWSER`` is always honoured.
+    """
+    if os.environ.get("BROWSER"):
+        return True
+    if sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
 def _loopback(host: str) -> str:
     if host == "localhost":
         return "127.0.0.1"
@@ -454,7 +470,9 @@ def serve(
     port : int
         0 picks a free port.
     open_browser : bool
-        Open the page with :mod:`webbrowser` (in a background thread).
+        Open the page with :mod:`webbrowser` (in a background thread) when a graphical
+        browser can be expected; on a Linux/BSD terminal without a display (and without
+        ``BROWSER`` set) the caller's printed URL is all there is.
 
     Returns
     -------
@@ -496,6 +514,6 @@ def serve(
     url = f"http://{'[' + addr + ']' if ':' in addr else addr}:{bound}/"
     handle = LiveServer(httpd, url)
     handle._start()
-    if open_browser:
+    if open_browser and _has_gui_browser():
         threading.Thread(target=webbrowser.open, args=(url,), daemon=True).start()
     return handle
