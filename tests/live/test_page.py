@@ -41,10 +41,11 @@ from magfit.studies.simulate import simulate_scenario
 websockets_sync = pytest.importorskip("websockets.sync.client")
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-pytestmark = pytest.mark.skipif(
+NO_CHROMIUM = pytest.mark.skipif(
     not os.access(CHROMIUM, os.X_OK),
     reason="headless Chromium not installed (Debian package `chromium`): browser view untested",
 )
+STATIC = Path(__file__).resolve().parents[2] / "src" / "magfit" / "live" / "static"
 TIMEOUT = 60.0
 
 
@@ -208,6 +209,16 @@ def _latency(latencies: list[float]) -> dict:
     }
 
 
+@pytest.mark.skipif(shutil.which("node") is None, reason="node not installed")
+def test_script_parses():
+    """Without a browser, at least the page's script must be valid JavaScript."""
+    done = subprocess.run(
+        ["node", "--check", str(STATIC / "live.js")], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+
+
+@NO_CHROMIUM
 def test_page_in_headless_chromium(tmp_path):
     seed = int(os.environ.get("MAGFIT_LIVE_SEED", "1"))
     rec = simulate_scenario("paper-cb", seed=seed).recordings["calib"]
