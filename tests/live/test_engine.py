@@ -260,3 +260,25 @@ def test_replay_of_a_real_recording(data_dir):
         np.abs(live.hard_iron_offset - cal.hard_iron_offset).max()
         < 0.02 * np.abs(1.0 / np.linalg.eigvalsh(cal.soft_iron_matrix)).max()
     )
+
+
+def test_every_second_fit_is_judged(monkeypatch):
+    import magfit.live.engine as engine_module
+
+    judged = []
+    real = engine_module.judge
+    monkeypatch.setattr(
+        engine_module, "judge", lambda cal, rec, **kw: (judged.append(1), real(cal, rec, **kw))[1]
+    )
+    y = ellipsoid_data(2000, noise=0.5, seed=7)
+    engine = LiveEngine(field=F_MG, fit_interval=1e9)
+    engine.feed(y[:1000])
+    for i in range(10):
+        engine.feed(y[1000 + 100 * i : 1100 + 100 * i])
+        engine.refit()
+    assert (
+        10 <= engine._n_fits <= 11
+        and len(judged) == 1 + engine._n_fits // engine_module.JUDGE_EVERY
+    )
+    snap = engine.snapshot()
+    assert snap["fit_ok"] and snap["verdict"] == "good"

@@ -134,6 +134,24 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_fit_args(p: argparse.ArgumentParser, field_default: str) -> None:
+    """``--method``, ``--option``, ``--field-strength``, ``--inclination``, ``--target-deg``."""
+    p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
+    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
+    p.add_argument(
+        "--field-strength",
+        type=real(0, low_open=True),
+        help=f"target |m| in the data's unit ({field_default})",
+    )
+    p.add_argument("--inclination", type=real(-90, 90), help="magnetic inclination, degrees")
+    p.add_argument(
+        "--target-deg",
+        type=real(0, None, low_open=True),
+        default=1.5,
+        help="heading RMSE a 'good' verdict must be predicted to reach, degrees (default 1.5)",
+    )
+
+
 # ---------------------------------------------------------------------- commands
 def _add_methods(sub: _Sub) -> None:
     p = sub.add_parser("methods", help="list the calibration methods")
@@ -143,20 +161,7 @@ def _add_methods(sub: _Sub) -> None:
 def _add_fit(sub: _Sub) -> None:
     p = sub.add_parser("fit", help="fit a calibration to a recording")
     p.add_argument("data", help="CSV (plain or .gz), ROS bag (.bag, folder, .db3, .mcap), .ulg")
-    p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
-    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
-    p.add_argument(
-        "--field-strength",
-        type=real(0, low_open=True),
-        help="target |m| in the data's unit (default 1, or the WMM's with --lat/--lon)",
-    )
-    p.add_argument("--inclination", type=real(-90, 90), help="magnetic inclination, degrees")
-    p.add_argument(
-        "--target-deg",
-        type=real(0, None, low_open=True),
-        default=1.5,
-        help="heading RMSE a 'good' verdict must be predicted to reach, degrees (default 1.5)",
-    )
+    _add_fit_args(p, "default 1, or the WMM's with --lat/--lon")
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
     p.add_argument("-o", "--output", metavar="CAL.json", help="write the calibration JSON")
     p.add_argument("--json", action="store_true", help="print the calibration JSON")
@@ -352,20 +357,7 @@ def _add_live(sub: _Sub) -> None:
         "--columns", metavar="N1,N2,...", help="csv: names of the fields, e.g. t,mx,my,mz"
     )
     p.add_argument("--unit", help="unit label of the field (raw and uni are uT)")
-    p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
-    p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
-    p.add_argument(
-        "--field-strength",
-        type=real(0, low_open=True),
-        help="target |m| in the data's unit (default 1: normalised)",
-    )
-    p.add_argument("--inclination", type=real(-90, 90), help="magnetic inclination, degrees")
-    p.add_argument(
-        "--target-deg",
-        type=real(0, None, low_open=True),
-        default=1.5,
-        help="heading RMSE a 'good' verdict must be predicted to reach, degrees (default 1.5)",
-    )
+    _add_fit_args(p, "default 1: normalised")
     p.add_argument("--until", choices=("good",), help="stop when the verdict is good")
     p.add_argument(
         "--duration", type=real(0, low_open=True), metavar="S", help="stop after S seconds"

@@ -6,10 +6,13 @@ What it does with each block of samples (:meth:`LiveEngine.feed`)
     (at most 6 per cell of the one direction grid, 1728 in all). When at least
     :data:`FIT_INTERVAL` seconds have passed since the last fit and the buffer changed,
     the feeding thread refits: :func:`magfit.fit` on the buffer (``quadric`` unless
-    another method is given), then :func:`magfit.analysis.diagnostics.judge` for the
-    verdict, the predicted heading error, the MotionCal-style gauges and the advice, and
-    the buffer is re-binned about the new offset. The fit runs outside the lock, so
-    :meth:`LiveEngine.snapshot` from another thread (the browser view) never waits for it.
+    another method is given; the calibrated points and the coverage follow it), and the
+    buffer is re-binned about the new offset. Every :data:`JUDGE_EVERY`-th fit is also
+    judged with :func:`magfit.analysis.diagnostics.judge` (the verdict, the predicted
+    heading error, the MotionCal-style gauges and the advice): the judgement costs ten
+    times the fit, and a verdict renewed at 1.25 Hz is as fresh as a person reads it. The
+    fit runs outside the lock, so :meth:`LiveEngine.snapshot` from another thread (the
+    browser view) never waits for it.
 The noise of a binned buffer
     Successive samples of the buffer are not successive in time, so their differences
     overstate the sensor noise; :func:`~magfit.analysis.diagnostics.predict_heading_error`
@@ -38,7 +41,7 @@ from magfit.attitude.heading import tilt_compensated_heading
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitError
 from magfit.core.grid import COVERAGE_GRID
-from magfit.core.recording import Recording
+from magfit.core.recording import Recording, as_rows
 from magfit.live.buffer import PER_CELL, STORE_CAP, BinnedBuffer, SampleStore
 from magfit.live.formats import Row, Samples
 from magfit.methods.fitting import fit
@@ -49,6 +52,7 @@ from magfit.outputs.formats import FORMATS
 __all__ = [
     "EXPORT_NAMES",
     "FIT_INTERVAL",
+    "JUDGE_EVERY",
     "MAX_POINTS",
     "MIN_FIT_SAMPLES",
     "LiveEngine",
@@ -56,6 +60,8 @@ __all__ = [
 
 #: Seconds between live fits (2.5 Hz, at least the 2 Hz docs/live.md promises).
 FIT_INTERVAL = 0.4
+#: Every this many live fits is judged (the verdict at 1.25 Hz; the points follow every fit).
+JUDGE_EVERY = 2
 #: Samples in the buffer before the first fit (the verdict's own minimum, THRESHOLDS).
 MIN_FIT_SAMPLES = int(THRESHOLDS["min_samples"])
 #: Points of each cloud a snapshot carries at most.
@@ -105,15 +111,7 @@ def _as_block(samples: Any, read_time: float | None) -> Samples:
         return Samples(samples.mag, samples.acc, samples.gyr, samples.t, read_time)
     if isinstance(samples, Sequence) and samples and isinstance(samples[0], Row):
         return Samples.from_rows(samples, read_time)
-    try:
-        mag = np.asarray(samples, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError("expected samples of shape (n, 3)") from None
-    if mag.ndim == 1 and mag.shape == (3,):
-        mag = mag[None, :]
-    if mag.ndim != 2 or mag.shape[1] != 3:
-        raise InputError(f"expected samples of shape (n, 3), got {mag.shape}")
-    return Samples(mag, read_time=read_time)
+    return Samples(as_rows(samples, "samples"), read_time=read_time)
 
 
 class LiveEngine:
@@ -206,6 +204,8 @@ class LiveEngine:
         self.n_skipped = 0
         self._cal: Calibration | None = None
         self._quality: Quality | None = None
+        self._view: Calibration | None = None
+        self._n_fits = 0
         self._fit_message = ""
         self._centre: np.ndarray | None = None
         self._last_fit = -math.inf
@@ -306,7 +306,8 @@ class LiveEngine:
     def _recording(self, block: Samples) -> Recording:
         return Recording(block.mag, t=block.t, acc=block.acc, gyr=block.gyr, unit=self.unit)
 
-    def _fit_and_judge(self, block: Samples, with_time: bool) -> tuple[Calibration, Quality | None]:
+    def _fit(self, block: Samples, with_time: bool) -> tuple[Calibration, Recording | None]:
+        """Fit ``block``; the recording is ``None`` when the fit could not run."""
         rec = self._recording(block)
         if not with_time:
             rec = Recording(rec.mag, acc=rec.acc, gyr=rec.gyr, unit=rec.unit)
@@ -320,29 +321,41 @@ class LiveEngine:
             )
         except MagfitError as exc:
             return _failed(str(exc), self.unit, self.field_strength, len(block)), None
-        return judge(cal, rec, **self._assess)
+        return cal, rec
 
     def refit(self) -> None:
-        r"""Fit and judge the binned buffer now (the feeding thread calls it when due)."""
+        r"""Fit the binned buffer now, and judge it every :data:`JUDGE_EVERY` fits.
+
+        The feeding thread calls it when due. The points and the coverage follow every
+        fit; the verdict, the gauges and :meth:`calibration` (a judged result) follow
+        every judged one.
+        """
         with self._lock:
             block = self._buffer.contents()
             generation = self._generation
             self._dirty = False
             self._last_fit = self._clock()
+            assess = self._quality is None or self._n_fits % JUDGE_EVERY == JUDGE_EVERY - 1
+            self._n_fits += 1
         if len(block) < MIN_FIT_SAMPLES:
             return
+        quality = None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            cal, quality = self._fit_and_judge(block, False)
+            cal, rec = self._fit(block, False)
+            if rec is not None and assess:
+                judged, quality = judge(cal, rec, **self._assess)
         with self._lock:
             if generation != self._generation:
                 return  # reset while fitting
             self._fit_message = cal.message
+            if rec is not None:
+                self._view = cal
+                if np.all(np.isfinite(cal.hard_iron_offset)):
+                    self._centre = cal.hard_iron_offset.copy()
+                    self._buffer.rebin(self._centre)
             if quality is not None:
-                self._cal, self._quality = cal, quality
-            if np.all(np.isfinite(cal.hard_iron_offset)) and quality is not None:
-                self._centre = cal.hard_iron_offset.copy()
-                self._buffer.rebin(self._centre)
+                self._cal, self._quality = judged, quality
             self.seq += 1
 
     def calibration(self) -> Calibration | None:
@@ -374,17 +387,11 @@ class LiveEngine:
             ``None`` when the fit could not run.
         """
         block = self.final_samples()
-        if len(block) < 9:
-            return (
-                _failed(
-                    f"{len(block)} samples accepted; at least 9 are needed",
-                    self.unit,
-                    self.field_strength,
-                    len(block),
-                ),
-                None,
-            )
-        return self._fit_and_judge(block, True)
+        if len(block) >= 9:
+            cal, rec = self._fit(block, True)
+            return judge(cal, rec, **self._assess) if rec is not None else (cal, None)
+        message = f"{len(block)} samples accepted; at least 9 are needed"
+        return _failed(message, self.unit, self.field_strength, len(block)), None
 
     # ------------------------------------------------------------------ output
     def export(self, fmt: str, *, force: bool = False) -> tuple[str, bytes]:
@@ -446,10 +453,10 @@ class LiveEngine:
         block = self._buffer.contents()
         raw = block.mag
         stride = max(1, math.ceil(len(raw) / MAX_POINTS))
-        cal, quality = self._cal, self._quality
-        ok = cal is not None and cal.success
-        if cal is not None and np.all(np.isfinite(cal.soft_iron_matrix)):
-            calibrated = cal.apply(raw)
+        view, quality = self._view, self._quality
+        ok = view is not None and view.success
+        if view is not None and np.all(np.isfinite(view.soft_iron_matrix)):
+            calibrated = view.apply(raw)
             directions = calibrated
         else:
             calibrated = np.empty((0, 3))
@@ -490,11 +497,11 @@ class LiveEngine:
                 _finite_or_none(quality.predicted_heading_error_deg) if quality else None
             ),
             "advice": self._advice(quality),
-            "heading_deg": self._heading(cal),
+            "heading_deg": self._heading(view),
             "has_acc": bool(self._layout and self._layout[0]),
             "frozen": self._frozen,
             "fit_ok": bool(ok),
-            "calibration": cal.to_dict() if cal is not None else None,
+            "calibration": self._cal.to_dict() if self._cal is not None else None,
             "last_sample_time": self._last_time,
             "formats": list(FORMATS),
             "message": self._fit_message,

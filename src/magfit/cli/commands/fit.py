@@ -14,7 +14,7 @@ import argparse
 import contextlib
 import sys
 
-from magfit.analysis.diagnostics import judge
+from magfit.analysis.diagnostics import Quality, judge
 from magfit.attitude.field import NT_PER_UNIT
 from magfit.cli.common import field_choice, fmt_vec, options, read_recording
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
@@ -23,7 +23,7 @@ from magfit.core.files import message_text
 from magfit.methods.fitting import fit
 from magfit.methods.online.streaming import Progress, reporting
 
-__all__ = ["run", "summary"]
+__all__ = ["finish", "run", "summary"]
 
 
 def summary(cal: Calibration) -> str:
@@ -97,6 +97,15 @@ def run(args: argparse.Namespace) -> int:
         target_deg=args.target_deg,
         expected_field=expected,
     )
+    return finish(cal, quality, args)
+
+
+def finish(cal: Calibration, quality: Quality | None, args: argparse.Namespace) -> int:
+    r"""Write ``-o`` if the fit succeeded; print the summary and quality (or ``--json``).
+
+    Shared by ``fit`` and ``live``. ``quality`` is ``None`` when no assessment ran.
+    Returns the exit code: 0 when ``cal.success``, else 1.
+    """
     written = bool(args.output) and cal.success
     if written:
         cal.to_json(args.output)
@@ -109,16 +118,17 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(cal.to_json())
     else:
         print(summary(cal))
-        print(
-            f"quality         {quality.verdict}"
-            + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
-        )
-        print(
-            f"predicted error {quality.predicted_heading_error_deg:.2f} deg heading RMSE "
-            f"(random attitudes; target {quality.target_deg:g} deg)"
-        )
-        for tip in quality.advice:
-            print(f"advice          {tip}")
+        if quality is not None:
+            print(
+                f"quality         {quality.verdict}"
+                + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
+            )
+            print(
+                f"predicted error {quality.predicted_heading_error_deg:.2f} deg heading RMSE "
+                f"(random attitudes; target {quality.target_deg:g} deg)"
+            )
+            for tip in quality.advice:
+                print(f"advice          {tip}")
         if written and args.output != "-":
             print(f"wrote {message_text(args.output)}")
     return EXIT_OK if cal.success else EXIT_FAILED

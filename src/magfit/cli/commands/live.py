@@ -13,9 +13,9 @@ import argparse
 import math
 import sys
 
-from magfit.cli.commands.fit import summary
+from magfit.cli.commands.fit import finish
 from magfit.cli.common import options
-from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
+from magfit.cli.exitcodes import EXIT_OK
 from magfit.core.errors import InputError
 from magfit.core.files import check_not_input, message_text, protect_inputs
 from magfit.live.engine import LiveEngine
@@ -91,23 +91,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"magfit: the source failed: {message_text(result.source_error)}", file=sys.stderr)
     if args.record:
         print(f"wrote {message_text(args.record)} ({result.n_recorded} samples)", file=sys.stderr)
-    written = bool(args.output) and cal.success
-    if written:
-        cal.to_json(args.output)
-    elif args.output:
-        print(f"magfit: the fit failed: {message_text(args.output)} not written", file=sys.stderr)
-    if args.json:
-        sys.stdout.write(cal.to_json())
-    else:
-        print(summary(cal))
-        quality = result.quality
-        if quality is not None:
-            print(
-                f"verdict         {quality.verdict}: predicted heading error "
-                f"{quality.predicted_heading_error_deg:.2f} deg (target {quality.target_deg:g})"
-            )
-            for tip in quality.advice:
-                print(f"advice          {tip}")
-        if written and args.output != "-":
-            print(f"wrote {message_text(args.output)}")
-    return EXIT_OK if cal.success else EXIT_FAILED
+    return finish(cal, result.quality, args)
