@@ -182,10 +182,13 @@ def test_layout_and_non_finite_samples_are_skipped():
     engine.feed(rng.normal(size=(4, 3)))  # no accelerometer: another layout
     bad = rng.normal(size=(6, 3))
     bad[2, 1] = np.nan
-    engine.feed(Samples(bad, acc=rng.normal(size=(6, 3))))
+    bad_acc = rng.normal(size=(6, 3))
+    bad_acc[4, 0] = np.inf
+    engine.feed(Samples(bad, acc=bad_acc))
     snap = engine.snapshot()
-    assert (snap["n_accepted"], snap["n_skipped"]) == (10, 5)
-    assert np.all(np.isfinite(engine.final_samples().mag))
+    assert (snap["n_accepted"], snap["n_skipped"]) == (9, 6)
+    kept = engine.final_samples()
+    assert np.all(np.isfinite(kept.mag)) and np.all(np.isfinite(kept.acc))
 
 
 def test_export_every_format_through_the_exporter():

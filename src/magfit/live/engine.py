@@ -263,6 +263,11 @@ class LiveEngine:
                 return
             layout = (block.acc is not None, block.gyr is not None, block.t is not None)
             finite = np.all(np.isfinite(block.mag), axis=1)
+            for extra in (block.acc, block.gyr):
+                if extra is not None:
+                    finite &= np.all(np.isfinite(extra), axis=1)
+            if block.t is not None:
+                finite &= np.isfinite(block.t)
             if self._layout is None:
                 self._layout = layout
             if layout != self._layout:
