@@ -180,3 +180,10 @@ def test_samples_from_rows_and_select():
     picked = block.select(np.array([False, True]))
     assert len(picked) == 1 and picked.read_time == 12.5
     np.testing.assert_allclose(picked.gyr, [[0, 0, 0]])
+
+
+def test_every_format_name_has_a_decoder():
+    from magfit.live import formats
+    from magfit.live.names import LINE_FORMATS
+
+    assert tuple(formats._PARSERS) == LINE_FORMATS
