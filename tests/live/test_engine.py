@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 
@@ -12,6 +13,7 @@ import magfit
 from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, inertial_data, unit_vectors
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID
+from magfit.live import engine as engine_module
 from magfit.live.buffer import PER_CELL
 from magfit.live.engine import EXPORT_NAMES, FIT_INTERVAL, MAX_POINTS, LiveEngine
 from magfit.live.formats import LineDecoder, Samples
@@ -242,8 +244,6 @@ def test_replay_of_a_real_recording(data_dir):
     path = data_dir / "sunsided" / "full-sphere.csv.gz"
     if not path.exists():
         pytest.skip("sunsided/full-sphere.csv.gz not found")
-    import gzip
-
     lines = gzip.open(path, "rb").read().splitlines()
     decoder = LineDecoder()
     engine = LiveEngine(fit_interval=0.0)
@@ -266,8 +266,6 @@ def test_replay_of_a_real_recording(data_dir):
 
 
 def test_every_second_fit_is_judged(monkeypatch):
-    import magfit.live.engine as engine_module
-
     judged = []
     real = engine_module.judge
     monkeypatch.setattr(

@@ -9,6 +9,7 @@ import pytest
 
 from helpers import BOOT_LINES
 from magfit.core.errors import InputError
+from magfit.live import formats
 from magfit.live.formats import (
     DETECT_LINES,
     MAX_LINE,
@@ -17,6 +18,7 @@ from magfit.live.formats import (
     decode_line,
     parse_columns,
 )
+from magfit.live.names import LINE_FORMATS
 
 
 def test_motioncal_raw_scales_by_hand():
@@ -183,7 +185,4 @@ def test_samples_from_rows_and_select():
 
 
 def test_every_format_name_has_a_decoder():
-    from magfit.live import formats
-    from magfit.live.names import LINE_FORMATS
-
     assert tuple(formats._PARSERS) == LINE_FORMATS
