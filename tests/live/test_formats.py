@@ -141,6 +141,14 @@ def test_detection_at_the_end_of_a_short_stream():
     assert dec.n_skipped == 1
 
 
+def test_a_torn_line_among_the_first_cannot_set_the_layout():
+    full = "0.1,0.2,9.8,0.01,0.02,0.03,{},2,3"
+    dec = LineDecoder()
+    rows = dec.decode(["0.1,0.2,9.8", *[full.format(i) for i in range(6)]])  # torn first
+    assert dec.format == "csv" and dec.layout == (True, True, False)
+    assert [r.mag[0] for r in rows] == list(range(6)) and dec.n_skipped == 1
+
+
 def test_layout_change_and_torn_lines_are_skipped_and_counted():
     dec = LineDecoder("csv")
     rows = dec.decode(["1,2,3", "1,2,3,4,5,6", "1,2", "1,2,3,", "1,2,3e", "7,8,9"])

@@ -31,7 +31,9 @@ Skipped lines
     A line that is too long (:data:`MAX_LINE` bytes), not text, not of the chosen format
     (boot messages, ``Cal1:`` echoes, a torn line with too few or too many fields, a
     number out of range) or that changes the layout of the stream (a sample without the
-    accelerometer the first one had) is skipped and counted, never fatal.
+    accelerometer the others have) is skipped and counted, never fatal. The layout is
+    the one most of the detection lines share, so a torn CSV line that happens to hold
+    three numbers cannot set it.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -513,5 +515,10 @@ class LineDecoder:
     def _choose(self, fmt: str, out: list[Row]) -> None:
         self.format = fmt
         held, self._held = list(self._held), deque()
-        for text in held:
-            self._accept(_PARSERS[fmt](text, self.columns), out)
+        rows = [_PARSERS[fmt](text, self.columns) for text in held]
+        layouts = Counter(r.layout for r in rows if r is not None)
+        if layouts:
+            # the layout most of them share: a torn line with fewer fields is the odd one
+            self.layout = max(layouts, key=lambda lay: (layouts[lay], sum(lay)))
+        for row in rows:
+            self._accept(row, out)
