@@ -53,9 +53,13 @@ def _finish(proc: subprocess.Popen, timeout: float = TIMEOUT) -> tuple[int, str,
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f"magfit live did not end: {err.decode()[-2000:]}")
+        proc.send_signal(signal.SIGINT)  # its summary says how far it got
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        pytest.fail(f"magfit live did not end: {err.decode()[-2000:]} {out.decode()[-2000:]}")
     return proc.returncode, out.decode(), err.decode()
 
 

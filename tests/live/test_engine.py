@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, ellipsoid_data, inertial_data, unit_vectors
+from helpers import (
+    F_MG,
+    O_GEN,
+    T_GEN,
+    ellipsoid_data,
+    inertial_data,
+    unit_vectors,
+    with_junk,
+)
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID
 from magfit.live import engine as engine_module
@@ -19,6 +27,7 @@ from magfit.live.engine import EXPORT_NAMES, FIT_INTERVAL, MAX_POINTS, LiveEngin
 from magfit.live.formats import LineDecoder, Samples
 from magfit.outputs.export import export_calibration
 from magfit.outputs.formats import FORMATS
+from magfit.studies.simulate import simulate_scenario
 
 
 class FakeClock:
@@ -283,3 +292,31 @@ def test_every_second_fit_is_judged(monkeypatch):
     )
     snap = engine.snapshot()
     assert snap["fit_ok"] and snap["verdict"] == "good"
+
+
+def _uneven_feed(engine: LiveEngine, clock: FakeClock, seed: int) -> None:
+    """The CSV board of tests/cli/test_live.py, decoded, fed in uneven blocks and time."""
+    rec = simulate_scenario("paper-b", seed=2).recordings["calib"]
+    lines = [",".join(f"{v:.4f}" for v in row) for row in np.c_[rec.acc, rec.gyr, rec.mag]]
+    stream, _ = with_junk(lines, seed=1, every=25)
+    decoder = LineDecoder()
+    rng = np.random.default_rng(seed)
+    i = 1  # the first line after opening is dropped
+    while i < len(stream):
+        n = int(rng.choice([1, 2, 5, 10, 50, 200]))
+        rows = decoder.decode(stream[i : i + n])
+        i += n
+        clock.now += n / 100.0 * rng.choice([1, 1, 5])  # at times the machine is busy
+        engine.feed(Samples.from_rows(rows))
+
+
+def test_a_wild_early_fit_cannot_lock_the_buffer():
+    # With this chunking an early fit from a short arc put the offset outside the data;
+    # binning about it left 24 samples in four cells, below the fit minimum, for good
+    # (the live verdict never came; `magfit live --until good` waited forever).
+    clock = FakeClock()
+    engine = LiveEngine(clock=clock)
+    _uneven_feed(engine, clock, seed=10)
+    assert len(engine._buffer) > 300
+    assert engine.quality.verdict == "good"
+    assert engine.snapshot()["coverage"]["percent"] > 40

@@ -6,9 +6,12 @@ r"""The two bounded sample stores of the live engine.
     ``(y − c)/|y − c|`` from the binning centre ``c`` falls in them: at most 288 × 6 =
     1728 samples, so a fit costs the same after one minute and after one hour, and an
     orientation held for long fills one cell only (no dwell bias, docs/theory.md §4.7
-    rule 4). ``c`` is the latest fit's offset, or the mean of the samples before the first
-    fit; :meth:`BinnedBuffer.rebin` re-sorts the kept samples when it moves (a poor early
-    centre cannot lock the buffer: the samples are re-binned around every new estimate).
+    rule 4). ``c`` is the mean of the samples before the first fit; after a fit the
+    engine re-sorts the kept samples (:meth:`BinnedBuffer.rebin`) about the fit's offset
+    when that spreads them over at least as many cells (:meth:`BinnedBuffer.occupied`) as
+    their own mean does, else about that mean. The mean lies inside the data, so a wild
+    early fit (an offset outside the data, every direction alike) cannot collapse the
+    buffer into a few cells and lock it there.
 :class:`SampleStore` (what the final fit uses)
     Every accepted sample in arrival order, up to :data:`STORE_CAP`; beyond it the store
     is full and the final fit falls back to the binned buffer (docs/live.md "Which
@@ -105,6 +108,14 @@ class BinnedBuffer:
         used = np.flatnonzero(self._seq >= 0)
         order = used[np.argsort(self._seq[used], kind="stable")]
         return _as_samples({name: arr[order] for name, arr in self._cols.items()})
+
+    def occupied(self, centre: np.ndarray) -> int:
+        r"""Cells the kept samples would occupy about ``centre``."""
+        if self._cols is None:
+            return 0
+        used = self._seq >= 0
+        cells = self.grid.cell_index(self._cols["mag"][used] - centre)
+        return int(np.unique(cells[cells >= 0]).size)
 
     def rebin(self, centre: np.ndarray) -> None:
         r"""Re-sort the kept samples into the cells about ``centre`` (newest ``per_cell`` each)."""

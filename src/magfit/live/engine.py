@@ -356,12 +356,21 @@ class LiveEngine:
             self._fit_message = cal.message
             if rec is not None:
                 self._view = cal
-                if np.all(np.isfinite(cal.hard_iron_offset)):
-                    self._centre = cal.hard_iron_offset.copy()
-                    self._buffer.rebin(self._centre)
+                self._recentre(cal.hard_iron_offset)
             if quality is not None:
                 self._cal, self._quality = judged, quality
             self.seq += 1
+
+    def _recentre(self, offset: np.ndarray) -> None:
+        """Re-bin about ``offset``, or about the buffer's mean when that spreads it wider."""
+        mean = self._buffer.contents().mag.mean(axis=0)
+        centre = mean
+        if np.all(np.isfinite(offset)) and self._buffer.occupied(offset) >= self._buffer.occupied(
+            mean
+        ):
+            centre = np.array(offset, dtype=float)
+        self._centre = centre
+        self._buffer.rebin(centre)
 
     def calibration(self) -> Calibration | None:
         r"""The latest live fit (judged; ``None`` before the first)."""
