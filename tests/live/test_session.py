@@ -9,6 +9,7 @@ import pytest
 
 import magfit
 from helpers import ellipsoid_data
+from magfit.live import session, sources
 from magfit.live.engine import LiveEngine
 from magfit.live.formats import LineDecoder
 from magfit.live.session import run_session
@@ -45,8 +46,10 @@ def test_to_the_end_with_a_record(tmp_path):
     assert result.calibration.allclose(expected, rtol=1e-9, atol=0)
 
 
-def test_until_good_duration_and_stop(tmp_path):
+def test_until_good_duration_and_stop(tmp_path, monkeypatch):
     path, _ = _file(tmp_path, 3000, junk=False)
+    monkeypatch.setattr(sources, "READ_BYTES", 1024)  # many small blocks, as a port gives
+    monkeypatch.setattr(session, "DRAIN_BLOCKS", 0)  # each decoded and fed on its own
     result = run_session(
         FileSource(path), LiveEngine(fit_interval=0.0), LineDecoder(), until="good"
     )
