@@ -15,7 +15,7 @@ import contextlib
 import json
 import sys
 
-from magfit.analysis.diagnostics import judge
+from magfit.analysis.diagnostics import Quality, judge
 from magfit.attitude.field import NT_PER_UNIT
 from magfit.cli.common import field_choice, fmt_vec, options, read_recordings
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
@@ -26,7 +26,7 @@ from magfit.core.recording import Recording
 from magfit.methods.fitting import fit
 from magfit.methods.online.streaming import Progress, reporting
 
-__all__ = ["run", "summary"]
+__all__ = ["finish", "run", "summary"]
 
 
 def summary(cal: Calibration) -> str:
@@ -148,6 +148,15 @@ def _fit_one(rec: Recording, args: argparse.Namespace, output: str | None, quiet
         target_deg=args.target_deg,
         expected_field=expected,
     )
+    return cal, finish(cal, quality, output, quiet=quiet)
+
+
+def finish(cal: Calibration, quality: Quality | None, output: str | None, *, quiet: bool) -> int:
+    r"""Write ``output`` if the fit succeeded; print the summary and quality unless ``quiet``.
+
+    Shared by ``fit`` and ``live``. ``quality`` is ``None`` when no assessment ran.
+    Returns the exit code: 0 when ``cal.success``, else 1.
+    """
     written = bool(output) and cal.success
     if written:
         cal.to_json(output)
@@ -158,16 +167,17 @@ def _fit_one(rec: Recording, args: argparse.Namespace, output: str | None, quiet
         )
     if not quiet:
         print(summary(cal))
-        print(
-            f"quality         {quality.verdict}"
-            + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
-        )
-        print(
-            f"predicted error {quality.predicted_heading_error_deg:.2f} deg heading RMSE "
-            f"(random attitudes; target {quality.target_deg:g} deg)"
-        )
-        for tip in quality.advice:
-            print(f"advice          {tip}")
+        if quality is not None:
+            print(
+                f"quality         {quality.verdict}"
+                + (f" ({'; '.join(quality.reasons)})" if quality.reasons else "")
+            )
+            print(
+                f"predicted error {quality.predicted_heading_error_deg:.2f} deg heading RMSE "
+                f"(random attitudes; target {quality.target_deg:g} deg)"
+            )
+            for tip in quality.advice:
+                print(f"advice          {tip}")
         if written and output != "-":
             print(f"wrote {message_text(output)}")
-    return cal, EXIT_OK if cal.success else EXIT_FAILED
+    return EXIT_OK if cal.success else EXIT_FAILED
