@@ -135,6 +135,11 @@ class LiveEngine:
         Options of the method.
     inclination : float, optional
         Magnetic inclination, radians (else estimated from the accelerometer).
+    align : bool, optional
+        Rotate the fit into the accelerometer's frame (:func:`magfit.fit`'s ``align``,
+        with its guard). Default: when the stream has an accelerometer, so that the
+        heading the verdict judges is the body frame's (a magnitude-only fit leaves the
+        rotational part of the soft iron uncorrected, docs/verdict.md).
     fit_interval : float
         Seconds between live fits.
     per_cell, store_cap : int
@@ -166,6 +171,7 @@ class LiveEngine:
         method: str = "quadric",
         options: Mapping[str, Any] | None = None,
         inclination: float | None = None,
+        align: bool | None = None,
         fit_interval: float = FIT_INTERVAL,
         per_cell: int = PER_CELL,
         store_cap: int = STORE_CAP,
@@ -173,6 +179,7 @@ class LiveEngine:
     ) -> None:
         self.unit = unit
         self.field_strength = 1.0 if field is None else float(field)
+        self.align = align
         if not (math.isfinite(self.field_strength) and self.field_strength > 0):
             raise InputError(f"`field` must be a positive number, got {field!r}")
         self._assess: dict[str, Any] = {"inclination": inclination}
@@ -311,6 +318,13 @@ class LiveEngine:
     def _recording(self, block: Samples) -> Recording:
         return Recording(block.mag, t=block.t, acc=block.acc, gyr=block.gyr, unit=self.unit)
 
+    def _align(self, rec: Recording) -> bool | None:
+        """The ``align`` of the fit: as asked, else on with an accelerometer, else the
+        method's default."""
+        if self.align is not None:
+            return self.align
+        return True if rec.acc is not None else None
+
     def _fit(self, block: Samples, with_time: bool) -> tuple[Calibration, Recording | None]:
         """Fit ``block``; the recording is ``None`` when the fit could not run."""
         rec = self._recording(block)
@@ -322,6 +336,7 @@ class LiveEngine:
                 self.method,
                 field_strength=self.field_strength,
                 inclination=self._assess["inclination"],
+                align=self._align(rec),
                 **self.options,
             )
         except MagfitError as exc:
