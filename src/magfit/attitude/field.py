@@ -263,6 +263,9 @@ class FieldChoice:
         The model evaluation, when a place was given.
     note : str
         One line for the user on what was taken from the model ("" when nothing).
+    model_strength : float or None
+        The model's intensity in the data's unit when ``field_strength`` was taken from
+        it (the value a raw field magnitude is checked against); ``None`` otherwise.
     """
 
     field_strength: float
@@ -270,6 +273,7 @@ class FieldChoice:
     declination_deg: float | None
     earth: EarthField | None
     note: str
+    model_strength: float | None = None
 
 
 def choose_field(
@@ -313,10 +317,11 @@ def choose_field(
         f"{earth.decimal_year:.2f}"
     )
     notes = []
+    model_strength = None
     if field_strength is not None:
         fs = float(field_strength)
     elif unit in NT_PER_UNIT:
-        fs = earth.strength_in(unit)
+        fs = model_strength = earth.strength_in(unit)
         notes.append(f"field strength {fs:.6g} {unit}")
     else:
         fs = 1.0
@@ -329,4 +334,4 @@ def choose_field(
         inclination = math.radians(earth.inclination_deg)
         notes.append(f"inclination {earth.inclination_deg:.2f} deg")
     note = f"{where}: " + "; ".join(notes) if notes else ""
-    return FieldChoice(fs, inclination, earth.declination_deg, earth, note)
+    return FieldChoice(fs, inclination, earth.declination_deg, earth, note, model_strength)

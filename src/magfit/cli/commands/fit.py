@@ -1,5 +1,6 @@
 r"""``magfit fit``: fit a calibration to a recording, judge it and print or write it.
 
+:func:`magfit.methods.calibrate.calibrate` fits, then
 :func:`magfit.analysis.diagnostics.judge` stores the quality verdict under
 ``diagnostics["quality"]`` and fails the result on a hard failure (the library's
 :func:`magfit.fit` stays cheap and does not assess).
@@ -14,13 +15,11 @@ import argparse
 import contextlib
 import sys
 
-from magfit.analysis.diagnostics import judge
-from magfit.attitude.field import NT_PER_UNIT
 from magfit.cli.common import field_choice, fmt_vec, options, read_recording
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
 from magfit.core.calibration import Calibration
 from magfit.core.files import message_text
-from magfit.methods.fitting import fit
+from magfit.methods.calibrate import calibrate
 from magfit.methods.online.streaming import Progress, reporting
 
 __all__ = ["run", "summary"]
@@ -79,24 +78,13 @@ def run(args: argparse.Namespace) -> int:
     rec = read_recording(args.data, args, args.time_range)
     choice = field_choice(args, rec.unit, args.field_strength)
     with _progress_reporting(args.progress):
-        cal = fit(
+        cal, quality = calibrate(
             rec,
             args.method,
-            field_strength=choice.field_strength,
-            inclination=choice.inclination,
-            **options(args.option),
+            choice,
+            target_deg=args.target_deg,
+            options=options(args.option),
         )
-    # The model's intensity in the data's unit, when there is one to compare with.
-    expected = None
-    if choice.earth is not None and args.field_strength is None and rec.unit in NT_PER_UNIT:
-        expected = choice.field_strength
-    cal, quality = judge(
-        cal,
-        rec,
-        inclination=choice.inclination,
-        target_deg=args.target_deg,
-        expected_field=expected,
-    )
     written = bool(args.output) and cal.success
     if written:
         cal.to_json(args.output)
