@@ -41,6 +41,8 @@ LOCAL_OK = {
     "threadpoolctl",
     "pyarrow",
     "dask",
+    "distributed",
+    "fsspec",
     "serial",
     "pymavlink",
 }

@@ -137,9 +137,8 @@ def _add_methods(sub: _Sub) -> None:
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
-def _add_fit(sub: _Sub) -> None:
-    p = sub.add_parser("fit", help="fit a calibration to a recording")
-    p.add_argument("data", help="CSV (plain or .gz), ROS bag (.bag, folder, .db3, .mcap), .ulg")
+def _add_fit_options(p: argparse.ArgumentParser) -> None:
+    """What a fit of one recording takes: method, options, field, target, time range."""
     p.add_argument("--method", default="quadric", help="method key or alias (default quadric)")
     p.add_argument("--option", action="append", metavar="KEY=VALUE", help="method option")
     p.add_argument(
@@ -155,6 +154,21 @@ def _add_fit(sub: _Sub) -> None:
         help="heading RMSE a 'good' verdict must be predicted to reach, degrees (default 1.5)",
     )
     p.add_argument("--time-range", metavar="A:B", help="seconds of the t column")
+
+
+def _add_compensate_arg(p: argparse.ArgumentParser) -> None:
+    """``--compensate``: interference compensation, handed to the fit unchanged."""
+    p.add_argument(
+        "--compensate",
+        metavar="current|throttle[:COL]",
+        help="fit an interference term proportional to a logged current or throttle",
+    )
+
+
+def _add_fit(sub: _Sub) -> None:
+    p = sub.add_parser("fit", help="fit a calibration to a recording")
+    p.add_argument("data", help="CSV (plain or .gz), ROS bag (.bag, folder, .db3, .mcap), .ulg")
+    _add_fit_options(p)
     p.add_argument("-o", "--output", metavar="CAL.json", help="write the calibration JSON")
     p.add_argument("--json", action="store_true", help="print the calibration JSON")
     p.add_argument(
@@ -309,6 +323,60 @@ def _add_report(sub: _Sub) -> None:
     _add_column_args(p)
 
 
+def _add_batch(sub: _Sub) -> None:
+    p = sub.add_parser(
+        "batch",
+        help="calibrate and audit a fleet: many recordings to one table",
+        description="Fit and judge every file (as 'magfit fit' does) and write one row per "
+        "file and magnetometer instance to a dataset folder of Parquet or CSV parts, as "
+        "results arrive. A file that fails is a row with its error, never an abort. "
+        "docs/fleet.md.",
+    )
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="files, globs (quote them; ** spans folders) or fsspec URLs (s3://...)",
+    )
+    p.add_argument(
+        "-o", "--output", required=True, metavar="FLEET.parquet|FLEET.csv", help="dataset folder"
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="skip files already in the output")
+    g.add_argument("--force", action="store_true", help="replace an existing output")
+    e = p.add_mutually_exclusive_group()
+    e.add_argument(
+        "--workers", type=count(1), metavar="N", help="local processes (default: the CPUs)"
+    )
+    e.add_argument(
+        "--scheduler",
+        metavar="ADDRESS|local:N",
+        help="run on a Dask cluster (tcp://host:8786) or a new LocalCluster of N workers",
+    )
+    p.add_argument("--report", metavar="FLEET.html", help="write the fleet report")
+    p.add_argument(
+        "--device-pattern",
+        metavar="REGEX",
+        help="device id from the path when the file has none: group 'device', else group 1",
+    )
+    p.add_argument(
+        "--partition-rows", type=count(1), default=500, metavar="N", help="rows per part (500)"
+    )
+    p.add_argument(
+        "--partition-seconds",
+        type=real(0, low_open=True),
+        default=30.0,
+        metavar="S",
+        help="write a part at least every S seconds (30)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_fit_options(p)
+    _add_compensate_arg(p)
+    _add_column_args(p)
+    _add_field_args(p)
+    _add_log_args(p)
+
+
 # ---------------------------------------------------------------------- the parser
 _ADDERS = {
     "methods": _add_methods,
@@ -321,6 +389,7 @@ _ADDERS = {
     "export": _add_export,
     "field": _add_field,
     "report": _add_report,
+    "batch": _add_batch,
 }
 
 #: Command names in ``magfit --help`` order; ``magfit.cli.commands.<name>`` runs each.

@@ -21,6 +21,7 @@ from magfit.core.recording import Recording, as_mag_array
 
 __all__ = [
     "figure_png",
+    "new_figure",
     "plot_clouds",
     "plot_coverage",
     "plot_heading_errors",
@@ -209,3 +210,11 @@ def figure_png(fig, dpi: int = 100) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
+
+
+def new_figure(width: float, height: float):
+    r"""An empty :class:`matplotlib.figure.Figure` of ``width`` × ``height`` inches.
+
+    For figures drawn above this layer (the fleet report); needs matplotlib.
+    """
+    return _figure(width, height)

@@ -31,7 +31,7 @@ from magfit.outputs.plot import (
     plot_residuals,
 )
 
-__all__ = ["build_report", "write_report"]
+__all__ = ["build_report", "cell_html", "figure_html", "page_start", "write_report"]
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;
@@ -62,6 +62,26 @@ def _num(value: Any, digits: int = 4) -> str:
     if isinstance(value, (float, np.floating)):
         return "–" if not math.isfinite(float(value)) else f"{float(value):.{digits}g}"
     return html.escape(str(value))
+
+
+def page_start(title: str) -> list[str]:
+    r"""The opening of a self-contained report page: doctype, style, ``title`` and heading."""
+    return [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+
+
+def figure_html(fig: Any, alt: str) -> str:
+    r"""A matplotlib figure as an ``<img>`` with an embedded PNG (``alt`` escaped)."""
+    return _img(fig, alt)
+
+
+def cell_html(value: Any, digits: int = 4) -> str:
+    r"""A table cell's text: ``digits`` significant digits, "–" for missing, text escaped."""
+    return _num(value, digits)
 
 
 def _matrix_html(matrix: np.ndarray) -> str:
@@ -113,10 +133,7 @@ def build_report(
     name = title or f"magfit calibration report — {calibration.method or 'calibration'}"
     unit = calibration.unit or "raw units"
     parts = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(name)}</title><style>{_CSS}</style></head><body>",
-        f"<h1>{html.escape(name)}</h1>",
+        *page_start(name),
         f"<p>Data: <code>{html.escape(data.source or 'in memory')}</code>, "
         f"{len(data)} samples. magfit {__version__}, "
         f"{datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}.</p>",
