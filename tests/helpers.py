@@ -147,3 +147,100 @@ def near_planar_data(
     y = h @ T_GEN.T + O_GEN + rng.normal(scale=2.0, size=(n, 3))
     acc = rot.inv().apply([0, 0, -9.81]) + rng.normal(scale=acc_noise, size=(n, 3))
     return y, acc
+
+
+def write_fleet(folder, *, seed: int = 0, n_samples: int = 300) -> dict:
+    """Write a fleet of 200 small recordings (CSV, mG) for the batch tests.
+
+    155 good logs (20 devices with three logs each, one day apart, then single logs; two of
+    them planted outliers: offset x +200 mG, scale y +20 %), 15 planar, 10 disturbed (a
+    magnet for a fifth of the log), 10 in the wrong unit (µT written where mG is read),
+    10 corrupt. Unit-to-unit spread: native offset σ 15 mG, axis gains σ 1 %. Returns
+    ``{"kinds": {path: kind}, "planted": [paths], "devices": {path: device}}``.
+    """
+    import gzip
+    import os
+    from pathlib import Path
+
+    from magfit.io.tables import write_csv
+    from magfit.studies.simulate import (
+        O_SENSOR,
+        T_SENSOR,
+        SensorModel,
+        hand_trajectory,
+        planar_trajectory,
+        record,
+    )
+
+    root = Path(folder)
+    rng = np.random.default_rng(seed)
+    kinds: dict = {}
+    devices: dict = {}
+    planted: list = []
+    day = 86400.0
+
+    def sensor(offset_shift=(0.0, 0.0, 0.0), gain_y=1.0) -> SensorModel:
+        gains = 1.0 + rng.normal(scale=0.01, size=3)
+        gains[1] *= gain_y
+        return SensorModel(
+            native_offset=O_SENSOR + rng.normal(scale=15.0, size=3) + np.asarray(offset_shift),
+            native_matrix=np.diag(gains) @ T_SENSOR,
+            clip=4000.0,
+        )
+
+    def put(path: Path, rec, kind: str, when: float) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_csv(rec, path)
+        os.utime(path, (when, when))
+        kinds[str(path)] = kind
+
+    t0 = 1.7e9
+    for d in range(20):  # devices with three logs each
+        model = sensor()
+        for j in range(3):
+            path = root / f"dev{d:03d}" / f"log{j}.csv"
+            put(path, record(hand_trajectory(rng, n_samples, sample_rate=10.0), model, rng), "good", t0 + j * day)
+            devices[str(path)] = f"{d:03d}"
+    for k in range(95):  # single logs; two planted outliers
+        shift, gain = ((200.0, 0.0, 0.0), 1.0) if k == 10 else ((0.0, 0.0, 0.0), 1.0)
+        if k == 50:
+            gain = 1.2
+        path = root / f"dev{100 + k:03d}" / "log0.csv"
+        rec = record(hand_trajectory(rng, n_samples, sample_rate=10.0), sensor(shift, gain), rng)
+        put(path, rec, "good", t0)
+        devices[str(path)] = f"{100 + k:03d}"
+        if k in (10, 50):
+            planted.append(str(path))
+    for k in range(15):
+        rec = record(planar_trajectory(rng, 0.0, n_samples), sensor(), rng)
+        put(root / "planar" / f"p{k:02d}.csv", rec, "planar", t0)
+    for k in range(10):
+        rec = record(hand_trajectory(rng, n_samples, sample_rate=10.0), sensor(), rng)
+        mag = rec.mag.copy()
+        a = n_samples // 3
+        mag[a : a + n_samples // 5] += [400.0, -300.0, 200.0]
+        rec.mag = mag
+        put(root / "disturbed" / f"d{k:02d}.csv", rec, "disturbed", t0)
+    for k in range(10):
+        rec = record(hand_trajectory(rng, n_samples, sample_rate=10.0), sensor(), rng)
+        rec.mag = rec.mag / 10.0  # µT values in a log read as mG
+        put(root / "wrong-unit" / f"w{k:02d}.csv", rec, "wrong-unit", t0)
+    bad = root / "corrupt"
+    bad.mkdir(parents=True, exist_ok=True)
+    good_text = (root / "dev000" / "log0.csv").read_bytes()
+    payloads = {
+        "empty.csv": b"",
+        "header-only.csv": b"t,mx,my,mz\n",
+        "no-mag.csv": b"t,ax,ay,az\n0,1,2,3\n",
+        "text.csv": b"t,mx,my,mz\n0,a,b,c\n1,d,e,f\n",
+        "binary.csv": bytes(rng.integers(0, 256, 2000, dtype=np.uint8)),
+        "truncated.csv.gz": gzip.compress(good_text)[:400],
+        "nul.csv": b"t,mx,my,mz\n0,1,\x002,3\n",
+        "few-rows.csv": b"t,mx,my,mz\n0,1,2,3\n1,2,3,4\n",
+        "garbage.ulg": b"not a ulog at all" * 10,
+        "dup-columns.csv": b"t,mx,mx,mz\n0,1,2,3\n",
+    }
+    for name, data in payloads.items():
+        (bad / name).write_bytes(data)
+        kinds[str(bad / name)] = "corrupt"
+    return {"kinds": kinds, "planted": planted, "devices": devices}

@@ -46,6 +46,7 @@ _PUBLIC = {
     "describe": "magfit.methods.registry",
     "EKFCalibrator": "magfit.methods.online.ekf",
     "RLSCalibrator": "magfit.methods.online.rls",
+    "batch": "magfit.batch",  # a subpackage: magfit.batch.run(paths, ...) -> DataFrame
 }
 
 
@@ -53,7 +54,8 @@ def __getattr__(name: str) -> Any:
     module = _PUBLIC.get(name)
     if module is None:
         raise AttributeError(f"module 'magfit' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    imported = importlib.import_module(module)
+    value = imported if module == f"{__name__}.{name}" else getattr(imported, name)
     globals()[name] = value
     return value
 
@@ -83,6 +85,7 @@ __all__ = [
     "__version__",
     "assess",
     "available_methods",
+    "batch",
     "describe",
     "earth_field",
     "evaluate",

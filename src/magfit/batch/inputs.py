@@ -35,9 +35,8 @@ def _url_matches(pattern: str) -> Iterator[str]:
     except ImportError:
         raise InputError("URLs need the optional fsspec package: pip install fsspec") from None
     fs, _ = fsspec.core.url_to_fs(pattern)
-    protocol = pattern.split("://", 1)[0]
     for name in sorted(fs.glob(pattern)):
-        yield name if "://" in name else f"{protocol}://{name}"
+        yield fs.unstrip_protocol(name)
 
 
 def _matches(pattern: str) -> Iterator[str]:

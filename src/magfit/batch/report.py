@@ -70,18 +70,20 @@ def _histograms(stats: FleetStats, unit: str):
 
 
 def _over_time(series: pd.DataFrame):
+    series = series[np.isfinite(series["file_time"].astype(float))]
     devices = list(dict.fromkeys(series["device_id"].astype(str)))[:MAX_SERIES]
+    if not devices:
+        return None
     fig = new_figure(13, 3.6)
     for j, axis in enumerate("xyz"):
         ax = fig.add_subplot(1, 3, j + 1)
         for dev in devices:
             one = series[series["device_id"].astype(str) == dev]
-            when = pd.to_datetime(one["file_time"], unit="s", utc=True)
+            when = pd.to_datetime(one["file_time"].astype(float), unit="s")  # UTC, naive
             ax.plot(when, one[f"offset_{axis}"], marker="o", ms=3, lw=1, label=dev)
         ax.set_title(f"offset {axis} over time")
         ax.tick_params(labelsize=7, labelrotation=30)
-    if devices:
-        fig.axes[0].legend(fontsize=7)
+    fig.axes[0].legend(fontsize=7)
     return fig
 
 
@@ -150,7 +152,9 @@ def build_fleet_report(table: pd.DataFrame, *, title: str = "magfit fleet report
     )
     parts.append("<h2>Devices over time</h2>")
     if len(stats.series):
-        parts.append(figure_html(_over_time(stats.series), "offsets of devices over time"))
+        fig = _over_time(stats.series)
+        if fig is not None:
+            parts.append(figure_html(fig, "offsets of devices over time"))
         shown = stats.series.head(MAX_TABLE_ROWS)
         parts.append(
             _table(

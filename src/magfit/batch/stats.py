@@ -36,6 +36,8 @@ METRICS: dict[str, str] = {
     "scale_z": "relative scale z",
     "raw_field": "raw field magnitude",
 }
+#: Metrics in the data's unit (the others are ratios).
+_IN_UNIT = frozenset({"offset_x", "offset_y", "offset_z", "raw_field"})
 #: Robust distances (σ) beyond which a unit is flagged.
 K_SIGMA = 3.0
 #: Fewest units for which a spread is estimated.
@@ -81,7 +83,10 @@ class FleetStats:
     ----------
     n_rows, n_files : int
     verdicts : dict of str to int
-        Rows per verdict; ``"failed fit"`` and ``"error"`` count rows without one.
+        Rows per verdict (a failed fit's verdict included); ``"error"`` counts the rows of
+        files that could not be processed. The counts add up to ``n_rows``.
+    n_failed : int
+        Rows whose fit ran but failed (their verdict is ``"insufficient"``).
     metrics : list of MetricStats
     flagged : pandas.DataFrame
         ``path, device_id, instance, unit, reasons``: one row per flagged table row.
@@ -95,6 +100,7 @@ class FleetStats:
     n_rows: int
     n_files: int
     verdicts: dict
+    n_failed: int = 0
     metrics: list = field(default_factory=list)
     flagged: pd.DataFrame = field(default_factory=pd.DataFrame)
     errors: pd.DataFrame = field(default_factory=pd.DataFrame)
@@ -127,11 +133,8 @@ def fleet_stats(table: pd.DataFrame) -> FleetStats:
     """
     error = table["error"].notna()
     ok = table["success"].fillna(False).astype(bool) & ~error
-    verdicts = table.loc[ok | (~error & table["verdict"].notna()), "verdict"].value_counts()
+    verdicts = table.loc[~error, "verdict"].fillna("(none)").value_counts()
     counts = {str(k): int(v) for k, v in verdicts.items()}
-    failed = int((~ok & ~error).sum())
-    if failed:
-        counts["failed fit"] = failed
     if error.any():
         counts["error"] = int(error.sum())
     good = table[ok].copy()
@@ -157,8 +160,9 @@ def fleet_stats(table: pd.DataFrame) -> FleetStats:
                 continue
             z = (values[have] - center) / sigma
             for idx, dist in z[z.abs() > K_SIGMA].items():
+                shown = f"{_fmt(values[idx])} {label}" if metric in _IN_UNIT else _fmt(values[idx])
                 reasons.setdefault(idx, []).append(
-                    f"{what} {_fmt(values[idx])} {label} is {abs(dist):.1f}σ "
+                    f"{what} {shown} is {abs(dist):.1f}σ "
                     f"{'above' if dist > 0 else 'below'} the fleet median {_fmt(center)} "
                     f"(σ {_fmt(sigma)})"
                 )
@@ -173,6 +177,7 @@ def fleet_stats(table: pd.DataFrame) -> FleetStats:
         n_rows=len(table),
         n_files=int(table["path"].nunique()),
         verdicts=counts,
+        n_failed=int((~ok & ~error).sum()),
         metrics=metrics,
         flagged=flagged.reset_index(drop=True),
         errors=table.loc[error, ["path", "error"]].reset_index(drop=True),

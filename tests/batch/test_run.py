@@ -1,0 +1,80 @@
+"""magfit.batch.run and write: the Python API, --resume, the real recordings."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+import magfit
+import magfit.batch
+from magfit.batch.table import COLUMNS
+
+
+def test_the_facade_and_the_table_schema(serial_table):
+    code = "import magfit; print(callable(magfit.batch.run), 'batch' in dir(magfit))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "True"]
+    assert list(serial_table.columns) == list(COLUMNS)
+    assert len(serial_table) == 200
+
+
+def test_resume_adds_nothing_on_a_second_run(fleet_inputs, fleet_options, tmp_path):
+    out = tmp_path / "fleet.parquet"
+    first = magfit.batch.write(fleet_inputs, out, workers=2, partition_rows=64, **fleet_options)
+    assert first.n_files == 200 and first.n_parts == 4 and first.n_skipped == 0
+    again = magfit.batch.write(fleet_inputs, out, workers=2, resume=True, **fleet_options)
+    assert (again.n_files, again.n_rows, again.n_parts, again.n_skipped) == (0, 0, 0, 200)
+    table = magfit.batch.read_table(out)
+    assert len(table) == 200 and table["path"].is_unique
+
+
+def test_resume_adds_only_new_files(fleet, fleet_options, tmp_path):
+    folder, _ = fleet
+    out = tmp_path / "fleet.csv"
+    magfit.batch.write([str(folder / "dev00*" / "*.csv")], out, workers=1, **fleet_options)
+    before = magfit.batch.read_table(out)
+    summary = magfit.batch.write(
+        [str(folder / "dev0[01]*" / "*.csv")], out, workers=1, resume=True, **fleet_options
+    )
+    after = magfit.batch.read_table(out)
+    assert summary.n_files == len(after) - len(before) == 30
+    pd.testing.assert_frame_equal(after.iloc[: len(before)], before)
+
+
+def test_an_existing_output_is_not_replaced_unless_forced(fleet, fleet_options, tmp_path):
+    folder, _ = fleet
+    out = tmp_path / "fleet.parquet"
+    inputs = [str(folder / "dev000" / "*.csv")]
+    magfit.batch.write(inputs, out, workers=1, **fleet_options)
+    with pytest.raises(magfit.InputError, match="--resume"):
+        magfit.batch.write(inputs, out, workers=1, **fleet_options)
+    summary = magfit.batch.write(inputs, out, workers=1, force=True, **fleet_options)
+    assert summary.n_rows == 3 and len(magfit.batch.read_table(out)) == 3
+
+
+def test_unknown_options_are_refused():
+    with pytest.raises(magfit.InputError, match="unknown batch option"):
+        magfit.batch.run(["x.csv"], metod="quadric")
+
+
+def test_the_real_recordings_through_batch(data_dir):
+    files = sorted(p for p in data_dir.rglob("*") if p.name.endswith((".csv.gz", ".ulg")))
+    table = magfit.batch.run([str(data_dir / "**" / "*.csv.gz"), str(data_dir / "**" / "*.ulg")])
+    assert sorted(table["path"]) == sorted(map(str, files))
+    for path, digest in zip(table["path"], table["sha256"], strict=True):
+        with open(path, "rb") as handle:
+            assert digest == hashlib.sha256(handle.read()).hexdigest()
+    errors = table[table["error"].notna()]
+    # the IMU-only halves of the sunsided recordings have no magnetometer columns
+    imu_only = errors["path"].str.endswith("__imu_native.csv.gz")
+    assert errors.loc[imu_only, "error"].str.contains("missing magnetometer").all()
+    done = table[table["error"].isna()]
+    assert len(done) >= 20 and done["verdict"].notna().all()
+    good = done.set_index(done["path"].str.rsplit("/", n=1).str[-1])
+    assert good.loc["full-sphere.csv.gz", "verdict"] == "good"
+    # a magnet attached 1 cm from the sensor is never a good calibration
+    assert good.loc["32_disturbed_attached_magnet_1cm.csv.gz", "verdict"] != "good"
