@@ -199,7 +199,8 @@ def write_fleet(folder, *, seed: int = 0, n_samples: int = 300) -> dict:
         model = sensor()
         for j in range(3):
             path = root / f"dev{d:03d}" / f"log{j}.csv"
-            put(path, record(hand_trajectory(rng, n_samples, sample_rate=10.0), model, rng), "good", t0 + j * day)
+            rec = record(hand_trajectory(rng, n_samples, sample_rate=10.0), model, rng)
+            put(path, rec, "good", t0 + j * day)
             devices[str(path)] = f"{d:03d}"
     for k in range(95):  # single logs; two planted outliers
         shift, gain = ((200.0, 0.0, 0.0), 1.0) if k == 10 else ((0.0, 0.0, 0.0), 1.0)

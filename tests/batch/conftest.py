@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from helpers import write_fleet
 
 import magfit.batch
+from helpers import write_fleet
 
 #: The fit options every fleet test uses (mG data at the simulator's site, Anseong 2017).
 FLEET_OPTIONS = {

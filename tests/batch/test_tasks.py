@@ -8,10 +8,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import ellipsoid_data
 from scipy.spatial.transform import Rotation
 
 import magfit
+from helpers import ellipsoid_data
 from magfit.batch.table import COLUMNS
 from magfit.batch.tasks import CHUNK, Options, content_hash, process, rows_of
 from magfit.cli.main import main
