@@ -21,7 +21,7 @@ from typing import Any
 
 import pandas as pd
 
-from magfit.batch.engines import make_engine
+from magfit.batch.engines import Engine, make_engine
 from magfit.batch.inputs import check_patterns, expand
 from magfit.batch.table import PartitionWriter, done_hashes, read_table
 from magfit.batch.tasks import Options
@@ -86,6 +86,7 @@ def write(
     *,
     workers: int | None = None,
     scheduler: str | None = None,
+    engine: Engine | None = None,
     resume: bool = False,
     force: bool = False,
     partition_rows: int = 500,
@@ -106,6 +107,9 @@ def write(
         Local processes (default: the CPUs available; 1 = in this process).
     scheduler : str, optional
         ``local:N`` or a Dask scheduler address instead of the local pool.
+    engine : Engine, optional
+        An engine of :mod:`magfit.batch.engines` instead of ``workers``/``scheduler``
+        (e.g. ``Pool(1)``: one worker process, for measurements).
     resume : bool
         Add to an existing output, skipping files whose content hash is in it.
     force : bool
@@ -130,7 +134,8 @@ def write(
         ``resume``/``force``. A bad *file* never raises: it is a row.
     """
     opts = options(**fit_options)
-    engine = make_engine(workers, scheduler)
+    if engine is None:
+        engine = make_engine(workers, scheduler)
     check_patterns(inputs)
     writer = PartitionWriter(
         output, rows=partition_rows, seconds=partition_seconds, resume=resume, force=force
