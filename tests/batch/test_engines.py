@@ -7,7 +7,6 @@ import os
 import signal
 
 import pandas as pd
-import psutil
 import pytest
 
 import magfit
@@ -16,6 +15,7 @@ from magfit.batch.engines import Dask, Pool, Serial, make_engine
 from magfit.batch.tasks import Options
 
 pytest.importorskip("distributed")
+psutil = pytest.importorskip("psutil")  # installed with distributed
 
 
 def _same(table: pd.DataFrame, reference: pd.DataFrame) -> None:

@@ -32,6 +32,16 @@ def test_resume_adds_nothing_on_a_second_run(fleet_inputs, fleet_options, tmp_pa
     assert len(table) == 200 and table["path"].is_unique
 
 
+def test_resume_on_a_local_cluster_adds_nothing(fleet, fleet_options, tmp_path):
+    pytest.importorskip("distributed")
+    folder, _ = fleet
+    inputs = [str(folder / "dev01*" / "*.csv")]
+    out = tmp_path / "fleet.parquet"
+    first = magfit.batch.write(inputs, out, scheduler="local:2", **fleet_options)
+    again = magfit.batch.write(inputs, out, scheduler="local:2", resume=True, **fleet_options)
+    assert first.n_files == 30 and (again.n_files, again.n_skipped) == (0, 30)
+
+
 def test_resume_adds_only_new_files(fleet, fleet_options, tmp_path):
     folder, _ = fleet
     out = tmp_path / "fleet.csv"
@@ -78,3 +88,13 @@ def test_the_real_recordings_through_batch(data_dir):
     assert good.loc["full-sphere.csv.gz", "verdict"] == "good"
     # a magnet attached 1 cm from the sensor is never a good calibration
     assert good.loc["32_disturbed_attached_magnet_1cm.csv.gz", "verdict"] != "good"
+
+
+def test_a_progress_bar_when_asked(fleet, fleet_options, tmp_path, capsys):
+    pytest.importorskip("tqdm")
+    folder, _ = fleet
+    inputs = [str(folder / "dev000" / "*.csv")]
+    magfit.batch.write(inputs, tmp_path / "a.csv", workers=1, show_progress=True, **fleet_options)
+    assert "batch" in capsys.readouterr().err
+    magfit.batch.write(inputs, tmp_path / "b.csv", workers=1, show_progress=False, **fleet_options)
+    assert capsys.readouterr().err == ""

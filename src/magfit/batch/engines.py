@@ -29,6 +29,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from itertools import islice
 from typing import Any
 
 from magfit.batch.tasks import Options, process
@@ -51,8 +52,16 @@ def _init_worker(opts: Options, done: frozenset[str] | None) -> None:
 
 
 def _work(path: str) -> Rows:
+    return _work_with(path, _STATE["opts"], _STATE["done"])
+
+
+def _work_with(path: str, opts: Options, done: frozenset[str] | None) -> Rows:
     with single_threaded():
-        return process(path, _STATE["opts"], _STATE["done"])
+        return process(path, opts, done)
+
+
+def _work_many(paths: list[str], opts: Options, done: frozenset[str] | None) -> list[Rows]:
+    return [_work_with(path, opts, done) for path in paths]
 
 
 def _died(path: str, attempts: int, how: str) -> Rows:
@@ -97,8 +106,7 @@ class Serial(Engine):
 
     def results(self, paths, opts, done=None, tick=None):
         for path in paths:
-            with single_threaded():
-                yield process(path, opts, done)
+            yield _work_with(path, opts, done)
 
 
 class Pool(Engine):
@@ -176,15 +184,22 @@ class Pool(Engine):
 class Dask(Engine):
     r"""A Dask distributed cluster: ``"local:N"`` (a LocalCluster) or a scheduler address.
 
+    Files go to the cluster in tasks of ``chunk`` files: a Dask task costs milliseconds
+    of scheduling (about 8 ms each on a busy two-core machine, more than many fits), so a
+    chunk amortises it. A chunk whose worker died too often is split and its files rerun
+    one per task, so only a file that kills workers on its own becomes an error row.
+
     Parameters
     ----------
     scheduler : str
         ``local:N`` or an address such as ``tcp://10.0.0.5:8786``.
+    chunk : int
+        Files per task (default 8).
     window : int, optional
-        Files in flight (default ``4 ×`` the workers' threads, at least 8).
+        Files in flight (default ``2 × chunk ×`` the workers' threads).
     """
 
-    def __init__(self, scheduler: str, *, window: int | None = None) -> None:
+    def __init__(self, scheduler: str, *, chunk: int = 8, window: int | None = None) -> None:
         self.scheduler = scheduler
         self.local_workers = None
         if scheduler.startswith("local:"):
@@ -192,6 +207,9 @@ class Dask(Engine):
             if not text.isdigit() or int(text) < 1:
                 raise InputError(f"--scheduler local:N needs N >= 1, got {message_text(text)}")
             self.local_workers = int(text)
+        if chunk < 1:
+            raise InputError(f"chunk must be >= 1, got {chunk}")
+        self.chunk = int(chunk)
         self._window = window
 
     def _client(self):
@@ -223,16 +241,22 @@ class Dask(Engine):
         client, cluster = self._client()
         try:
             threads = sum(client.nthreads().values()) or 1
-            window = int(self._window or max(8, 4 * threads))
-            done_ref = None if done is None else client.scatter(done, broadcast=True, hash=False)
+            window = int(self._window or 2 * self.chunk * threads)
+            done_ref = None
+            if done is not None:  # one object on every worker (a bare set would be split)
+                (done_ref,) = client.scatter([done], broadcast=True, hash=False)
             source = iter(paths)
-            pending: dict[Any, str] = {}
+            alone: deque[str] = deque()  # files of a chunk that killed workers: one per task
+            pending: dict[Any, list[str]] = {}
+            in_flight = 0
             while True:
-                while len(pending) < window:
-                    path = next(source, None)
-                    if path is None:
+                while in_flight < window:
+                    batch = [alone.popleft()] if alone else list(islice(source, self.chunk))
+                    if not batch:
                         break
-                    pending[client.submit(process, path, opts, done_ref, pure=False)] = path
+                    future = client.submit(_work_many, batch, opts, done_ref, pure=False)
+                    pending[future] = batch
+                    in_flight += len(batch)
                 if not pending:
                     return
                 try:
@@ -244,13 +268,18 @@ class Dask(Engine):
                 if tick is not None:
                     tick()
                 for future in finished:
-                    path = pending.pop(future)
+                    batch = pending.pop(future)
+                    in_flight -= len(batch)
                     try:
-                        yield future.result()
+                        yield from future.result()
                     except KilledWorker:
-                        yield _died(path, 1 + _allowed_failures(), "a Dask worker died")
+                        if len(batch) > 1:
+                            alone.extend(batch)
+                        else:
+                            yield _died(batch[0], 1 + _allowed_failures(), "a Dask worker died")
                     except Exception as exc:
-                        yield _failed(path, exc)
+                        for path in batch:
+                            yield _failed(path, exc)
                     future.release()
         finally:
             client.close()
