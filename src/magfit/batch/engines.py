@@ -7,8 +7,8 @@ the number of files.
 
 * :class:`Serial`: one file after the other in this process (``workers=1``).
 * :class:`Pool`: a local :class:`concurrent.futures.ProcessPoolExecutor` of ``workers``
-  processes (``forkserver`` start, one BLAS thread each). When a worker dies (killed, out
-  of memory, a crash in a reader) the pool breaks; the files that were in flight are then
+  processes (``forkserver`` start where available, one BLAS thread each). When a worker
+  dies (killed, out of memory, a crash in a reader) the pool breaks; the files that were in flight are then
   rerun one at a time on a new pool, so only the file that kills a worker on its own is
   retried, up to ``retries`` times, before it becomes an error row.
 * :class:`Dask`: a Dask distributed cluster. ``"local:N"`` starts a
@@ -45,6 +45,10 @@ Rows = list[dict[str, Any]]
 TICK = 1.0
 
 _STATE: dict[str, Any] = {}
+
+#: How pool workers start: a fork server where there is one (no threads of the driver are
+#: copied into the workers), else spawn.
+_START = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
 
 
 def _init_worker(opts: Options, done: frozenset[str] | None) -> None:
@@ -132,7 +136,7 @@ class Pool(Engine):
     def _executor(self, opts: Options, done: frozenset[str] | None) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=multiprocessing.get_context("forkserver"),
+            mp_context=multiprocessing.get_context(_START),
             initializer=_init_worker,
             initargs=(opts, done),
         )

@@ -24,7 +24,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-__all__ = ["K_SIGMA", "METRICS", "MIN_UNITS", "FleetStats", "MetricStats", "fleet_stats"]
+__all__ = [
+    "COLUMNS_USED",
+    "K_SIGMA",
+    "METRICS",
+    "MIN_UNITS",
+    "FleetStats",
+    "MetricStats",
+    "fleet_stats",
+]
 
 #: Metric column → what it is (the columns are those of the fleet table).
 METRICS: dict[str, str] = {
@@ -38,6 +46,18 @@ METRICS: dict[str, str] = {
 }
 #: Metrics in the data's unit (the others are ratios).
 _IN_UNIT = frozenset({"offset_x", "offset_y", "offset_z", "raw_field"})
+#: The table columns :func:`fleet_stats` reads (read only these from a large table).
+COLUMNS_USED = (
+    "path",
+    "device_id",
+    "instance",
+    "unit",
+    "success",
+    "verdict",
+    "error",
+    "file_time",
+    *METRICS,
+)
 #: Robust distances (σ) beyond which a unit is flagged.
 K_SIGMA = 3.0
 #: Fewest units for which a spread is estimated.

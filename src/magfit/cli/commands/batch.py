@@ -12,7 +12,7 @@ import argparse
 
 from magfit.batch import read_table, write
 from magfit.batch.report import write_fleet_report
-from magfit.batch.stats import fleet_stats
+from magfit.batch.stats import COLUMNS_USED, fleet_stats
 from magfit.batch.tasks import is_url
 from magfit.cli.common import options, passed_through
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             f"({summary.files_per_second:.1f} files/s) -> {message_text(summary.output)}"
         )
         if args.report:
-            table = read_table(args.output)
+            table = read_table(args.output, columns=list(COLUMNS_USED))
             stats = fleet_stats(table)
             print(
                 "verdicts: "
