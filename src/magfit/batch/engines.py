@@ -8,9 +8,9 @@ the number of files.
 * :class:`Serial`: one file after the other in this process (``workers=1``).
 * :class:`Pool`: a local :class:`concurrent.futures.ProcessPoolExecutor` of ``workers``
   processes (``forkserver`` start where available, one BLAS thread each). When a worker
-  dies (killed, out of memory, a crash in a reader) the pool breaks; the files that were in flight are then
-  rerun one at a time on a new pool, so only the file that kills a worker on its own is
-  retried, up to ``retries`` times, before it becomes an error row.
+  dies (killed, out of memory, a crash in a reader) the pool breaks; the files that were
+  in flight are then rerun one at a time on a new pool, so only the file that kills a
+  worker on its own is retried, up to ``retries`` times, before it becomes an error row.
 * :class:`Dask`: a Dask distributed cluster. ``"local:N"`` starts a
   :class:`distributed.LocalCluster` of N single-threaded worker processes on 127.0.0.1
   without a dashboard, stopped at the end; any other value is a scheduler address
