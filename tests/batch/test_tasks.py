@@ -147,3 +147,12 @@ def test_a_url_is_read_through_fsspec(tmp_path):
     (local,) = process(str(path), Options(unit="mG"))
     assert remote["sha256"] == local["sha256"] == hashlib.sha256(data).hexdigest()
     assert remote["offset_x"] == local["offset_x"]
+
+
+def test_compensate_reaches_the_fit(tmp_path):
+    # The fit of this build has no interference model: the option arrives there and is
+    # refused by the fit itself, as a row (after the merge the fit accepts it).
+    (row,) = process(str(_csv(tmp_path)), Options(compensate="current"))
+    assert "compensate" in row["error"]
+    (plain,) = process(str(_csv(tmp_path)), Options())
+    assert plain.get("error") is None
