@@ -93,6 +93,8 @@ def test_the_planted_units_of_the_fleet_are_flagged(serial_table, fleet):
     stats = fleet_stats(serial_table)
     flagged = set(stats.flagged["path"])
     assert set(manifest["planted"]) <= flagged
+    assert list(stats.flagged["distance_sigma"]) == sorted(stats.flagged["distance_sigma"])[::-1]
+    assert (stats.flagged["distance_sigma"] > 3).all()
     reasons = dict(zip(stats.flagged["path"], stats.flagged["reasons"], strict=True))
     offset_unit, scale_unit = manifest["planted"]
     assert "hard-iron offset x" in reasons[offset_unit]

@@ -109,7 +109,8 @@ class FleetStats:
         Rows whose fit ran but failed (their verdict is ``"insufficient"``).
     metrics : list of MetricStats
     flagged : pandas.DataFrame
-        ``path, device_id, instance, unit, reasons``: one row per flagged table row.
+        ``path, device_id, instance, unit, distance_sigma, reasons``: one row per flagged
+        table row, the farthest (largest robust distance, in σ) first.
     errors : pandas.DataFrame
         ``path, error``: files that could not be processed.
     series : pandas.DataFrame
@@ -161,6 +162,7 @@ def fleet_stats(table: pd.DataFrame) -> FleetStats:
     good["_unit"] = _unit_key(good)
     good["_label"] = good["unit"].astype("string").fillna("(no unit)")
     reasons: dict[int, list[str]] = {}
+    farthest: dict[int, float] = {}
     metrics: list[MetricStats] = []
     for label, group in good.groupby("_label", sort=True):
         for metric, what in METRICS.items():
@@ -181,13 +183,15 @@ def fleet_stats(table: pd.DataFrame) -> FleetStats:
             z = (values[have] - center) / sigma
             for idx, dist in z[z.abs() > K_SIGMA].items():
                 shown = f"{_fmt(values[idx])} {label}" if metric in _IN_UNIT else _fmt(values[idx])
+                farthest[idx] = max(farthest.get(idx, 0.0), abs(float(dist)))
                 reasons.setdefault(idx, []).append(
                     f"{what} {shown} is {abs(dist):.1f}σ "
                     f"{'above' if dist > 0 else 'below'} the fleet median {_fmt(center)} "
                     f"(σ {_fmt(sigma)})"
                 )
-    index = sorted(reasons)
+    index = sorted(reasons, key=lambda i: (-farthest[i], i))  # farthest first
     flagged = table.loc[index, ["path", "device_id", "instance", "unit"]].copy()
+    flagged["distance_sigma"] = [farthest[i] for i in index]
     flagged["reasons"] = ["; ".join(reasons[i]) for i in index]
     devices = good[good["device_id"].notna()]
     several = devices.groupby("_unit")["path"].transform("size") > 1
