@@ -133,3 +133,35 @@ def test_make_engine_choices():
         make_engine(scheduler="local:zero")
     with pytest.raises(magfit.InputError, match=">= 1"):
         make_engine(0)
+
+
+def test_an_existing_cluster_by_its_address(serial_table, fleet, fleet_options):
+    import logging
+
+    from distributed import LocalCluster
+
+    folder, _ = fleet
+    with LocalCluster(
+        n_workers=1,
+        threads_per_worker=2,
+        processes=False,
+        protocol="tcp",
+        host="127.0.0.1",
+        dashboard_address=None,
+        silence_logs=logging.ERROR,
+    ) as cluster:
+        table = magfit.batch.run(
+            [str(folder / "dev00*" / "*.csv")], scheduler=cluster.scheduler_address, **fleet_options
+        )
+    reference = serial_table[serial_table["path"].isin(table["path"])]
+    assert len(table) == len(reference) == 30
+    _same(table, reference)
+
+
+def test_an_unreachable_scheduler_is_a_usage_error():
+    engine = Dask("tcp://127.0.0.1:9")
+    engine_timeout = "distributed.comm.timeouts.connect"
+    import dask
+
+    with dask.config.set({engine_timeout: "2s"}), pytest.raises(magfit.InputError, match="reach"):
+        next(engine.results(iter(["a.csv"]), Options()))
