@@ -9,8 +9,11 @@ unit-to-unit spread of offsets and gains) are written to a temporary folder. The
   the row), mean;
 * ``pool1`` / ``pool2``: ``magfit.batch.write`` over all files with a local pool of one
   and of two worker processes (Parquet parts of 500 rows): files/s, and the overhead per
-  file beyond the fit, ``wall × workers / files − fit_ms`` (target ≤ 20 ms), also without
-  the engine's start-up (``startup_s``: the same run over one file);
+  file beyond the work itself, ``wall × workers / files − worker_ms_per_file`` (target
+  ≤ 20 ms), where ``worker_ms_per_file`` is the mean of the table's ``wall_s`` (the
+  workers' own time per file, measured in the same run, so a changing load on a shared
+  machine affects both terms alike); also without the engine's start-up (``startup_s``:
+  the same run over one file);
 * ``speedup``: pool2 / pool1 throughput (target ≥ 1.7 on a machine with two free cores);
 * ``dask2``: the same on ``--scheduler local:2`` (a LocalCluster, start-up included).
 
@@ -97,14 +100,18 @@ def _run(folder: Path, n: int, seed: int) -> dict:
         ("dask2", Dask("local:2"), 2),
     ):
         start, _ = _timed(paths[:1], folder / f"{name}-{seed}-start.parquet", engine, unit="mG")
-        wall, summary = _timed(inputs, folder / f"{name}-{seed}.parquet", engine, unit="mG")
+        table_path = folder / f"{name}-{seed}.parquet"
+        wall, summary = _timed(inputs, table_path, engine, unit="mG")
         assert summary.n_files == n and summary.n_errors == 0, summary
+        # the workers' own time per file (hash, read, fit, judge), measured in the same run
+        work_ms = 1e3 * float(magfit.batch.read_table(table_path, ["wall_s"])["wall_s"].mean())
         out[name] = {
             "wall_s": wall,
             "startup_s": start,
             "files_per_s": n / wall,
-            "overhead_ms": 1e3 * wall * workers / n - fit_ms,
-            "overhead_after_startup_ms": 1e3 * (wall - start) * workers / n - fit_ms,
+            "worker_ms_per_file": work_ms,
+            "overhead_ms": 1e3 * wall * workers / n - work_ms,
+            "overhead_after_startup_ms": 1e3 * (wall - start) * workers / n - work_ms,
         }
     out["speedup_pool2_over_pool1"] = out["pool2"]["files_per_s"] / out["pool1"]["files_per_s"]
     return out
@@ -159,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         "overhead_after_startup_ms_pool1_median": statistics.median(
             s["pool1"]["overhead_after_startup_ms"] for s in seeds
         ),
+        "overhead_ms_pool2_median": statistics.median(s["pool2"]["overhead_ms"] for s in seeds),
         "speedup_median": statistics.median(s["speedup_pool2_over_pool1"] for s in seeds),
         "targets": {"overhead_ms_max": 20.0, "speedup_min": 1.7},
         "driver_memory": memory,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 import magfit
@@ -65,3 +67,26 @@ def test_url_globs_through_fsspec():
     for name in found:
         with fsspec.open(name, "rb") as handle:
             assert handle.read() == b"t\n"
+
+
+@pytest.mark.parametrize(
+    "pattern",
+    ["**/*.csv*", "a/**/*.csv", "a/*/*.csv", "**/b/**/*", "*.csv", "a/b/[xy].csv", "a/**", "**"],
+)
+def test_the_lazy_walk_matches_glob(tree, pattern, monkeypatch):
+    import glob
+
+    (tree / ".hidden").mkdir()
+    (tree / ".hidden" / "h.csv").write_text("t\n")
+    (tree / "a" / ".dot.csv").write_text("t\n")
+    monkeypatch.chdir(tree)
+    from magfit.batch.inputs import _local_matches
+
+    for root in ("", str(tree) + "/"):
+        expected = sorted(glob.glob(root + pattern, recursive=True))
+        found = sorted(_local_matches(root + pattern))
+        # the files are the same (glob also lists the folder a trailing ** starts from)
+        assert [p for p in expected if os.path.isfile(p)] == [
+            p for p in found if os.path.isfile(p)
+        ], (root, pattern)
+        assert set(found) <= {p.rstrip("/") for p in expected}

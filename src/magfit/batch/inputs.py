@@ -2,7 +2,8 @@ r"""The files of a batch: paths, globs with ``**``, and fsspec URLs, expanded la
 
 :func:`expand` yields one path at a time (a million files are never held as a list):
 a literal path as given (a missing one becomes an error row later, like any bad file), a
-local glob through :func:`glob.iglob` with ``recursive=True`` (``logs/**/*.ulg``), a URL
+local glob with the rules of :func:`glob.glob` with ``recursive=True`` (``logs/**/*.ulg``)
+but walked one directory entry at a time, a URL
 (``s3://bucket/fleet/**/*.bin``) through fsspec when it is installed. Files inside the
 output dataset folder are skipped, so ``-o fleet.csv`` next to ``**/*.csv`` cannot feed
 the table into itself. A pattern that matches nothing is an error before any work.
@@ -10,6 +11,7 @@ the table into itself. A pattern that matches nothing is an error before any wor
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 import os
 from collections.abc import Iterator, Sequence
@@ -39,11 +41,66 @@ def _url_matches(pattern: str) -> Iterator[str]:
         yield fs.unstrip_protocol(name)
 
 
+def _scan(folder: str) -> Iterator[os.DirEntry]:
+    try:
+        with os.scandir(folder or ".") as entries:
+            yield from entries
+    except OSError:  # vanished, not a folder, no permission: nothing matches there
+        return
+
+
+def _walk(folder: str, parts: tuple[str, ...]) -> Iterator[str]:
+    r"""Paths below ``folder`` matching ``parts``, one directory entry at a time.
+
+    :func:`glob.iglob` lists each folder whole before it yields (a folder of a million
+    logs would be a million names in memory); this walks ``os.scandir`` lazily with the
+    same rules: ``**`` is zero or more folders, names starting with ``.`` match only a
+    part that starts with ``.``, and ``**`` does not enter hidden folders.
+    """
+    head, rest = parts[0], parts[1:]
+    if head == "**":
+        if rest:
+            yield from _walk(folder, rest)
+        for entry in _scan(folder):
+            if entry.name.startswith("."):
+                continue
+            if not rest:
+                yield entry.path if folder else entry.name
+            if entry.is_dir():
+                yield from _walk(entry.path if folder else entry.name, parts)
+        return
+    if not glob.has_magic(head):
+        path = os.path.join(folder, head) if folder else head
+        if not rest:
+            if os.path.lexists(path):
+                yield path
+        elif os.path.isdir(path):
+            yield from _walk(path, rest)
+        return
+    for entry in _scan(folder):
+        if entry.name.startswith(".") and not head.startswith("."):
+            continue
+        if not fnmatch.fnmatch(entry.name, head):
+            continue
+        path = entry.path if folder else entry.name
+        if not rest:
+            yield path
+        elif entry.is_dir():
+            yield from _walk(path, rest)
+
+
+def _local_matches(pattern: str) -> Iterator[str]:
+    parts = Path(pattern).parts
+    start = next(i for i, part in enumerate(parts) if glob.has_magic(part))
+    folder = os.path.join(*parts[:start]) if start else ""
+    yield from _walk(folder, tuple(parts[start:]))
+
+
 def _matches(pattern: str) -> Iterator[str]:
     if is_url(pattern):
         yield from _url_matches(pattern)
         return
-    for name in glob.iglob(pattern, recursive=True):
+    for name in _local_matches(pattern):
         if os.path.isfile(name) or _is_bag_folder(name):
             yield name
 
