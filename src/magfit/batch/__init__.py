@@ -67,6 +67,11 @@ class Summary:
     seconds: float = 0.0
 
     @property
+    def n_ok(self) -> int:
+        r"""Rows of successful calibrations written by this run."""
+        return self.n_rows - self.n_errors - self.n_failed
+
+    @property
     def files_per_second(self) -> float:
         r"""Processed files per second of wall time."""
         return self.n_files / self.seconds if self.seconds > 0 else float("nan")

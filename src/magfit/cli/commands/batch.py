@@ -73,5 +73,4 @@ def run(args: argparse.Namespace) -> int:
             )
             write_fleet_report(table, args.report)
             print(f"wrote {message_text(args.report)}")
-    ok = summary.n_rows - summary.n_errors - summary.n_failed
-    return EXIT_OK if ok > 0 or summary.n_rows == 0 else EXIT_FAILED
+    return EXIT_OK if summary.n_ok > 0 or summary.n_rows == 0 else EXIT_FAILED
