@@ -165,3 +165,17 @@ def test_an_unreachable_scheduler_is_a_usage_error():
 
     with dask.config.set({engine_timeout: "2s"}), pytest.raises(magfit.InputError, match="reach"):
         next(engine.results(iter(["a.csv"]), Options()))
+
+
+def _always_dies(path: str) -> list:
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_workers_that_die_on_every_file_stop_the_run(tmp_path, monkeypatch):
+    import magfit.batch.engines as engines
+
+    monkeypatch.setattr(engines, "_work", _always_dies)
+    names = [str(tmp_path / f"f{i}.csv") for i in range(50)]
+    with pytest.raises(magfit.MagfitError, match="die on every file"):
+        for _ in Pool(2, retries=0).results(names, Options()):
+            pass

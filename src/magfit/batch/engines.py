@@ -11,6 +11,8 @@ the number of files.
   dies (killed, out of memory, a crash in a reader) the pool breaks; the files that were
   in flight are then rerun one at a time on a new pool, so only the file that kills a
   worker on its own is retried, up to ``retries`` times, before it becomes an error row.
+  When three different files in a row each kill a worker on their own, the workers die
+  whatever they do (they cannot start, no memory is left) and the run stops with an error.
 * :class:`Dask`: a Dask distributed cluster. ``"local:N"`` starts a
   :class:`distributed.LocalCluster` of N single-threaded worker processes on 127.0.0.1
   without a dashboard, stopped at the end; any other value is a scheduler address
@@ -33,13 +35,17 @@ from itertools import islice
 from typing import Any
 
 from magfit.batch.tasks import Options, process
-from magfit.core.errors import InputError
+from magfit.core.errors import InputError, MagfitError
 from magfit.core.files import message_text
 from magfit.core.threads import single_threaded
 
 __all__ = ["Dask", "Engine", "Pool", "Serial", "make_engine"]
 
 Rows = list[dict[str, Any]]
+
+#: Different files in a row that each kill a pool worker on their own before the run stops:
+#: then the workers die whatever they do (they cannot start, the machine is out of memory).
+_DOOMED = 3
 
 #: Seconds the driver waits for a result before it lets the writer flush an old part.
 TICK = 1.0
@@ -146,8 +152,15 @@ class Pool(Engine):
         solo: deque[tuple[str, int]] = deque()  # in flight when a worker died: rerun alone
         executor = self._executor(opts, done)
         pending: dict[Any, tuple[str, int]] = {}
+        doomed: set[str] = set()  # files that killed a worker alone since the last success
         try:
             while True:
+                if len(doomed) >= _DOOMED:
+                    raise MagfitError(
+                        f"the worker processes die on every file ({len(doomed)} different "
+                        "files in a row killed their worker): check that magfit imports in "
+                        "a fresh process and that the machine has memory to spare"
+                    )
                 while not solo and len(pending) < self.window:
                     path = next(source, None)
                     if path is None:
@@ -166,15 +179,20 @@ class Pool(Engine):
                 for future in finished:
                     path, attempts = pending.pop(future)
                     try:
-                        yield future.result()
+                        rows = future.result()
                     except BrokenProcessPool:
                         broken = True
+                        if alone:
+                            doomed.add(path)
                         if alone and attempts >= self.retries:
                             yield _died(path, attempts + 1, "a worker process died")
                         else:
                             solo.append((path, attempts + 1 if alone else attempts))
                     except Exception as exc:
                         yield _failed(path, exc)
+                    else:
+                        doomed.clear()
+                        yield rows
                 if broken:
                     for path, attempts in pending.values():
                         solo.append((path, attempts))
