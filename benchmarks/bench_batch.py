@@ -19,10 +19,11 @@ unit-to-unit spread of offsets and gains) are written to a temporary folder. The
 
 Driver memory: the peak of Python allocations in the driver (:mod:`tracemalloc`) during
 ``write`` with the two-worker pool over 1,000, 2,000 and 4,000 paths (symbolic links to
-the seed-0 files), and its ratio largest/smallest (flat: close to 1).
+the seed-0 files), the peak so far at each quarter of each run, and the ratio
+largest/smallest (flat: close to 1).
 
-Run: ``python benchmarks/bench_batch.py [--files N] [--quick]`` (quick: 200 files, memory
-at 200/400/800). Prints one JSON document.
+Run: ``python benchmarks/bench_batch.py [--files N] [--quick] [--only speed|memory]``
+(quick: 200 files, memory at 200/400/800). Prints one JSON document.
 """
 
 from __future__ import annotations
@@ -125,6 +126,14 @@ def _memory(folder: Path, sizes: list[int]) -> dict:
         links.mkdir()
         for i in range(n):
             os.symlink(source[i % len(source)], links / f"f{i:06d}.csv")
+        along: list[list[float]] = []
+        seen = [0]
+
+        def on_rows(_rows, seen=seen, n=n, along=along):
+            seen[0] += 1
+            if seen[0] % (n // 4) == 0:  # the peak so far, at each quarter of the run
+                along.append([seen[0], tracemalloc.get_traced_memory()[1] / 2**20])
+
         tracemalloc.start()
         t0 = time.perf_counter()
         summary = magfit.batch.write(
@@ -133,15 +142,35 @@ def _memory(folder: Path, sizes: list[int]) -> dict:
             engine=Pool(2),
             show_progress=False,
             unit="mG",
+            on_rows=on_rows,
         )
         wall = time.perf_counter() - t0
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         assert summary.n_files == n
-        rows.append({"files": n, "driver_peak_mib": peak / 2**20, "wall_s": wall})
+        rows.append(
+            {
+                "files": n,
+                "driver_peak_mib": peak / 2**20,
+                "peak_mib_after_files": along,
+                "wall_s": wall,
+            }
+        )
     return {
         "runs": rows,
         "peak_ratio_largest_to_smallest": rows[-1]["driver_peak_mib"] / rows[0]["driver_peak_mib"],
+    }
+
+
+def _medians(seeds: list[dict]) -> dict:
+    def med(engine: str, key: str) -> float:
+        return statistics.median(s[engine][key] for s in seeds)
+
+    return {
+        "overhead_ms_pool1_median": med("pool1", "overhead_ms"),
+        "overhead_after_startup_ms_pool1_median": med("pool1", "overhead_after_startup_ms"),
+        "overhead_ms_pool2_median": med("pool2", "overhead_ms"),
+        "speedup_median": statistics.median(s["speedup_pool2_over_pool1"] for s in seeds),
     }
 
 
@@ -149,25 +178,25 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", type=int, default=1000)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--only", choices=("speed", "memory"), help="one half of the benchmark")
     args = parser.parse_args(argv)
     n = 200 if args.quick else args.files
     sizes = [200, 400, 800] if args.quick else [1000, 2000, 4000]
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         folder = Path(tmp)
-        seeds = [_run(folder, n, seed) for seed in (0, 1)]
-        memory = _memory(folder, sizes)
+        if args.only == "memory":
+            write_fleet(folder / "seed0", min(n, 1000), 0)
+            seeds = []
+        else:
+            seeds = [_run(folder, n, seed) for seed in (0, 1)]
+        memory = None if args.only == "speed" else _memory(folder, sizes)
     doc = {
         "benchmark": "batch",
         "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
         "samples_per_file": SAMPLES,
         "seeds": seeds,
-        "overhead_ms_pool1_median": statistics.median(s["pool1"]["overhead_ms"] for s in seeds),
-        "overhead_after_startup_ms_pool1_median": statistics.median(
-            s["pool1"]["overhead_after_startup_ms"] for s in seeds
-        ),
-        "overhead_ms_pool2_median": statistics.median(s["pool2"]["overhead_ms"] for s in seeds),
-        "speedup_median": statistics.median(s["speedup_pool2_over_pool1"] for s in seeds),
+        **(_medians(seeds) if seeds else {}),
         "targets": {"overhead_ms_max": 20.0, "speedup_min": 1.7},
         "driver_memory": memory,
     }
