@@ -32,3 +32,44 @@ def data_dir() -> Path:
     if d is None:
         pytest.skip("real recordings not found: set MAGFIT_DATA or place ../shared/data")
     return d
+
+
+# ---------------------------------------------------------------- the fleet (tests/batch)
+#: Fit options of the fleet tests: mG data at the simulator's site (Anseong 2017).
+FLEET_OPTIONS = {
+    "unit": "mG",
+    "lat": 37.0,
+    "lon": 127.3,
+    "date": "2017-06-01",
+    "device_pattern": r"dev(\d+)",
+}
+
+
+@pytest.fixture(scope="session")
+def fleet_options() -> dict:
+    """The fit options of the fleet tests, as keywords of ``magfit.batch.run``."""
+    return dict(FLEET_OPTIONS)
+
+
+@pytest.fixture(scope="session")
+def fleet(tmp_path_factory):
+    """``(folder, manifest)`` of the generated fleet of 200 recordings (helpers.write_fleet)."""
+    from helpers import write_fleet
+
+    folder = tmp_path_factory.mktemp("fleet")
+    return folder, write_fleet(folder)
+
+
+@pytest.fixture(scope="session")
+def fleet_inputs(fleet) -> list:
+    """The batch inputs that name every file of the fleet (two globs with ``**``)."""
+    folder, _ = fleet
+    return [str(folder / "**" / "*.csv*"), str(folder / "**" / "*.ulg")]
+
+
+@pytest.fixture(scope="session")
+def serial_table(fleet_inputs):
+    """The fleet's table from the serial engine (the reference of the engine tests)."""
+    import magfit.batch
+
+    return magfit.batch.run(fleet_inputs, workers=1, **FLEET_OPTIONS)
