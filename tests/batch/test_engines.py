@@ -159,11 +159,8 @@ def test_an_existing_cluster_by_its_address(serial_table, fleet, fleet_options):
 
 
 def test_an_unreachable_scheduler_is_a_usage_error():
-    engine = Dask("tcp://127.0.0.1:9")
-    engine_timeout = "distributed.comm.timeouts.connect"
-    import dask
-
-    with dask.config.set({engine_timeout: "2s"}), pytest.raises(magfit.InputError, match="reach"):
+    engine = Dask("tcp://127.0.0.1:9", connect_timeout=2.0)
+    with pytest.raises(magfit.InputError, match="reach"):
         next(engine.results(iter(["a.csv"]), Options()))
 
 

@@ -219,10 +219,20 @@ class Dask(Engine):
         Files per task (default 8).
     window : int, optional
         Files in flight (default ``2 × chunk ×`` the workers' threads).
+    connect_timeout : float
+        Seconds to wait for a scheduler address to answer.
     """
 
-    def __init__(self, scheduler: str, *, chunk: int = 8, window: int | None = None) -> None:
+    def __init__(
+        self,
+        scheduler: str,
+        *,
+        chunk: int = 8,
+        window: int | None = None,
+        connect_timeout: float = 20.0,
+    ) -> None:
         self.scheduler = scheduler
+        self.connect_timeout = float(connect_timeout)
         self.local_workers = None
         if scheduler.startswith("local:"):
             text = scheduler.removeprefix("local:")
@@ -241,7 +251,7 @@ class Dask(Engine):
             raise InputError("--scheduler needs Dask: pip install 'magfit[fleet]'") from None
         if self.local_workers is None:
             try:
-                return Client(self.scheduler, timeout="20s"), None
+                return Client(self.scheduler, timeout=self.connect_timeout), None
             except (OSError, TimeoutError, ValueError) as exc:
                 raise InputError(
                     f"cannot reach the Dask scheduler {message_text(self.scheduler)}: {exc}"
