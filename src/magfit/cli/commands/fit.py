@@ -1,5 +1,6 @@
 r"""``magfit fit``: fit a calibration to a recording, judge it and print or write it.
 
+:func:`magfit.methods.calibrate.calibrate` fits, then
 :func:`magfit.analysis.diagnostics.judge` stores the quality verdict under
 ``diagnostics["quality"]`` and fails the result on a hard failure (the library's
 :func:`magfit.fit` stays cheap and does not assess).
@@ -15,15 +16,14 @@ import contextlib
 import json
 import sys
 
-from magfit.analysis.diagnostics import Quality, judge
-from magfit.attitude.field import NT_PER_UNIT
+from magfit.analysis.diagnostics import Quality
 from magfit.cli.common import field_choice, fmt_vec, options, read_recordings
 from magfit.cli.exitcodes import EXIT_FAILED, EXIT_OK
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.files import message_text
 from magfit.core.recording import Recording
-from magfit.methods.fitting import fit
+from magfit.methods.calibrate import calibrate
 from magfit.methods.online.streaming import Progress, reporting
 
 __all__ = ["finish", "run", "summary"]
@@ -129,25 +129,14 @@ def _fit_one(rec: Recording, args: argparse.Namespace, output: str | None, quiet
     """Fit, judge, write ``output``, print the summary; (calibration, exit code)."""
     choice = field_choice(args, rec.unit, args.field_strength)
     with _progress_reporting(args.progress):
-        cal = fit(
+        cal, quality = calibrate(
             rec,
             args.method,
-            field_strength=choice.field_strength,
-            inclination=choice.inclination,
+            choice,
+            target_deg=args.target_deg,
             compensate=args.compensate,
-            **options(args.option),
+            options=options(args.option),
         )
-    # The model's intensity in the data's unit, when there is one to compare with.
-    expected = None
-    if choice.earth is not None and args.field_strength is None and rec.unit in NT_PER_UNIT:
-        expected = choice.field_strength
-    cal, quality = judge(
-        cal,
-        rec,
-        inclination=choice.inclination,
-        target_deg=args.target_deg,
-        expected_field=expected,
-    )
     return cal, finish(cal, quality, output, quiet=quiet)
 
 
