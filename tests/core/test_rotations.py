@@ -15,6 +15,7 @@ from magfit.core.rotations import (
     as_scalar_first,
     from_scalar_first,
     matrices,
+    rotvec_matrix,
     scalar_first_to_last,
     scalar_last_to_first,
 )
@@ -146,3 +147,12 @@ def test_matrices_equal_scipy_and_are_rotations():
     )
     with pytest.raises(InputError, match="zero-length"):
         matrices([0.0, 0.0, 0.0, 0.0])
+
+
+def test_rotvec_matrix_equals_scipy():
+    rng = np.random.default_rng(3)
+    vectors = [np.zeros(3), np.array([1e-12, 0.0, 0.0]), *rng.normal(scale=1.5, size=(50, 3))]
+    for v in vectors:
+        np.testing.assert_allclose(
+            rotvec_matrix(v), Rotation.from_rotvec(v).as_matrix(), atol=2e-15
+        )

@@ -70,6 +70,7 @@ from magfit.core.linear import (
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter
 from magfit.core.numeric import planarity_index as _planarity
 from magfit.core.recording import Recording, as_mag_array
+from magfit.core.rotations import rotvec_matrix
 
 __all__ = [
     "DEFAULT_TARGET_DEG",
@@ -518,11 +519,9 @@ def rotation_heading_error_deg(
     an uncertainty ``std_deg`` (shape (3,), per rotation-vector component) adds
     ``σᵢ² (m × ∂ψ/∂m)ᵢ²`` to each attitude's variance, to first order.
     """
-    from scipy.spatial.transform import Rotation  # SciPy on use: start-up time
-
     h, d = _test_field(inclination)
-    rot = Rotation.from_rotvec(np.radians(np.asarray(rotation_vector_deg, dtype=float)))
-    err = _azimuth_error(h, d, rot.inv().apply(h))
+    rot = rotvec_matrix(np.radians(np.asarray(rotation_vector_deg, dtype=float)))
+    err = _azimuth_error(h, d, h @ rot)  # Rᵀ h, row by row
     err = np.angle(np.exp(1j * (err - np.angle(np.mean(np.exp(1j * err))))))
     var = err * err
     if std_deg is not None:

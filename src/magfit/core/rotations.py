@@ -131,6 +131,34 @@ def matrices(quat: object, name: str = "quat") -> np.ndarray:
     return out
 
 
+def rotvec_matrix(rotvec: object) -> np.ndarray:
+    r"""Rotation matrix of a rotation vector (axis × angle, radians), without SciPy.
+
+    The quaternion ``(cos(θ/2), sin(θ/2) v/θ)`` through :func:`matrices`; ``θ = 0`` gives
+    the identity.
+
+    Parameters
+    ----------
+    rotvec : array_like, shape (3,)
+        Rotation vector, radians.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        What ``Rotation.from_rotvec(rotvec).as_matrix()`` gives, to rounding.
+
+    Examples
+    --------
+    >>> import math
+    >>> (rotvec_matrix([0.0, 0.0, math.pi / 2]) @ [1.0, 0.0, 0.0]).round(12).tolist()
+    [0.0, 1.0, 0.0]
+    """
+    v = np.asarray(rotvec, dtype=float).reshape(3)
+    theta = float(np.linalg.norm(v))
+    half = 0.5 * np.sinc(theta / (2.0 * np.pi))  # sin(θ/2)/θ, 1/2 at θ = 0
+    return matrices(np.r_[np.cos(theta / 2.0), half * v])
+
+
 def as_scalar_first(rotation: Rotation, *, positive_scalar: bool = False) -> np.ndarray:
     r"""Hamilton, scalar-first unit quaternions ``[w, x, y, z]`` of ``rotation``.
 
