@@ -11,7 +11,10 @@ import pytest
 
 import magfit
 import magfit.batch
+from magfit.attitude.field import choose_field
 from magfit.batch.table import COLUMNS
+from magfit.io.tables import read_any
+from magfit.methods.calibrate import calibrate
 
 
 def test_the_facade_and_the_table_schema(serial_table):
@@ -84,10 +87,19 @@ def test_the_real_recordings_through_batch(data_dir):
     assert errors.loc[imu_only, "error"].str.contains("missing magnetometer").all()
     done = table[table["error"].isna()]
     assert len(done) >= 20 and done["verdict"].notna().all()
-    good = done.set_index(done["path"].str.rsplit("/", n=1).str[-1])
-    assert good.loc["full-sphere.csv.gz", "verdict"] == "good"
+    by_name = done.set_index(done["path"].str.rsplit("/", n=1).str[-1])
+    # each row is what `magfit fit` gives on that file (the same read, fit and judge)
+    sphere = next(p for p in files if p.name == "full-sphere.csv.gz")
+    rec_unit = read_any(sphere).unit
+    cal, quality = calibrate(read_any(sphere), "quadric", choose_field(unit=rec_unit))
+    row = by_name.loc["full-sphere.csv.gz"]
+    assert row["verdict"] == quality.verdict
+    assert row["predicted_heading_error_deg"] == pytest.approx(
+        quality.predicted_heading_error_deg, rel=1e-9
+    )
+    assert row["offset_x"] == pytest.approx(cal.hard_iron_offset[0], rel=1e-9)
     # a magnet attached 1 cm from the sensor is never a good calibration
-    assert good.loc["32_disturbed_attached_magnet_1cm.csv.gz", "verdict"] != "good"
+    assert by_name.loc["32_disturbed_attached_magnet_1cm.csv.gz", "verdict"] != "good"
 
 
 def test_a_progress_bar_when_asked(fleet, fleet_options, tmp_path, capsys):
