@@ -13,6 +13,9 @@ import struct
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from magfit.studies.scenarios import SCENARIOS
+from magfit.studies.simulate import SensorModel, random_holds_trajectory, record
+
 #: A general distortion with a 3.2° polar rotation (docs/theory.md §2, §7.3), raw mG.
 T_GEN = np.array([[1.30, 0.15, -0.10], [0.05, 0.80, 0.20], [-0.10, 0.25, 1.20]])
 O_GEN = np.array([450.0, -350.0, 250.0])
@@ -323,6 +326,20 @@ def motioncal_raw(rec) -> tuple[list[str], np.ndarray]:
         "Raw:" + ",".join(str(v) for v in (*acc[i], *gyr[i], *mag[i])) for i in range(len(rec))
     ]
     return lines, mag / 10.0
+
+
+def paused_tumble(holds: int = 40, seed: int = 0):
+    """A board turned by hand through ``holds`` uniform random attitudes, pausing 0.3 s at
+    each (0.4-s slews, 100 Hz, the paper-b sensor and distortion): a Recording in mG.
+
+    The pauses are what let the accelerometer measure the frame (docs/verdict.md).
+    """
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)]
+    model = SensorModel().with_distortion(SCENARIOS["paper-b"][0])
+    traj = random_holds_trajectory(
+        streams[0], holds=holds, hold_s=0.3, slew_s=0.4, max_tilt_deg=180.0
+    )
+    return record(traj, model, streams[1], source="paused tumble")
 
 
 def with_junk(lines: list[str], seed: int = 0, every: int = 37) -> tuple[list[str], np.ndarray]:

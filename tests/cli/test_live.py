@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import PtyDevice, motioncal_raw, with_junk
+from helpers import PtyDevice, motioncal_raw, paused_tumble, with_junk
 from magfit.cli.main import main
 from magfit.studies.simulate import simulate_scenario
 
@@ -113,7 +113,13 @@ def test_motioncal_board_on_a_pty_end_to_end(tmp_path):
     np.testing.assert_allclose(got[:, :3], expected[:, :3], rtol=0, atol=1e-9)
     np.testing.assert_allclose(got[:, 3:6], expected[:, 3:6], atol=9.8 / 8192)  # 1 count
     np.testing.assert_allclose(got[:, 6:], expected[:, 6:], atol=np.radians(1 / 16))
-    # the calibration equals the batch fit of the same accepted samples
+    # the calibration equals the batch fit the engine makes of the same accepted samples
+    # (with an accelerometer: aligned; this tumble has no still moment, so nothing is rotated)
+    batch = magfit.fit(
+        magfit.Recording(got[:, :3], acc=got[:, 3:6], gyr=got[:, 6:]), "quadric", align=True
+    )
+    assert not batch.diagnostics["alignment"]["applied"]
+    _same_model(cal_path, batch)
     _same_model(cal_path, magfit.fit(mag_ut[whole], "quadric"))
     skipped = int(err.split(" lines skipped")[0].split()[-1])
     assert skipped == len(stream) - int(whole.sum()) - 1  # the first line after opening is dropped
@@ -125,7 +131,7 @@ def test_motioncal_board_on_a_pty_end_to_end(tmp_path):
 
 
 def test_csv_board_on_a_pty_until_good(tmp_path):
-    rec = _calibration(rec_seed=2, n=2300)
+    rec = paused_tumble(seed=2)  # "good" needs the accelerometer and still moments
     rows = np.c_[rec.acc, rec.gyr, rec.mag]
     lines = [",".join(f"{v:.4f}" for v in row) for row in rows]
     stream, whole = with_junk(lines, seed=1, every=25)
@@ -145,9 +151,16 @@ def test_csv_board_on_a_pty_until_good(tmp_path):
     assert not device.done.is_set()  # it stopped by itself before the board's last line
     cal = magfit.Calibration.from_json(str(cal_path))
     assert cal.diagnostics["quality"]["verdict"] == "good" and cal.unit == "mG"
-    # the accepted samples are the first n whole lines (a boot line was dropped at opening)
-    mag = np.round(rec.mag, 4)[whole]
-    _same_model(cal_path, magfit.fit(mag[: cal.n_samples], "quadric"))
+    # the accepted samples are the first n whole lines (a boot line was dropped at opening),
+    # fitted as the engine fits a stream with an accelerometer: aligned into its frame
+    sent = np.round(rows, 4)[whole][: cal.n_samples]
+    batch = magfit.fit(
+        magfit.Recording(sent[:, 6:], acc=sent[:, :3], gyr=sent[:, 3:6], unit="mG"),
+        "quadric",
+        align=True,
+    )
+    assert batch.diagnostics["alignment"]["applied"]
+    _same_model(cal_path, batch)
 
 
 def test_stdin_key_value_to_its_end(tmp_path):
@@ -171,7 +184,8 @@ def _free_udp_port() -> int:
 
 
 def test_udp_json_lines_until_good(tmp_path):
-    rec = _calibration(rec_seed=4, n=2300)
+    rec = paused_tumble(seed=4)
+    n = len(rec)
     port = _free_udp_port()
     cal_path = tmp_path / "cal.json"
     proc = _magfit(
@@ -183,9 +197,10 @@ def test_udp_json_lines_until_good(tmp_path):
         i = 0
         while proc.poll() is None and time.monotonic() < deadline:
             # an ESP32 sends a few samples per datagram
-            block = rec.mag[i % 2300 : i % 2300 + 5]
+            j = i % n
+            block = zip(rec.mag[j : j + 5].tolist(), rec.acc[j : j + 5].tolist(), strict=True)
             sender.sendto(
-                "".join(json.dumps({"mag": list(m)}) + "\n" for m in block).encode(),
+                "".join(json.dumps({"mag": m, "acc": a}) + "\n" for m, a in block).encode(),
                 ("127.0.0.1", port),
             )
             i += 5
@@ -195,7 +210,38 @@ def test_udp_json_lines_until_good(tmp_path):
         sender.close()
     assert code == 0, err
     assert "verdict good" in err and "format json" in err
-    assert magfit.Calibration.from_json(str(cal_path)).success
+    assert "needs an accelerometer" not in err
+    cal = magfit.Calibration.from_json(str(cal_path))
+    assert cal.success and cal.diagnostics["quality"]["verdict"] == "good"
+    assert cal.diagnostics["quality"]["frame"]["source"] == "accelerometer"
+
+
+def test_until_good_without_an_accelerometer_says_so(tmp_path):
+    data = tmp_path / "s.csv"
+    data.write_text("".join(f"{x},{y},{z}\n" for x, y, z in np.round(_calibration().mag, 2)))
+    proc = _magfit(str(data), "--no-browser", "--until", "good")
+    code, _out, err = _finish(proc)
+    assert code == 0 and "end of input" in err
+    notice = [line for line in err.splitlines() if "--until good needs an accelerometer" in line]
+    assert len(notice) == 1 and notice[0].startswith("magfit: ")
+
+
+def test_no_align_fits_without_rotating(tmp_path):
+    rec = paused_tumble(seed=5)
+    rows = np.round(np.c_[rec.acc, rec.gyr, rec.mag], 4)
+    data = tmp_path / "board.csv"
+    data.write_text("".join(",".join(f"{v:.4f}" for v in row) + "\n" for row in rows))
+    for flag, applied in (("--align", True), ("--no-align", False)):
+        out = tmp_path / f"cal{flag}.json"
+        assert main(["live", str(data), "--no-browser", flag, "-o", str(out)]) == 0
+        cal = magfit.Calibration.from_json(str(out))
+        assert bool(cal.diagnostics.get("alignment", {}).get("applied")) is applied
+        batch = magfit.fit(
+            magfit.Recording(rows[:, 6:], acc=rows[:, :3], gyr=rows[:, 3:6]),
+            "quadric",
+            align=applied,
+        )
+        _same_model(out, batch)
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import numpy as np
 
 from helpers import unit_vectors
 from magfit.core.grid import COVERAGE_GRID
-from magfit.live.buffer import BinnedBuffer, SampleStore
+from magfit.live.buffer import BinnedBuffer, LiveBuffer, SampleStore
 from magfit.live.formats import Samples
 
 
@@ -86,3 +86,31 @@ def test_store_keeps_everything_until_the_cap():
     assert store.full and len(store.contents()) == 0
     store.clear()
     assert not store.full and store.n == 0
+
+
+def test_live_buffer_keeps_still_and_moving_samples_per_cell_apart():
+    mag = _stream(3000, seed=8)
+    centre = np.array([5.0, -3.0, 2.0])
+    still = np.zeros(len(mag), dtype=bool)
+    still[100:400] = True  # a pause early on; the board then moves through every cell
+    acc = np.c_[np.zeros((len(mag), 2)), np.arange(len(mag), dtype=float)]  # acc z = arrival
+    buf = LiveBuffer(per_cell=4)
+    for start in range(0, len(mag), 250):
+        stop = start + 250
+        buf.add(Samples(mag[start:stop], acc=acc[start:stop]), start, centre, still[start:stop])
+    kept = buf.contents()
+    seq = kept.acc[:, 2].astype(int)
+    # each layer is the newest 4 per cell of its own samples (the oracle on each subset)
+    idx_still, idx_moving = np.flatnonzero(still), np.flatnonzero(~still)
+    expected = sorted(
+        [int(idx_still[i]) for i in _oracle(mag[still], centre, 4)]
+        + [int(idx_moving[i]) for i in _oracle(mag[~still], centre, 4)]
+    )
+    assert seq.tolist() == expected  # in arrival order
+    assert np.count_nonzero(still[seq]) == len(_oracle(mag[still], centre, 4)) > 0
+    np.testing.assert_array_equal(kept.mag, mag[seq])
+    assert len(buf) == len(seq) <= buf.capacity
+    buf.rebin(centre + 1.0)
+    assert len(buf) <= len(seq) and buf.occupied(centre) > 0
+    buf.clear()
+    assert len(buf) == 0 and len(buf.contents()) == 0

@@ -16,6 +16,7 @@ from helpers import (
     T_GEN,
     ellipsoid_data,
     inertial_data,
+    paused_tumble,
     unit_vectors,
     with_junk,
 )
@@ -45,6 +46,17 @@ def _assert_same_model(a: magfit.Calibration, b: magfit.Calibration, tol: float 
     assert np.abs(a.soft_iron_matrix - b.soft_iron_matrix).max() <= tol * w
 
 
+def _poor_for_the_frame_only(quality) -> None:
+    """Poor only because the data cannot measure the frame: the magnetometer's own part of
+    the predicted error meets the target, and no reason but those two is given."""
+    terms = quality.metrics["predicted_heading_error_terms_deg"]
+    assert quality.verdict == "poor" and not quality.metrics["frame_determined"]
+    assert math.sqrt(terms["total"] ** 2 - terms["frame"] ** 2) <= 1.5
+    assert terms["frame"] > 1.5  # the prior alone exceeds the target
+    assert len(quality.reasons) == 2
+    assert "do not determine the rotation" in quality.reasons[1]
+
+
 def _tumble(n: int = 3000, seed: int = 0) -> dict:
     return inertial_data(n, noise=1.0, seed=seed)
 
@@ -56,9 +68,12 @@ def test_final_fit_equals_magfit_fit_of_every_accepted_sample():
         engine.feed(Samples(data["mag"][start : start + 250], acc=data["acc"][start : start + 250]))
     cal, quality = engine.final()
     np.testing.assert_array_equal(engine.final_samples().mag, data["mag"])
-    expected = magfit.fit(data["mag"], "quadric", field_strength=F_MG)
+    rec = magfit.Recording(data["mag"], acc=data["acc"], unit="mG")
+    expected = magfit.fit(rec, "quadric", align=True, field_strength=F_MG)
+    assert expected.diagnostics["alignment"]["applied"]  # the stream measures the frame
     _assert_same_model(cal, expected)
     assert cal.success and quality.verdict == "good"
+    assert quality.metrics["frame"]["source"] == "accelerometer"
     assert cal.diagnostics["quality"]["verdict"] == "good"
     # and it recovers the truth (independent of the engine's own bookkeeping)
     sv = np.linalg.svd(cal.soft_iron_matrix @ T_GEN * F_MG / cal.field_strength, compute_uv=False)
@@ -209,9 +224,15 @@ def test_export_every_format_through_the_exporter():
         engine.export("json")
     engine.feed(Samples(data["mag"], acc=data["acc"]))
     for fmt in FORMATS:
-        name, content = engine.export(fmt)
+        approximate = fmt == "ros-madgwick"  # an offset-only format: refused unless asked
+        if approximate:
+            with pytest.raises(InputError, match="approximate"):
+                engine.export(fmt)
+        name, content = engine.export(fmt, approximate=approximate)
         assert name == EXPORT_NAMES[fmt]
-        assert content.decode() == export_calibration(engine.calibration(), fmt)
+        expected = export_calibration(engine.calibration(), fmt, approximate=approximate)
+        assert content.decode() == expected
+    assert engine.quality.verdict == "good"  # a good fit, exported as it is (no force)
     assert magfit.Calibration.from_json_text(engine.export("json")[1].decode()).allclose(
         engine.calibration()
     )
@@ -264,10 +285,15 @@ def test_replay_of_a_real_recording(data_dir):
     rec = magfit.read_csv(path)
     cal, quality = engine.final()
     assert engine.n_accepted == len(rec)
-    _assert_same_model(cal, magfit.fit(rec, "quadric"), tol=1e-6)
-    # the live fits on the binned buffer agree with the full fit (it is a good recording)
+    _assert_same_model(cal, magfit.fit(rec, "quadric", align=True), tol=1e-6)
+    # a continuous tumble: no still sample, and the gyro (deg/s, biased) does not fit the
+    # magnetometer, so the frame is not measured and the verdict cannot be good
+    assert not cal.diagnostics["alignment"]["applied"]
+    assert quality.verdict == "poor" and not quality.metrics["frame_determined"]
+    assert any("do not determine the rotation" in r for r in quality.reasons)
+    # the live fits on the binned buffer agree with the full fit
     live = engine.calibration()
-    assert quality.verdict == "good" and live.success
+    assert engine.quality.verdict == "poor" and live.success
     assert (
         np.abs(live.hard_iron_offset - cal.hard_iron_offset).max()
         < 0.02 * np.abs(1.0 / np.linalg.eigvalsh(cal.soft_iron_matrix)).max()
@@ -291,7 +317,11 @@ def test_every_second_fit_is_judged(monkeypatch):
         and len(judged) == 1 + engine._n_fits // engine_module.JUDGE_EVERY
     )
     snap = engine.snapshot()
-    assert snap["fit_ok"] and snap["verdict"] == "good"
+    assert snap["fit_ok"] and snap["verdict"] == "poor"  # magnetometer only
+    _poor_for_the_frame_only(engine.quality)
+    # the view says why, and that nothing but an accelerometer makes it good
+    assert snap["frame_determined"] is False and not snap["has_acc"]
+    assert snap["advice"] == engine_module.NO_ACC_ADVICE and engine.has_acc is False
 
 
 def _uneven_feed(engine: LiveEngine, clock: FakeClock, seed: int) -> None:
@@ -314,9 +344,39 @@ def test_a_wild_early_fit_cannot_lock_the_buffer():
     # With this chunking an early fit from a short arc put the offset outside the data;
     # binning about it left 24 samples in four cells, below the fit minimum, for good
     # (the live verdict never came; `magfit live --until good` waited forever).
+    # The board tumbles without a pause: no still sample, so the frame is not measured.
     clock = FakeClock()
     engine = LiveEngine(clock=clock)
     _uneven_feed(engine, clock, seed=10)
     assert len(engine._buffer) > 300
-    assert engine.quality.verdict == "good"
+    _poor_for_the_frame_only(engine.quality)
+    snap = engine.snapshot()
+    assert snap["has_acc"] and snap["advice"] == engine_module.HOLD_STILL_ADVICE
     assert engine.snapshot()["coverage"]["percent"] > 40
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_tumble_with_pauses_reaches_good_live(seed):
+    # the buffer keeps the pauses' still samples apart from the motion that passes through
+    # their cells afterwards, so the live fit measures the frame and aligns into it
+    rec = paused_tumble(seed=seed)
+    engine = LiveEngine(unit="mG", fit_interval=0.0)
+    good_at = None
+    for start in range(0, len(rec), 20):
+        stop = start + 20
+        engine.feed(Samples(rec.mag[start:stop], acc=rec.acc[start:stop], gyr=rec.gyr[start:stop]))
+        if good_at is None and engine.quality is not None and engine.quality.verdict == "good":
+            good_at = stop
+    q = engine.quality
+    assert good_at is not None and q.verdict == "good"
+    assert engine.snapshot()["frame_determined"] is True
+    assert q.metrics["frame"]["source"] == "accelerometer"
+    assert engine.calibration().diagnostics["alignment"]["applied"]
+    # the engine's live fit without the still layer would not: the moving samples overwrite
+    # the pauses (module docstring of magfit.live.buffer)
+    plain = LiveEngine(unit="mG", fit_interval=0.0)
+    plain._still = lambda block: None
+    for start in range(0, len(rec), 20):
+        stop = start + 20
+        plain.feed(Samples(rec.mag[start:stop], acc=rec.acc[start:stop], gyr=rec.gyr[start:stop]))
+    assert not plain.quality.metrics["frame_determined"]

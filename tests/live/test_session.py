@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import ellipsoid_data
+from helpers import ellipsoid_data, paused_tumble
 from magfit.live import session, sources
 from magfit.live.engine import LiveEngine
 from magfit.live.formats import LineDecoder
@@ -50,10 +50,31 @@ def test_until_good_duration_and_stop(tmp_path, monkeypatch):
     path, _ = _file(tmp_path, 3000, junk=False)
     monkeypatch.setattr(sources, "READ_BYTES", 1024)  # many small blocks, as a port gives
     monkeypatch.setattr(session, "DRAIN_BLOCKS", 0)  # each decoded and fed on its own
+    # a board with an accelerometer (9-column CSV), paused now and then: good is reachable
+    rec = paused_tumble(seed=3)
+    board = tmp_path / "board.csv"
+    rows = np.c_[rec.acc, rec.gyr, rec.mag]
+    board.write_text("".join(",".join(f"{v:.4f}" for v in row) + "\n" for row in rows))
+    notices = []
     result = run_session(
-        FileSource(path), LiveEngine(fit_interval=0.0), LineDecoder(), until="good"
+        FileSource(str(board)),
+        LiveEngine(fit_interval=0.0),
+        LineDecoder(),
+        until="good",
+        notice=notices.append,
     )
-    assert result.reason == "verdict good" and result.n_accepted < 3000
+    assert result.reason == "verdict good" and result.n_accepted < len(rec) and not notices
+    # magnetometer only: the verdict cannot be good; said once, and the input ends it
+    result = run_session(
+        FileSource(path),
+        LiveEngine(fit_interval=0.0),
+        LineDecoder(),
+        until="good",
+        notice=notices.append,
+    )
+    assert result.reason == "end of input" and result.n_accepted == 3000
+    assert notices == [session.UNTIL_GOOD_NEEDS_ACC]
+    assert result.quality.verdict == "poor" and not result.quality.metrics["frame_determined"]
     stop = threading.Event()
     stop.set()
     result = run_session(FileSource(path, follow=True), LiveEngine(), LineDecoder(), stop=stop)

@@ -31,6 +31,14 @@ def test_text_before_a_fit_and_when_good():
     assert status_text(good) == "250 samples  coverage 12 %  heading error 0.8 deg  good  FROZEN"
 
 
+def test_text_says_why_good_is_out_of_reach():
+    poor = dict(verdict="poor", predicted_heading_error_deg=3.8, frame_determined=False)
+    assert "poor (good needs an accelerometer)" in status_text(_snap(**poor, has_acc=False))
+    assert "poor (good needs still moments)" in status_text(_snap(**poor, has_acc=True))
+    measured = _snap(**{**poor, "frame_determined": True}, has_acc=True)
+    assert "  poor  - " in status_text(measured)
+
+
 def test_text_from_outside_cannot_move_the_cursor():
     text = status_text(_snap(advice="a\x1b[2J\nb"))
     assert "\x1b" not in text and "\n" not in text

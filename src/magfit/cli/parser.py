@@ -429,7 +429,17 @@ def _add_live(sub: _Sub) -> None:
     )
     p.add_argument("--unit", help="unit label of the field (raw and uni are uT)")
     _add_fit_args(p, "default 1: normalised")
-    p.add_argument("--until", choices=("good",), help="stop when the verdict is good")
+    p.add_argument(
+        "--until",
+        choices=("good",),
+        help="stop when the verdict is good (needs an accelerometer in the stream)",
+    )
+    p.add_argument(
+        "--align",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="rotate the fit into the accelerometer's frame (default: when the stream has one)",
+    )
     p.add_argument(
         "--duration", type=real(0, low_open=True), metavar="S", help="stop after S seconds"
     )

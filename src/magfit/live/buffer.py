@@ -12,6 +12,15 @@ r"""The two bounded sample stores of the live engine.
     their own mean does, else about that mean. The mean lies inside the data, so a wild
     early fit (an offset outside the data, every direction alike) cannot collapse the
     buffer into a few cells and lock it there.
+:class:`LiveBuffer` (the binned buffer the engine keeps)
+    Two :class:`BinnedBuffer` layers on the same grid and centre: one for the samples
+    taken while the device was still, one for the others. The verdict measures the
+    rotation to the body frame from still samples only (the dot-product method needs the
+    accelerometer to read gravity alone, :func:`magfit.attitude.static.static_mask`), and
+    a hand moves through a cell many times after it paused there: in one layer the newest
+    moving samples would overwrite the pause (a 40-pause tumble kept 9 still samples of
+    774, below the 50 the alignment needs). With two layers a cell keeps its newest 6
+    still and its newest 6 moving samples: at most 2 × 1728, and still no dwell bias.
 :class:`SampleStore` (what the final fit uses)
     Every accepted sample in arrival order, up to :data:`STORE_CAP`; beyond it the store
     is full and the final fit falls back to the binned buffer (docs/live.md "Which
@@ -25,7 +34,7 @@ import numpy as np
 from magfit.core.grid import COVERAGE_GRID, EqualAreaGrid
 from magfit.live.formats import Samples
 
-__all__ = ["PER_CELL", "STORE_CAP", "BinnedBuffer", "SampleStore"]
+__all__ = ["PER_CELL", "STORE_CAP", "BinnedBuffer", "LiveBuffer", "SampleStore"]
 
 #: Samples kept per cell of the binned buffer (288 × 6 = 1728 ≤ the view's 2000 points).
 PER_CELL = 6
@@ -73,8 +82,15 @@ class BinnedBuffer:
     def __len__(self) -> int:
         return int(np.count_nonzero(self._seq >= 0))
 
-    def add(self, block: Samples, first_seq: int, centre: np.ndarray) -> int:
-        r"""Put ``block`` (arrival numbers ``first_seq …``) in the cells about ``centre``.
+    def add(
+        self,
+        block: Samples,
+        first_seq: int,
+        centre: np.ndarray,
+        arrival: np.ndarray | None = None,
+    ) -> int:
+        r"""Put ``block`` (arrival numbers ``first_seq …``, or ``arrival``, increasing) in the
+        cells about ``centre``.
 
         Returns the number of samples placed (zero-length directions are in no cell).
         """
@@ -97,17 +113,22 @@ class BinnedBuffer:
         slots = cells * k + (self._next[cells] + rank) % k
         for name, arr in cols.items():
             self._cols[name][slots] = arr[index]
-        self._seq[slots] = first_seq + index
+        self._seq[slots] = first_seq + index if arrival is None else arrival[index]
         self._next = (self._next + counts) % k
         return int(counts.sum())
 
     def contents(self) -> Samples:
         r"""The kept samples in arrival order."""
+        return self.columns()[0]
+
+    def columns(self) -> tuple[Samples, np.ndarray]:
+        r"""The kept samples in arrival order and their arrival numbers (int64, shape (n,))."""
         if self._cols is None:
-            return Samples(np.empty((0, 3)))
+            return Samples(np.empty((0, 3))), np.empty(0, dtype=np.int64)
         used = np.flatnonzero(self._seq >= 0)
         order = used[np.argsort(self._seq[used], kind="stable")]
-        return _as_samples({name: arr[order] for name, arr in self._cols.items()})
+        block = _as_samples({name: arr[order] for name, arr in self._cols.items()})
+        return block, self._seq[order]
 
     def occupied(self, centre: np.ndarray) -> int:
         r"""Cells the kept samples would occupy about ``centre``."""
@@ -142,6 +163,72 @@ class BinnedBuffer:
             self._cols[name][slots] = arr
         self._seq[slots] = old_seq
         self._next = np.minimum(counts, self.per_cell) % self.per_cell
+
+
+class LiveBuffer:
+    r"""A :class:`BinnedBuffer` for still samples and one for moving ones (module docstring).
+
+    Parameters
+    ----------
+    per_cell : int
+        Samples kept per cell in each layer.
+    grid : EqualAreaGrid
+        The direction grid (default :data:`~magfit.core.grid.COVERAGE_GRID`).
+    """
+
+    def __init__(self, per_cell: int = PER_CELL, grid: EqualAreaGrid = COVERAGE_GRID) -> None:
+        self.still = BinnedBuffer(per_cell, grid)
+        self.moving = BinnedBuffer(per_cell, grid)
+        self.capacity = self.still.capacity + self.moving.capacity
+
+    def clear(self) -> None:
+        """Drop every sample."""
+        self.still.clear()
+        self.moving.clear()
+
+    def __len__(self) -> int:
+        return len(self.still) + len(self.moving)
+
+    def add(
+        self, block: Samples, first_seq: int, centre: np.ndarray, still: np.ndarray | None = None
+    ) -> int:
+        r"""Put ``block`` in the layers; ``still`` (bool, shape (n,)) marks the still samples.
+
+        Returns the number of samples placed.
+        """
+        if still is None or not still.any():
+            return self.moving.add(block, first_seq, centre)
+        arrival = first_seq + np.arange(len(block))
+        placed = 0
+        for layer, mask in ((self.still, still), (self.moving, ~still)):
+            if mask.any():
+                placed += layer.add(block.select(mask), first_seq, centre, arrival[mask])
+        return placed
+
+    def contents(self) -> Samples:
+        r"""The kept samples of both layers in arrival order."""
+        a, sa = self.still.columns()
+        b, sb = self.moving.columns()
+        if not len(a) or not len(b):
+            return b if not len(a) else a
+        order = np.argsort(np.concatenate([sa, sb]), kind="stable")
+        cols = {}
+        for name in _FIELDS:
+            x, y = getattr(a, name), getattr(b, name)
+            if x is not None and y is not None:
+                cols[name] = np.concatenate([x, y])[order]
+        return _as_samples(cols)
+
+    def occupied(self, centre: np.ndarray) -> int:
+        r"""Cells the kept samples of both layers would occupy about ``centre``."""
+        mag = self.contents().mag
+        cells = self.still.grid.cell_index(mag - centre) if len(mag) else np.empty(0, int)
+        return int(np.unique(cells[cells >= 0]).size)
+
+    def rebin(self, centre: np.ndarray) -> None:
+        r"""Re-sort both layers about ``centre``."""
+        self.still.rebin(centre)
+        self.moving.rebin(centre)
 
 
 class SampleStore:

@@ -38,11 +38,12 @@ import numpy as np
 
 from magfit.analysis.diagnostics import THRESHOLDS, Quality, judge
 from magfit.attitude.heading import tilt_compensated_heading
+from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError, MagfitError
 from magfit.core.grid import COVERAGE_GRID
 from magfit.core.recording import Recording, as_rows
-from magfit.live.buffer import PER_CELL, STORE_CAP, BinnedBuffer, SampleStore
+from magfit.live.buffer import PER_CELL, STORE_CAP, LiveBuffer, SampleStore
 from magfit.live.formats import Row, Samples
 from magfit.methods.fitting import fit
 from magfit.methods.registry import check_options, resolve
@@ -52,9 +53,11 @@ from magfit.outputs.formats import FORMATS
 __all__ = [
     "EXPORT_NAMES",
     "FIT_INTERVAL",
+    "HOLD_STILL_ADVICE",
     "JUDGE_EVERY",
     "MAX_POINTS",
     "MIN_FIT_SAMPLES",
+    "NO_ACC_ADVICE",
     "LiveEngine",
 ]
 
@@ -75,6 +78,7 @@ EXPORT_NAMES = {
     "px4": "magfit-px4.params",
     "matlab": "magfit_cal.m",
     "ros": "magfit-ros.yaml",
+    "ros-madgwick": "magfit-ros-madgwick.yaml",
 }
 
 #: The four MotionCal-style gauges: key of the quality metrics, label, limit (percent).
@@ -86,6 +90,17 @@ _GAUGES = (
 )
 
 _START_ADVICE = "rotate the board slowly through every orientation"
+#: Why a stream without an accelerometer never reaches "good" (docs/live.md).
+NO_ACC_ADVICE = (
+    "no accelerometer in this stream, so the verdict cannot be good: the rotation from the "
+    "magnetometer to the body frame is not measured (stream the accelerometer too: MotionCal "
+    "Raw:/Uni: lines, 6- or 9-column CSV)"
+)
+#: Why a stream with an accelerometer has not measured that rotation yet.
+HOLD_STILL_ADVICE = (
+    "hold the board still for a moment in several attitudes: the accelerometer measures "
+    "the rotation to the body frame only while the board is still"
+)
 
 
 def _finite_or_none(value: float | None) -> float | None:
@@ -156,7 +171,9 @@ class LiveEngine:
     >>> engine.feed(u * 48.0 + [10.0, -5.0, 3.0] + rng.normal(scale=0.1, size=u.shape))
     >>> snap = engine.snapshot()
     >>> snap["fit_ok"], snap["verdict"], snap["coverage"]["percent"] > 90
-    (True, 'good', True)
+    (True, 'poor', True)
+    >>> snap["advice"] == NO_ACC_ADVICE  # magnetometer only: "good" needs an accelerometer
+    True
     >>> np.allclose(engine.calibration().hard_iron_offset, [10.0, -5.0, 3.0], atol=0.05)
     True
     """
@@ -193,7 +210,7 @@ class LiveEngine:
         self.fit_interval = float(fit_interval)
         self._clock = clock
         self._lock = threading.RLock()
-        self._buffer = BinnedBuffer(per_cell)
+        self._buffer = LiveBuffer(per_cell)
         self._store = SampleStore(store_cap)
         self._cached: tuple[int, dict] | None = None
         self._frozen = False
@@ -207,6 +224,7 @@ class LiveEngine:
         self._store.clear()
         self._layout: tuple[bool, bool, bool] | None = None
         self._sum = np.zeros(3)
+        self._acc_norm_sum = 0.0
         self.n_accepted = 0
         self.n_skipped = 0
         self._cal: Calibration | None = None
@@ -234,6 +252,12 @@ class LiveEngine:
             if bool(frozen) != self._frozen:
                 self._frozen = bool(frozen)
                 self.seq += 1
+
+    @property
+    def has_acc(self) -> bool | None:
+        """Whether the stream has an accelerometer (``None`` before its first sample)."""
+        with self._lock:
+            return None if self._layout is None else self._layout[0]
 
     @property
     def frozen(self) -> bool:
@@ -290,7 +314,7 @@ class LiveEngine:
             self.n_accepted += len(block)
             self._sum += block.mag.sum(axis=0)
             centre = self._centre if self._centre is not None else self._sum / self.n_accepted
-            self._buffer.add(block, first, centre)
+            self._buffer.add(block, first, centre, self._still(block))
             self._store.add(block)
             self._last_mag = block.mag[-1]
             self._last_acc = None if block.acc is None else block.acc[-1]
@@ -298,6 +322,19 @@ class LiveEngine:
             self._dirty = True
             self.seq += 1
         self._maybe_fit()
+
+    def _still(self, block: Samples) -> np.ndarray | None:
+        """Which samples of ``block`` are still, by the test the live verdict applies to
+        the buffer (:func:`~magfit.attitude.static.static_mask` per sample, no time
+        window); ``g`` is the mean ``|a|`` of the stream so far. ``None`` without an
+        accelerometer."""
+        if block.acc is None:
+            return None
+        self._acc_norm_sum += float(np.linalg.norm(block.acc, axis=1).sum())
+        gravity = self._acc_norm_sum / (self.n_accepted or 1)
+        if not (math.isfinite(gravity) and gravity > 0):
+            return None
+        return static_mask(block.acc, block.gyr, gravity=gravity)
 
     # ------------------------------------------------------------------ fitting
     def tick(self) -> None:
@@ -423,8 +460,13 @@ class LiveEngine:
         return _failed(message, self.unit, self.field_strength, len(block)), None
 
     # ------------------------------------------------------------------ output
-    def export(self, fmt: str, *, force: bool = False) -> tuple[str, bytes]:
+    def export(
+        self, fmt: str, *, force: bool = False, approximate: bool = False
+    ) -> tuple[str, bytes]:
         r"""The current calibration in a format of ``magfit export`` (or ``json``).
+
+        ``force`` and ``approximate`` are those of
+        :func:`~magfit.outputs.export.export_calibration`.
 
         Returns
         -------
@@ -441,7 +483,7 @@ class LiveEngine:
         cal = self.calibration()
         if cal is None:
             raise InputError("no calibration yet: keep rotating the board")
-        text = export_calibration(cal, fmt, force=force)
+        text = export_calibration(cal, fmt, force=force, approximate=approximate)
         return EXPORT_NAMES[fmt], text.encode("utf-8")
 
     def send(self, payload: bytes) -> None:
@@ -468,6 +510,8 @@ class LiveEngine:
         ``coverage`` (``percent``, ``cells`` in :data:`~magfit.core.grid.COVERAGE_GRID`
         order, ``n_lat``, ``n_lon``), ``gauges``, ``verdict``,
         ``predicted_heading_error_deg``, ``advice``, ``heading_deg``, ``has_acc``,
+        ``frame_determined`` (whether the verdict measured the rotation to the body frame;
+        ``None`` before a verdict),
         ``frozen``, ``fit_ok``, ``calibration``, ``last_sample_time``, ``formats``,
         ``message``.
         """
@@ -528,6 +572,11 @@ class LiveEngine:
             "advice": self._advice(quality),
             "heading_deg": self._heading(view),
             "has_acc": bool(self._layout and self._layout[0]),
+            "frame_determined": (
+                bool(quality.metrics["frame_determined"])
+                if quality is not None and "frame_determined" in quality.metrics
+                else None
+            ),
             "frozen": self._frozen,
             "fit_ok": bool(ok),
             "calibration": self._cal.to_dict() if self._cal is not None else None,
@@ -537,8 +586,12 @@ class LiveEngine:
         }
 
     def _advice(self, quality: Quality | None) -> str:
+        if self._layout is not None and not self._layout[0]:
+            return NO_ACC_ADVICE  # nothing else the user does makes it good
         if quality is None:
             return self._fit_message or _START_ADVICE
+        if quality.metrics.get("frame_determined") is False:
+            return HOLD_STILL_ADVICE
         if quality.advice:
             return str(quality.advice[0])
         if quality.verdict == "good":

@@ -18,7 +18,8 @@ Endpoints
     ``GET /`` (the page, carrying a per-server token), ``GET /static/<file>``,
     ``GET /api/config`` (grid edges, formats, writers), ``GET /events`` (the stream),
     ``POST /api/reset``, ``/api/freeze`` ``{"frozen": bool}``, ``/api/export``
-    ``{"format": fmt, "force": bool}`` (the file as an attachment), ``/api/send``
+    ``{"format": fmt, "force": bool}`` (the file as an attachment; ``force`` also
+    accepts an approximate format, ``ros-madgwick``'s offset only), ``/api/send``
     ``{"writer": "motioncal" | "template", "template": str, "force": bool}``.
 Protection
     A page on any other site can make the browser send requests to a loopback server.
@@ -333,7 +334,10 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             raise InputError(f"unknown export format {message_text(fmt, 40)!r}")
         engine = self.server.engine
         force = doc.get("force") is True
-        name, content = engine.export(fmt, force=True) if force else engine.export(fmt)
+        if force:  # "export anyway" also accepts the one offset-only format's approximation
+            name, content = engine.export(fmt, force=True, approximate=fmt == "ros-madgwick")
+        else:
+            name, content = engine.export(fmt)
         safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in str(name))[:100]
         disposition = f'attachment; filename="{safe or "calibration"}"'
         self._send(

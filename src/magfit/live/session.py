@@ -27,7 +27,15 @@ from magfit.live.formats import LineDecoder, Samples
 from magfit.live.record import Recorder
 from magfit.live.sources import Source
 
-__all__ = ["DRAIN_BLOCKS", "STATUS_INTERVAL", "TICK", "UNTIL", "SessionResult", "run_session"]
+__all__ = [
+    "DRAIN_BLOCKS",
+    "STATUS_INTERVAL",
+    "TICK",
+    "UNTIL",
+    "UNTIL_GOOD_NEEDS_ACC",
+    "SessionResult",
+    "run_session",
+]
 
 #: Longest wait for input before the engine and the status line are updated anyway, s.
 TICK = 0.1
@@ -37,6 +45,12 @@ STATUS_INTERVAL = 0.1
 DRAIN_BLOCKS = 64
 #: Values of ``until``.
 UNTIL = ("good",)
+#: The notice of ``until="good"`` on a stream without an accelerometer.
+UNTIL_GOOD_NEEDS_ACC = (
+    "--until good needs an accelerometer in the stream: without one the rotation from the "
+    "magnetometer to the body frame is not measured and the verdict cannot be good "
+    "(this session ends with the input, --duration or Ctrl-C)"
+)
 
 
 @dataclass
@@ -91,6 +105,7 @@ def run_session(
     duration: float | None = None,
     status: Callable[[dict], None] | None = None,
     stop: threading.Event | None = None,
+    notice: Callable[[str], None] | None = None,
 ) -> SessionResult:
     r"""Run until the input ends or a stop condition holds; return the final fit.
 
@@ -110,6 +125,9 @@ def run_session(
         Called with :meth:`LiveEngine.snapshot` at most every :data:`STATUS_INTERVAL`.
     stop : threading.Event, optional
         Set by another thread to end the session.
+    notice : callable, optional
+        Called once with :data:`UNTIL_GOOD_NEEDS_ACC` when ``until="good"`` and the
+        first samples show a stream without an accelerometer (the verdict cannot be good).
 
     Returns
     -------
@@ -120,6 +138,7 @@ def run_session(
     reason = "end of input"
     seen_skipped = 0
     shown = -float("inf")
+    warned = until != "good" or notice is None
     try:
         with source:
             while True:
@@ -148,6 +167,10 @@ def run_session(
                     break
                 else:
                     engine.tick()
+                if not warned and engine.has_acc is not None:
+                    warned = True
+                    if not engine.has_acc:
+                        notice(UNTIL_GOOD_NEEDS_ACC)
                 now = time.monotonic()
                 if status is not None and now - shown >= STATUS_INTERVAL:
                     shown = now

@@ -37,7 +37,7 @@ def status_text(snapshot: dict) -> str:
         + (f" ({snapshot['n_skipped']} skipped)" if snapshot.get("n_skipped") else ""),
         f"coverage {snapshot['coverage']['percent']:.0f} %",
         f"heading error {pred:.1f} deg" if pred is not None else "heading error -",
-        snapshot.get("verdict") or "no fit yet",
+        (snapshot.get("verdict") or "no fit yet") + _frame_note(snapshot),
     ]
     if snapshot.get("frozen"):
         parts.append("FROZEN")
@@ -46,6 +46,16 @@ def status_text(snapshot: dict) -> str:
     if advice and snapshot.get("verdict") != "good":
         text += f"  - {advice}"
     return message_text(text, 400)
+
+
+def _frame_note(snapshot: dict) -> str:
+    """Why the verdict cannot be good yet, when the frame is not measured (short: the
+    advice after it may be cut to the terminal's width)."""
+    if snapshot.get("frame_determined") is not False:
+        return ""
+    if snapshot.get("has_acc") is False:
+        return " (good needs an accelerometer)"
+    return " (good needs still moments)"
 
 
 class StatusLine:

@@ -37,6 +37,11 @@ def _list_ports() -> int:
     return EXIT_OK
 
 
+def _notice(status: StatusLine, text: str) -> None:
+    status.close()  # a line of its own, not inside the status line
+    print(f"magfit: {text}", file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     r"""Run one live session; write ``-o``; print the summary (or ``--json``)."""
     if args.list_ports:
@@ -61,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         method=args.method,
         options=options(args.option),
         inclination=None if args.inclination is None else math.radians(args.inclination),
+        align=args.align,
     )
     view = None
     status = StatusLine(tty=False if not args.no_browser else None)
@@ -76,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
             until=args.until,
             duration=args.duration,
             status=status if status.tty else None,
+            notice=lambda text: _notice(status, text),
         )
     finally:
         status.close()
