@@ -16,7 +16,8 @@ Memory
     buffer and store sizes are reported at ten points. Bounded means flat after the
     store is full (100,000 samples).
 
-Run: ``python benchmarks/bench_live.py [--seconds 20] [--hour-samples 3600000]``
+Run: ``python benchmarks/bench_live.py [--seconds 20] [--hour-samples 3600000]
+[--tumble hand|paused]``
 """
 
 from __future__ import annotations
@@ -40,16 +41,34 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from magfit.live.engine import LiveEngine  # noqa: E402 - after the path set-up
 from magfit.live.formats import LineDecoder, Samples  # noqa: E402
-from magfit.studies.simulate import simulate_scenario  # noqa: E402
+from magfit.studies.scenarios import SCENARIOS  # noqa: E402
+from magfit.studies.simulate import (  # noqa: E402
+    SensorModel,
+    random_holds_trajectory,
+    record,
+    simulate_scenario,
+)
 
 TARGET_CPU = 0.20
 RATE = 1000.0
 BURST = 10
 
 
-def raw_lines(seed: int) -> list[bytes]:
+def _paused(seed: int):
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)]
+    model = SensorModel().with_distortion(SCENARIOS["paper-b"][0])
+    traj = random_holds_trajectory(
+        streams[0], sample_rate=RATE, holds=40, hold_s=0.3, slew_s=0.4, max_tilt_deg=180.0
+    )
+    return record(traj, model, streams[1])
+
+
+def raw_lines(seed: int, tumble: str = "hand") -> list[bytes]:
     """MotionCal ``Raw:`` lines of the seed's tumble (mG = counts of 0.1 µT)."""
-    rec = simulate_scenario("paper-b", seed=seed).recordings["calib"]
+    if tumble == "paused":
+        rec = _paused(seed)
+    else:
+        rec = simulate_scenario("paper-b", seed=seed).recordings["calib"]
     acc = np.round(rec.acc * 8192.0 / 9.8).astype(int)
     gyr = np.round(np.degrees(rec.gyr) * 16.0).astype(int)
     mag = np.round(rec.mag).astype(int)
@@ -64,8 +83,8 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def cpu_at_1khz(seed: int, seconds: float) -> dict:
-    lines = raw_lines(seed)
+def cpu_at_1khz(seed: int, seconds: float, tumble: str = "hand") -> dict:
+    lines = raw_lines(seed, tumble)
     master, slave = os.openpty()
     tty.setraw(slave)
     env = dict(os.environ)
@@ -97,16 +116,20 @@ def cpu_at_1khz(seed: int, seconds: float) -> dict:
         cpu = _cpu_seconds(proc.pid) - cpu0
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
         os.close(master)
         os.close(slave)
-    found = re.search(r"(\d+) samples accepted", err.decode())
+    text = err.decode() + out.decode()
+    found = re.search(r"(\d+) samples accepted", text)
+    verdict = re.search(r"^quality\s+(\w+)", text, re.MULTILINE)
     accepted = int(found.group(1)) if found else -1
     return {
         "seed": seed,
+        "tumble": tumble,
+        "final_verdict": verdict.group(1) if verdict else None,
         "rate_hz": RATE,
         "lines_sent": sent,
         "samples_accepted": accepted,
@@ -164,8 +187,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--hour-samples", type=int, default=3_600_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--tumble", choices=("hand", "paused"), default="hand")
     args = parser.parse_args()
-    cpu = [cpu_at_1khz(seed, args.seconds) for seed in args.seeds]
+    cpu = [cpu_at_1khz(seed, args.seconds, args.tumble) for seed in args.seeds]
     shares = [c["cpu_share_of_one_core"] for c in cpu]
     out = {
         "cpu_at_1khz": cpu,

@@ -232,8 +232,9 @@ def test_no_align_fits_without_rotating(tmp_path):
     data = tmp_path / "board.csv"
     data.write_text("".join(",".join(f"{v:.4f}" for v in row) + "\n" for row in rows))
     for flag, applied in (("--align", True), ("--no-align", False)):
-        out = tmp_path / f"cal{flag}.json"
-        assert main(["live", str(data), "--no-browser", flag, "-o", str(out)]) == 0
+        out, record = tmp_path / f"cal{flag}.json", tmp_path / f"rec{flag}.csv"
+        args = ["live", str(data), "--no-browser", flag, "-o", str(out), "--record", str(record)]
+        assert main(args) == 0
         cal = magfit.Calibration.from_json(str(out))
         assert bool(cal.diagnostics.get("alignment", {}).get("applied")) is applied
         batch = magfit.fit(
@@ -242,6 +243,11 @@ def test_no_align_fits_without_rotating(tmp_path):
             align=applied,
         )
         _same_model(out, batch)
+        # and magfit fit on the record, aligned as docs/live.md says
+        method = "aligned" if applied else "quadric"
+        refit = tmp_path / f"fit{flag}.json"
+        assert main(["fit", str(record), "--method", method, "-o", str(refit)]) == 0
+        _same_model(refit, magfit.Calibration.from_json(str(out)), tol=1e-9)
 
 
 @pytest.mark.parametrize(

@@ -36,7 +36,7 @@ from magfit.live.formats import Samples
 
 __all__ = ["PER_CELL", "STORE_CAP", "BinnedBuffer", "LiveBuffer", "SampleStore"]
 
-#: Samples kept per cell of the binned buffer (288 × 6 = 1728 ≤ the view's 2000 points).
+#: Samples kept per cell of a binned buffer (288 × 6 = 1728 per layer).
 PER_CELL = 6
 #: Accepted samples kept for the final fit (100,000: 17 minutes at 100 Hz, 5.6 MB).
 STORE_CAP = 100_000

@@ -2,11 +2,14 @@ r"""The live engine: accumulate a stream, fit and judge it at a fixed rate, repo
 
 What it does with each block of samples (:meth:`LiveEngine.feed`)
     Every accepted sample goes to the :class:`~magfit.live.buffer.SampleStore` (up to
-    100,000) and to the direction-binned :class:`~magfit.live.buffer.BinnedBuffer`
-    (at most 6 per cell of the one direction grid, 1728 in all). When at least
+    100,000) and to the direction-binned :class:`~magfit.live.buffer.LiveBuffer`
+    (per cell of the one direction grid at most 6 still and 6 moving samples, 2 × 1728
+    in all; still by the test the verdict applies, so that the accelerometer can measure
+    the rotation to the body frame). When at least
     :data:`FIT_INTERVAL` seconds have passed since the last fit and the buffer changed,
     the feeding thread refits: :func:`magfit.fit` on the buffer (``quadric`` unless
-    another method is given; the calibrated points and the coverage follow it), and the
+    another method is given, aligned into the accelerometer's frame when the stream has
+    one; the calibrated points and the coverage follow it), and the
     buffer is re-binned about the new offset. Every :data:`JUDGE_EVERY`-th fit is also
     judged with :func:`magfit.analysis.diagnostics.judge` (the verdict, the predicted
     heading error, the MotionCal-style gauges and the advice): the judgement costs ten
