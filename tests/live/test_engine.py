@@ -135,7 +135,7 @@ def test_snapshot_contract():
     expected = {
         "seq", "n_samples", "n_accepted", "n_skipped", "unit", "raw", "calibrated", "coverage",
         "gauges", "verdict", "predicted_heading_error_deg", "advice", "heading_deg", "has_acc",
-        "frozen", "fit_ok", "calibration", "last_sample_time", "formats",
+        "frozen", "fit_ok", "calibration", "last_sample_time", "formats", "frame_determined",
     }  # fmt: skip
     assert expected <= set(snap)
     assert (snap["n_accepted"], snap["n_skipped"], snap["n_samples"]) == (2500, 7, 2507)
@@ -167,8 +167,9 @@ def test_snapshot_before_any_fit():
     json.dumps(snap, allow_nan=False)
     assert snap["n_accepted"] == 0 and snap["raw"] == [] and snap["verdict"] is None
     assert snap["calibration"] is None and not snap["fit_ok"] and snap["coverage"]["percent"] == 0
-    assert snap["advice"]
+    assert snap["advice"] and snap["frame_determined"] is None
     engine.feed(unit_vectors(10, np.random.default_rng(0)))  # fewer than a fit needs
+    assert engine.snapshot()["advice"] == snap["advice"]  # before a verdict: keep turning
     assert engine.calibration() is None and engine.snapshot()["n_accepted"] == 10
 
 

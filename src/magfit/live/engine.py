@@ -589,10 +589,10 @@ class LiveEngine:
         }
 
     def _advice(self, quality: Quality | None) -> str:
-        if self._layout is not None and not self._layout[0]:
-            return NO_ACC_ADVICE  # nothing else the user does makes it good
         if quality is None:
             return self._fit_message or _START_ADVICE
+        if self._layout is not None and not self._layout[0]:
+            return NO_ACC_ADVICE  # nothing else the user does makes it good
         if quality.metrics.get("frame_determined") is False:
             return HOLD_STILL_ADVICE
         if quality.advice:
