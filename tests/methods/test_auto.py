@@ -24,13 +24,15 @@ from magfit.methods.auto import plane_ellipse_fit, tilt_aided_fit
 INC = math.radians(53.7)
 
 
-def _max_tilted_heading_error(cal, seed=9, level=False):
+def _max_tilted_heading_error(
+    cal, seed=9, level=False, *, field=F_MG, inc=INC, T=T_GEN, offset=O_GEN
+):
     """Heading RMSE (deg, offset removed) of ``cal`` against the truth at test attitudes."""
     rot = Rotation.random(300, random_state=np.random.default_rng(seed))
     if level:
         rot = Rotation.from_euler("z", np.linspace(0, 2 * np.pi, 36, endpoint=False)[:, None])
-    h = rot.inv().apply(F_MG * np.array([math.cos(INC), 0, math.sin(INC)]))
-    y = h @ T_GEN.T + O_GEN
+    h = rot.inv().apply(field * np.array([math.cos(inc), 0, math.sin(inc)]))
+    y = h @ np.asarray(T).T + offset
     d = rot.inv().apply([0, 0, 1.0])
     m = cal.apply(y)
 
@@ -123,16 +125,19 @@ def test_tilt_aided_estimates_inclination_when_unknown():
 
 def test_partial_coverage_chooses_hard_iron_by_cross_validation(data_dir):
     # x-io's recording never turned upside down: quadric makes a hyperboloid there, and
-    # the full ellipsoid (li-griffiths) predicts held-out blocks worse than the sphere
+    # the full ellipsoid (li-griffiths) predicts held-out blocks worse than the sphere. The
+    # device calibrated its magnetometer itself (SOURCE.md): "no change" predicts the
+    # held-out blocks best, the sphere ties with it and fits its samples better (BIC)
     rec = magfit.read_csv(data_dir / "xio" / "sensor_data.csv.gz", unit="uT")
     assert not magfit.fit(rec, "quadric").success
     cal = magfit.fit(rec, "auto")
     assert cal.success
     auto = cal.diagnostics["auto"]
     assert auto["choice"]["model"] == "sphere"
+    assert set(auto["tied"]) == {"identity", "sphere"}
     scores = {c["name"]: c["cv_score"] for c in auto["candidates"]}
     assert scores["sphere"] < scores["ellipsoid"]
-    assert any("CV score" in r for r in auto["reasons"])
+    assert any("lowest BIC" in r for r in auto["reasons"])
     quality = magfit.assess(cal, rec)
     assert quality.verdict == "insufficient"
 
@@ -141,12 +146,28 @@ def test_partial_coverage_chooses_hard_iron_by_cross_validation(data_dir):
 def test_every_candidate_score_is_recorded():
     y = ellipsoid_data(1200, noise=2.0, seed=11)
     cal = magfit.fit(y, "auto", field_strength=F_MG)
-    cands = {c["name"]: c for c in cal.diagnostics["auto"]["candidates"]}
+    info = cal.diagnostics["auto"]
+    cands = {c["name"]: c for c in info["candidates"]}
     assert set(cands) == {"identity", "sphere", "nxp7", "ellipsoid", "robust-quadric"}
     assert cands["ellipsoid"]["cv_score"] < cands["sphere"]["cv_score"]
     assert cands["sphere"]["cv_score"] < cands["identity"]["cv_score"]
     for c in cands.values():
-        assert {"cv_score", "cv_se", "bic", "n_params", "skipped"} <= set(c)
+        assert {
+            "cv_score",
+            "cv_se",
+            "bic",
+            "n_params",
+            "skipped",
+            "paired_diff",
+            "paired_se",
+        } <= set(c)
+    # the recorded tie set is the one the recorded paired differences imply
+    implied = {n for n, c in cands.items() if c["paired_diff"] <= c["paired_se"]}
+    assert set(info["tied"]) == implied
+    assert all(cands[n]["nested"] for n in cands)
+    expected = min(info["tied"], key=lambda n: cands[n]["bic"])
+    model = info["choice"]["model"]
+    assert model == expected or (expected == "ellipsoid" and model in ("quadric", "li-griffiths"))
 
 
 def test_ellipsoid_on_a_small_cap_is_chosen_when_cross_validation_supports_it():
@@ -186,6 +207,43 @@ def test_already_calibrated_data_keep_the_raw_data():
     assert cal.success
     assert cal.diagnostics["auto"]["choice"]["model"] in ("identity", "sphere")
     assert np.max(np.abs(cal.hard_iron_offset)) < 0.3
+
+
+def _calibrated_planar_turns_with_a_burst(seed, n=525, field=250.0, inc=-0.855):
+    """Already-calibrated slow level turns (2° tilt wobble, noise 1.2 % of F) with a 2 %
+    disturbance burst in the middle, and the accelerometer; returns ``(mag, acc)``."""
+    rng = np.random.default_rng(seed)
+    yaw = np.cumsum(rng.normal(0.05, 0.02, n))
+    rot = Rotation.from_euler("z", yaw[:, None]) * Rotation.from_euler(
+        "xy", rng.normal(scale=math.radians(2.0), size=(n, 2))
+    )
+    h = rot.inv().apply(field * np.array([math.cos(inc), 0, math.sin(inc)]))
+    y = h + rng.normal(scale=0.012 * field, size=h.shape)
+    y[n // 2 : n // 2 + n // 50] += rng.normal(size=3) * 0.2 * field
+    acc = rot.inv().apply([0, 0, -9.81]) + rng.normal(scale=0.03, size=(n, 3))
+    return y, acc
+
+
+@pytest.mark.parametrize("seed", [1, 4, 5])
+def test_a_tilt_aided_fit_that_only_ties_on_cv_does_not_win_by_its_in_sample_fit(seed):
+    # the failure of benchmark scenario 0:173: on calibrated near-planar data with a burst,
+    # the tilt-aided fit ties with "no change" on the held-out blocks but fits its own
+    # samples much better (lower BIC). The BIC tie-break over every candidate chose it
+    # (11-66 deg on these seeds); its in-sample fit is not comparable (static rows, the
+    # accelerometer), so the tied nested model, the raw data, is kept.
+    y, acc = _calibrated_planar_turns_with_a_burst(seed)
+    cal = magfit.fit(y, "auto", acc=acc, inclination=-0.855, field_strength=250.0)
+    info = cal.diagnostics["auto"]
+    cands = {c["name"]: c for c in info["candidates"]}
+    assert set(info["tied"]) == {"identity", "tilt-aided"}
+    assert cands["tilt-aided"]["bic"] < cands["identity"]["bic"]
+    ta = cands["tilt-aided"]
+    assert ta["paired_diff"] <= ta["paired_se"]  # not significantly worse
+    assert info["choice"]["model"] == "identity"
+    assert "one-standard-error" in info["tie_rule"]
+    assert cands["tilt-aided"]["nested"] is False and cands["identity"]["nested"] is True
+    err = _max_tilted_heading_error(cal, field=250.0, inc=-0.855, T=np.eye(3), offset=np.zeros(3))
+    assert err < 0.5
 
 
 @pytest.mark.parametrize("kind", ["hyperboloid", "line", "still"])

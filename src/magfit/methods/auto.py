@@ -10,9 +10,14 @@ Model choice [proposed] (docs/model-choice.md)
        fit** (:func:`tilt_aided_fit`, below); exactly planar data get only these two.
     2. **Score.** :func:`magfit.methods.selection.select_model`: blocked (contiguous in
        time) 5-fold cross-validation of the magnitude residual, plus the dip residual when
-       accelerometer data exist; ties within one standard error of the fold differences
-       go to the lowest BIC. Every candidate's score is in
-       ``diagnostics["auto"]["candidates"]``. No coverage threshold decides the model.
+       accelerometer data exist. The tie set holds the candidates whose paired fold
+       difference to the best is within one standard error (not significantly worse).
+       Among its nested magnitude models (identity to robust-quadric) the lowest BIC is
+       chosen; the 2-D and tilt-aided fits, whose in-sample fit is not comparable, only
+       when no nested model ties with them. Every candidate's score, paired difference
+       and standard error is in
+       ``diagnostics["auto"]["candidates"]``, the tie set in ``["tied"]`` and the rule in
+       ``["tie_rule"]``. No coverage threshold decides the model.
     3. **No model.** ``success=False`` with the reason when no candidate can be fitted,
        when the samples lie on a quadric that is not an ellipsoid (a hyperboloid predicts
        the held-out blocks better, down to its own noise), on a line, or when the sensor
@@ -38,7 +43,7 @@ Tilt-aided fit
     In-plane offset and shape; along the normal the offset is the data mean and the scale
     the mean in-plane scale (not determined — said in ``message``).
 Diagnostics
-    ``diagnostics["auto"]``: ``candidates``, ``tied``, ``choice`` (model, robust,
+    ``diagnostics["auto"]``: ``candidates``, ``tied``, ``tie_rule``, ``choice`` (model, robust,
     aligned), ``reasons`` (one line per decision) and the numbers they were based on;
     near-planar results also carry the predicted random-attitude heading error of the
     unconstrained 9-parameter fit.
@@ -78,8 +83,6 @@ NOT_ROTATED_SCALES = 10.0
 #: Without a given inclination the tilt-aided candidate takes it from the full ellipsoid's
 #: median dip (the jointly estimated one is unreliable on near-planar data).
 TILT_INCLINATION_FROM_FULL = True
-#: Tie-break of :func:`~magfit.methods.selection.select_model` (``"bic"`` or ``"params"``).
-TIE_BREAK = "bic"
 
 
 def _sub(problem: FitProblem, rows: np.ndarray | None) -> FitProblem:
@@ -153,7 +156,8 @@ def _candidates(problem: FitProblem) -> list[Candidate]:
 def _planar_candidates(problem: FitProblem) -> list[Candidate]:
     """2-D ellipse, and the tilt-aided fit when there is an accelerometer."""
     mag, f = problem.mag, problem.field_strength
-    out = [Candidate("plane-ellipse", lambda r: plane_ellipse_fit(mag[r], f), 7)]
+    # not nested in the magnitude family: terms set (2-D) or other rows and data (tilt)
+    out = [Candidate("plane-ellipse", lambda r: plane_ellipse_fit(mag[r], f), 7, nested=False)]
     if problem.acc is not None:
 
         def tilt(rows: np.ndarray) -> Calibration:
@@ -176,7 +180,7 @@ def _planar_candidates(problem: FitProblem) -> list[Candidate]:
                     inc = math.asin(min(max(float(np.median(dip)), -1.0), 1.0))
             return tilt_aided_fit(sub.mag[keep], sub.acc[keep], f, inc, initial=plane)
 
-        out.append(Candidate("tilt-aided", tilt, 12 + (problem.inclination is None)))
+        out.append(Candidate("tilt-aided", tilt, 12 + (problem.inclination is None), nested=False))
     return out
 
 
@@ -261,10 +265,10 @@ def _choose_full(
         acc=problem.acc,
         inclination=problem.inclination,
         check_conic=not extra,
-        tie_break=TIE_BREAK,
     )
     info["candidates"] = [s.to_dict() for s in sel.scores]
     info["tied"] = sel.tied
+    info["tie_rule"] = sel.rule
     info["noise_scale_relative"] = sel.noise_scale
     info["conic"] = sel.conic
     reasons.append(sel.reason)

@@ -21,12 +21,27 @@ Not an ellipsoid
     ellipsoid, predicts the held-out blocks better than every candidate (by more than one
     standard error) and generalises (its held-out error is that of its in-sample noise),
     the samples lie on a hyperboloid: no candidate is chosen.
-Choice (the one-standard-error rule of §11.1)
-    The winner is the lowest mean score. Every candidate whose mean fold difference to the
-    winner is within one standard error of those differences (``std/√K`` of the per-fold
-    differences) ties with it; among the tied ones the lowest BIC
-    ``n log(RSS/n) + p log n`` (in-sample, relative residuals) is chosen, which favours
-    fewer parameters.
+Tie set (paired one-standard-error rule, §11.1)
+    The best candidate has the lowest mean score. Every other candidate is compared with it
+    on the same folds: ``d_j = s_j(candidate) − s_j(best)`` for fold ``j``, mean ``d̄`` and
+    standard error ``se = std(d)/√K`` (pairing removes the fold-to-fold variation that both
+    share). The candidate is *not* significantly worse, and joins the tie set, when
+    ``d̄ ≤`` :data:`TIE_SE` ``· se`` — the one-standard-error rule of Breiman et al. and
+    Hastie, Tibshirani & Friedman, applied to the paired differences (a one-sided paired
+    t test at about 19 % with the default ``K = 5`` folds, 4 degrees of freedom).
+Choice within the tie set (:func:`choose`)
+    The held-out blocks cannot separate the tied candidates, so other evidence decides,
+    and only where it is valid. The *nested* magnitude models (``Candidate.nested``: each
+    fitted to the same rows by the magnitude residual, each a special case of the next)
+    have comparable in-sample likelihoods: among the tied ones the lowest BIC
+    ``n log(RSS/n) + p log n`` (in-sample, relative residuals) is chosen — the
+    likelihood-ratio evidence with a complexity penalty, which on partial coverage sees
+    terms that five extrapolated held-out blocks cannot resolve. A candidate outside that
+    family (fitted to other rows or with other data, or with terms set rather than
+    fitted) has no comparable in-sample likelihood: its in-sample fit can look much better
+    while it predicts the held-out blocks no better (benchmark scenario 0:173, tilt-aided
+    against "no change"). It is therefore chosen on held-out evidence alone — only when no
+    nested candidate ties with it; among several such, the simplest (fewest parameters).
 """
 
 from __future__ import annotations
@@ -45,7 +60,9 @@ __all__ = [
     "CandidateScore",
     "Selection",
     "blocked_folds",
+    "choose",
     "conic_check",
+    "paired_tie_set",
     "select_model",
 ]
 
@@ -56,6 +73,16 @@ HUBER_SCALES = 3.0
 CONIC_GENERALISES = 2.0
 #: Default number of contiguous blocks.
 DEFAULT_FOLDS = 5
+#: Tie rule: a candidate ties with the best when its mean paired fold difference is at most
+#: this many standard errors of those differences (the one-standard-error rule).
+TIE_SE = 1.0
+#: The tie rule in words (recorded in the diagnostics).
+TIE_RULE = (
+    "paired one-standard-error rule: a candidate ties with the best when its mean fold "
+    f"score difference to the best is <= {TIE_SE:g} standard error of those differences; "
+    "within the tie set the lowest BIC among the nested magnitude models, or, when none "
+    "of them ties, the candidate with the fewest parameters"
+)
 
 
 @dataclass
@@ -74,12 +101,19 @@ class Candidate:
         Free parameters (for BIC).
     skip_reason : str
         Non-empty: not scored, with this reason.
+    nested : bool
+        True for the magnitude-residual family (each fitted to the same rows by the
+        magnitude residual, each a special case of the next): their in-sample likelihoods
+        are comparable, so BIC may break a tie between them. False for a candidate fitted
+        to other rows or with other data (the tilt-aided fit: static rows, accelerometer)
+        or with terms set rather than fitted (the 2-D ellipse).
     """
 
     name: str
     fit: Callable[[np.ndarray], Calibration]
     n_params: int
     skip_reason: str = ""
+    nested: bool = True
 
 
 @dataclass
@@ -88,11 +122,14 @@ class CandidateScore:
 
     name: str
     n_params: int
+    nested: bool = True
     cv_score: float = math.inf
     cv_se: float = math.inf
     fold_scores: list = field(default_factory=list)
     mag_fold_scores: list = field(default_factory=list)
     bic: float = math.inf
+    paired_diff: float = math.nan
+    paired_se: float = math.nan
     skipped: str = ""
     calibration: Calibration | None = None
     oos_residual: np.ndarray | None = None
@@ -107,6 +144,9 @@ class CandidateScore:
             "cv_score": num(self.cv_score),
             "cv_se": num(self.cv_se),
             "bic": num(self.bic),
+            "paired_diff": num(self.paired_diff),
+            "paired_se": num(self.paired_se),
+            "nested": self.nested,
             "skipped": self.skipped,
         }
 
@@ -122,7 +162,7 @@ class Selection:
     scores : list of CandidateScore
         Every candidate, in the order given.
     tied : list of str
-        Candidates within one standard error of the best score.
+        The tie set: candidates not significantly worse than the best (:data:`TIE_RULE`).
     reason : str
         One line: why ``chosen`` (or why none).
     noise_scale : float
@@ -137,6 +177,7 @@ class Selection:
     reason: str
     noise_scale: float
     conic: dict = field(default_factory=dict)
+    rule: str = TIE_RULE
 
 
 def blocked_folds(n: int, k: int = DEFAULT_FOLDS) -> list[np.ndarray]:
@@ -271,7 +312,6 @@ def select_model(
     k: int = DEFAULT_FOLDS,
     gravity_sign: float = 1.0,
     check_conic: bool = True,
-    tie_break: str = "bic",
 ) -> Selection:
     r"""Score ``candidates`` by blocked K-fold cross-validation and choose one (module doc).
 
@@ -292,8 +332,6 @@ def select_model(
     check_conic : bool
         Run :func:`conic_check` (meaningless on near-planar data, whose out-of-plane
         quadric terms are not determined).
-    tie_break : {"bic", "params"}
-        Among tied candidates: lowest BIC, or fewest parameters (then BIC).
 
     Returns
     -------
@@ -303,7 +341,10 @@ def select_model(
     folds = blocked_folds(n, k)
     every = np.arange(n)
     down = None if acc is None else down_vectors(acc, gravity_sign)
-    scores = [CandidateScore(c.name, c.n_params, skipped=c.skip_reason) for c in candidates]
+    scores = [
+        CandidateScore(c.name, c.n_params, nested=c.nested, skipped=c.skip_reason)
+        for c in candidates
+    ]
     full: list[Calibration | None] = []
     for cand, sc in zip(candidates, scores, strict=True):
         cal = None if cand.skip_reason else _fit(cand, every)
@@ -359,17 +400,8 @@ def select_model(
     if not ok:
         return Selection(None, scores, [], "no candidate model is determined on every fold", sigma)
     best = min(ok, key=lambda s: s.cv_score)
-    fb = np.asarray(best.fold_scores)
-    tied = []
-    for s in ok:
-        d = np.asarray(s.fold_scores) - fb
-        se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else 0.0
-        if s is best or float(d.mean()) <= se:
-            tied.append(s)
-    if tie_break == "params":
-        chosen = min(tied, key=lambda s: (s.n_params, s.bic))
-    else:
-        chosen = min(tied, key=lambda s: (s.bic, s.n_params))
+    tied = paired_tie_set(best, ok)
+    chosen = choose(tied)
     conic = conic_check(mag, best.mag_fold_scores, delta, len(folds)) if check_conic else {}
     if conic and not conic["ellipsoid"] and conic["better"] and conic["generalises"]:
         return Selection(
@@ -385,17 +417,70 @@ def select_model(
     if len(tied) == 1:
         reason = (
             f"{chosen.name}: lowest blocked {len(folds)}-fold CV score "
-            f"{chosen.cv_score:.3g} ± {chosen.cv_se:.2g}"
+            f"{chosen.cv_score:.3g} ± {chosen.cv_se:.2g}, every other candidate significantly "
+            f"worse (paired fold difference > {TIE_SE:g} standard error)"
         )
     else:
         names = ", ".join(s.name for s in tied)
+        how = (
+            f"{chosen.name} has the lowest BIC ({chosen.bic:.1f}) of the tied nested "
+            "magnitude models"
+            if chosen.nested
+            else f"{chosen.name} is the simplest ({chosen.n_params} parameters)"
+        )
         reason = (
-            f"{names} tie within one standard error of the CV score "
-            f"(best {best.name} {best.cv_score:.3g} ± {best.cv_se:.2g}): "
-            + (
-                f"{chosen.name} has the fewest parameters ({chosen.n_params})"
-                if tie_break == "params"
-                else f"{chosen.name} has the lowest BIC ({chosen.bic:.1f})"
-            )
+            f"{names} are not significantly worse than the best {best.name} "
+            f"(CV {best.cv_score:.3g} ± {best.cv_se:.2g}; paired fold difference within "
+            f"{TIE_SE:g} standard error): {how}"
         )
     return Selection(chosen, scores, [s.name for s in tied], reason, sigma, conic)
+
+
+def choose(tied: Sequence[CandidateScore]) -> CandidateScore:
+    r"""The candidate of a tie set that :func:`select_model` chooses (module doc).
+
+    Parameters
+    ----------
+    tied : sequence of CandidateScore
+        The tie set (:func:`paired_tie_set`), not empty.
+
+    Returns
+    -------
+    CandidateScore
+        The lowest BIC among the ``nested`` members (then fewer parameters); without a
+        nested member, the fewest parameters (then the order given, then the lower CV score).
+    """
+    family = [s for s in tied if s.nested]
+    if family:
+        return min(family, key=lambda s: (s.bic, s.n_params))
+    order = {id(s): i for i, s in enumerate(tied)}
+    return min(tied, key=lambda s: (s.n_params, order[id(s)], s.cv_score))
+
+
+def paired_tie_set(best: CandidateScore, scored: Sequence[CandidateScore]) -> list:
+    r"""Candidates not significantly worse than ``best`` on the same folds (module doc).
+
+    Sets ``paired_diff`` (mean of ``d_j = s_j − s_j(best)``) and ``paired_se``
+    (``std(d, ddof=1)/√K``) on every candidate of ``scored``.
+
+    Parameters
+    ----------
+    best : CandidateScore
+        The candidate with the lowest mean CV score.
+    scored : sequence of CandidateScore
+        Candidates with fold scores on the same ``K`` folds (``best`` among them).
+
+    Returns
+    -------
+    list of CandidateScore
+        Those with ``paired_diff <= TIE_SE * paired_se``, in the order of ``scored``.
+    """
+    fb = np.asarray(best.fold_scores)
+    tied = []
+    for s in scored:
+        d = np.asarray(s.fold_scores) - fb
+        s.paired_diff = float(d.mean())
+        s.paired_se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else 0.0
+        if s is best or s.paired_diff <= TIE_SE * s.paired_se:
+            tied.append(s)
+    return tied
