@@ -14,7 +14,9 @@ inclination given; ``nofield``: neither) it reports, for ``auto``:
 
 Run: ``python benchmarks/bench_generalisation.py [--scenarios 200] [--seeds 0 1]
 [--workers 2] [--quick]`` (``--quick``: 20 scenarios, one seed). Prints one JSON document;
-``--markdown run.json`` prints the tables of docs/model-choice.md from a saved run.
+``--markdown run.json`` prints the tables of docs/model-choice.md from a saved run;
+``--only SEED:INDEX [SEED:INDEX ...]`` runs just those scenarios and prints their raw
+numbers.
 """
 
 from __future__ import annotations
@@ -32,6 +34,13 @@ from magfit.studies.generalisation import run_scenario
 
 def _task(args: tuple[int, int]) -> dict:
     return run_scenario(*args)
+
+
+def _seed_index(text: str) -> tuple[int, int]:
+    seed, sep, index = text.partition(":")
+    if not sep or not seed.isdigit() or not index.isdigit():
+        raise argparse.ArgumentTypeError(f"expected SEED:INDEX (two integers), got {text!r}")
+    return int(seed), int(index)
 
 
 def _quantiles(x: list[float]) -> dict:
@@ -182,7 +191,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="20 scenarios, seed 0")
     ap.add_argument("--raw", action="store_true", help="include every scenario's numbers")
     ap.add_argument("--markdown", metavar="JSON", help="print the docs tables of a saved run")
+    ap.add_argument(
+        "--only", nargs="+", metavar="SEED:INDEX", type=_seed_index, help="just these scenarios"
+    )
     args = ap.parse_args(argv)
+    if args.only:
+        results = [_task(t) for t in args.only]
+        json.dump(results, sys.stdout, indent=1, default=lambda x: None if x is None else float(x))
+        sys.stdout.write("\n")
+        return 0
     if args.markdown:
         with open(args.markdown, encoding="utf-8") as fh:
             doc = json.load(fh)
