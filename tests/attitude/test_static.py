@@ -12,7 +12,13 @@ import magfit.analysis.evaluate
 import magfit.attitude.align
 import magfit.methods.auto
 import magfit.studies.compare
-from magfit.attitude.static import ACC_TOL, GRAVITY, GYR_TOL, WINDOW_S, static_mask
+from magfit.attitude.static import (
+    ACC_TOL,
+    GRAVITY,
+    GYR_TOL,
+    WINDOW_S,
+    static_mask,
+)
 from magfit.core.errors import InputError
 from magfit.core.recording import Recording
 

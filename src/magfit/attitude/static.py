@@ -118,8 +118,6 @@ def static_mask(
     >>> static_mask(acc, gyr).tolist()
     [True, True, True, False, True, True]
     """
-    from scipy.ndimage import minimum_filter1d, uniform_filter1d
-
     where = ""
     if isinstance(acc, Recording):
         if gyr is not None or t is not None:
@@ -183,14 +181,29 @@ def static_mask(
             ok &= np.abs(norms - g) < tol
         if gyr is None and half > 0:
             a = np.where(finite[:, None], acc, 0.0)
-            size = 2 * half + 1
-            mean = uniform_filter1d(a, size=size, axis=0, mode="nearest")
-            mean_sq = uniform_filter1d(a * a, size=size, axis=0, mode="nearest")
+            mean = _window_mean(a, half)
+            mean_sq = _window_mean(a * a, half)
             spread = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0).sum(axis=1))
             quiet = spread < tol
     if gyr is not None:
         with np.errstate(invalid="ignore"):
             ok &= np.linalg.norm(gyr, axis=1) < gyr_tol
     if half > 0:
-        ok = minimum_filter1d(ok.astype(np.uint8), size=2 * half + 1, mode="nearest") > 0
+        ok = _all_in_window(ok, half)
     return ok & quiet
+
+
+def _window_mean(values: np.ndarray, half: int) -> np.ndarray:
+    """Mean over the ``2 half + 1`` rows centred on each row (edge rows repeated), shape
+    as ``values`` (N, 3). A strided view: no (N, 3, window) copy."""
+    padded = np.pad(values, ((half, half), (0, 0)), mode="edge")
+    view = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)
+    return view.mean(axis=-1)
+
+
+def _all_in_window(ok: np.ndarray, half: int) -> np.ndarray:
+    """Whether every row within ``half`` rows of each row is ``ok`` (edge rows repeated):
+    a count of the rows that are not, by cumulative sums (exact)."""
+    size = 2 * half + 1
+    bad = np.concatenate([[0], np.cumsum(np.pad(~ok, half, mode="edge"), dtype=np.int64)])
+    return (bad[size:] - bad[:-size]) == 0
