@@ -107,7 +107,7 @@ def test_same_seed_gives_byte_identical_json(seed):
     # Two fits in one fresh process (the first loads the BLAS libraries inside the fit),
     # and two such processes. A fresh process: in a full test run a two-fit comparison in
     # the test process differed once in the 9th digit, not reproduced in isolated runs
-    # (docs/performance.md, "Determinism").
+    # (docs/performance.md, "Open: one more difference inside a long test run").
     code = (
         "import sys; sys.path.insert(0, 'tests')\n"
         "import magfit\n"
