@@ -85,7 +85,7 @@ def test_json_round_trip_and_old_files_unchanged():
         ({"column": "a b"}, "not a column name"),
         ({"vector": [1.0, np.nan, 0.0]}, "three finite numbers"),
         ({"vector": [1.0, 2.0]}, "three finite numbers"),
-        ({"delay_s": -0.01}, "delay_s"),
+        ({"delay_s": -1.5}, "delay_s"),
         ({"delay_s": 2.0}, "delay_s"),
         ({"delay_s": True}, "delay_s"),
         ({"unit": ""}, "unit"),
@@ -124,3 +124,10 @@ def test_units_and_frames_keep_the_vector():
     for other in (cal.as_frame("sensor"), cal.scaled(5.0), cal.without_interference()):
         expected = () if other.interference == () else cal.interference
         assert other.interference == expected
+
+
+def test_a_negative_delay_reads_the_column_later():
+    t = np.array([0.0, 0.1, 0.2, 0.3])
+    x = np.array([0.0, 10.0, 20.0, 40.0])
+    # x(t + 0.05): halfway to the next sample, held at the last value after the end
+    np.testing.assert_allclose(delayed(x, t, -0.05), [5.0, 15.0, 30.0, 40.0])

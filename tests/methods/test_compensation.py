@@ -164,3 +164,16 @@ def test_correlated_residual_hand_computed():
     # noise independent of x is (almost) not explained
     noise = rng.normal(scale=1.0, size=500)
     assert correlated_residual(noise, d, x) < 0.15
+
+
+def test_a_column_that_lags_the_field_gives_a_negative_delay():
+    # a filtered current sensor: the logged current lags the field it causes by 40 ms
+    rng = np.random.default_rng(11)
+    clean = record(hand_trajectory(rng, 6000), SENSOR, rng)
+    flight = simulate_flight(clean, rng, delay_s=-0.040, current_vector=K_TRUE)
+    cal = magfit.fit(flight, "quadric", compensate="current")
+    (term,) = cal.interference
+    assert abs(term.delay_s + 0.040) <= 0.010
+    assert np.linalg.norm(term.vector - K_TRUE) <= 0.05 * np.linalg.norm(K_TRUE)
+    report = cal.diagnostics["compensation"]
+    assert report["delay_search_s"] == [-0.1, 0.1] and not report["delay_at_bound"]

@@ -179,7 +179,7 @@ def _add_compensate_arg(p: argparse.ArgumentParser) -> None:
         "--compensate",
         metavar="current|throttle[:COLUMN]",
         help="fit compass-motor interference too: current, throttle, SOURCE:COLUMN[,COLUMN...] "
-        "or throttle:motors (per-motor terms); the delay is searched in 0-100 ms",
+        "or throttle:motors (per-motor terms); the delay is searched in -100..100 ms",
     )
 
 

@@ -92,8 +92,8 @@ class Interference:
     unit : str
         Label of ``vector``, e.g. ``"uT/A"`` or ``"uT/throttle"``.
     delay_s : float
-        ``Δt`` in seconds, ``0 <= Δt <= MAX_DELAY_S``: the field at ``t`` follows
-        ``x(t − Δt)``.
+        ``Δt`` in seconds, ``|Δt| <= MAX_DELAY_S``: the field at ``t`` follows
+        ``x(t − Δt)`` (negative: the logged column lags the field).
 
     Raises
     ------
@@ -134,11 +134,11 @@ class Interference:
         if (
             not isinstance(delay, numbers.Real)
             or isinstance(delay, bool)
-            or not (math.isfinite(delay) and 0 <= delay <= MAX_DELAY_S)
+            or not (math.isfinite(delay) and -MAX_DELAY_S <= delay <= MAX_DELAY_S)
         ):
             raise InputError(
-                f"interference `delay_s` must be a number in [0, {MAX_DELAY_S:g}] s, got "
-                f"{delay!r:.40}"
+                f"interference `delay_s` must be a number in [-{MAX_DELAY_S:g}, "
+                f"{MAX_DELAY_S:g}] s, got {delay!r:.40}"
             )
         object.__setattr__(self, "vector", vector)
         object.__setattr__(self, "delay_s", float(delay))
@@ -225,16 +225,17 @@ def missing_columns(terms: Sequence[Interference], columns: Iterable[str]) -> li
 
 
 def delayed(x: np.ndarray, t: np.ndarray | None, delay_s: float) -> np.ndarray:
-    r"""``x(t − Δt)`` by linear interpolation, held at the first value before the start.
+    r"""``x(t − Δt)`` by linear interpolation, held at the first value before the start and
+    at the last after the end.
 
     Parameters
     ----------
     x : ndarray, shape (N,)
         The column's values at the times ``t``.
     t : ndarray, shape (N,) or None
-        Non-decreasing times, seconds; needed only when ``delay_s > 0``.
+        Non-decreasing times, seconds; needed only when ``delay_s != 0``.
     delay_s : float
-        ``Δt`` ≥ 0, seconds.
+        ``Δt``, seconds (negative: ``x`` lags the field).
 
     Returns
     -------

@@ -3,7 +3,7 @@ r"""The checks shared by the flight-log readers (DataFlash and ULog).
 :func:`check_indices` refuses instance numbers that are not integers >= 0.
 :func:`check_log_rate` refuses a magnetometer stream slower than :data:`MIN_RATE_HZ`,
 naming the logging setting to change. The reason for 10 Hz: the interference fit
-searches delays of 0–100 ms (:mod:`magfit.methods.compensation`), which a slower stream
+searches delays of −100 to +100 ms (:mod:`magfit.methods.compensation`), which a slower stream
 cannot resolve, and a calibration dance turns the vehicle by about 10° between samples at
 that rate already (1.6 rad/s); default PX4 logging (1 Hz) gives a few dozen samples in a
 flight, which no fit should pass.

@@ -7,7 +7,8 @@ The model (docs/theory.md §13, :mod:`magfit.core.interference`)
 
 has one vector ``k_j`` (raw units per ampere, or per unit throttle) per column ``x_j``
 of the chosen source (``current``, ``throttle``, or several per-motor columns) and one
-delay ``Δt`` for the source, searched in ``[0, max_delay_s]``.
+delay ``Δt`` for the source, searched in ``[−max_delay_s, max_delay_s]`` (a negative delay:
+the logged column lags the field, e.g. a filtered current sensor).
 
 The fit (:func:`fit_compensated`):
 
@@ -17,14 +18,13 @@ The fit (:func:`fit_compensated`):
    ``k_j`` are refined together by :func:`magfit.methods.lsq.solve` on the distance
    residual ``|W(y_i − o − Σ k_j x_j)| − F`` in pre-conditioned units.
 3. **Delay.** The residual sum of squares ``S(Δt)`` of step 2 is profiled on a grid of
-   step ``min(5 ms, half the median sample interval)`` (at most 41 points) over
-   ``[0, max_delay_s]``, then
+   step ``min(5 ms, half the median sample interval)``, at least ``max_delay_s/20`` (at
+   most 41 points) over ``[−max_delay_s, max_delay_s]``, then
    refined by a bounded scalar search around the best grid point. The 95 % interval is
    the set of grid delays with ``S(Δt) − S_min ≤ 3.84 σ̂²`` (the likelihood-ratio bound of
    one parameter, ``σ̂² = S_min/(N − p)``); successive samples are correlated, so it is a
    lower bound of the true uncertainty. A best delay on a bound of the search
-   (``delay_at_bound``) means the true one may lie beyond it: a field that leads the
-   logged current (a late current log) is held at 0.
+   (``delay_at_bound``) means the true one may lie beyond it.
 4. **Finish.** The data are corrected by ``Σ k_j x_j(t − Δt)`` and the base method is run
    again on them, so the result keeps the base method's own model, frame and
    diagnostics; the terms are attached as :attr:`Calibration.interference`.
@@ -71,7 +71,7 @@ __all__ = [
     "parse_compensate",
 ]
 
-#: Delays searched, seconds: ``[0, MAX_DELAY_S]``.
+#: Delays searched, seconds: ``[-MAX_DELAY_S, MAX_DELAY_S]``.
 MAX_DELAY_S = 0.1
 #: 95 % point of χ² with one degree of freedom (the delay's likelihood-ratio interval).
 LR_95 = 3.841
@@ -263,8 +263,9 @@ def _delay_grid(t: np.ndarray | None, max_delay: float) -> np.ndarray:
     dt = np.diff(t)
     positive = dt[dt > 0]
     median = float(np.median(positive)) if positive.size else 0.005
-    step = max(min(0.005, 0.5 * median), max_delay / 40)  # at most 41 solves
-    return np.linspace(0.0, max_delay, math.ceil(max_delay / step - 1e-9) + 1)
+    step = max(min(0.005, 0.5 * median), max_delay / 20)  # at most 41 solves
+    half = math.ceil(max_delay / step - 1e-9)
+    return np.linspace(-max_delay, max_delay, 2 * half + 1)
 
 
 def fit_compensated(
@@ -288,7 +289,7 @@ def fit_compensated(
         ``base_fit(recording) -> Calibration``: the base method (:func:`magfit.fit` with
         its method and options).
     max_delay_s : float
-        Upper end of the delay search, seconds (0 disables it).
+        Half-width of the delay search, seconds (0 disables it).
 
     Returns
     -------
@@ -341,7 +342,7 @@ def fit_compensated(
     best = min(profile, key=profile.get)
     if len(grid) > 1:
         step = float(grid[1] - grid[0])
-        lo, hi = max(0.0, best - step), min(float(max_delay_s), best + step)
+        lo, hi = max(-float(max_delay_s), best - step), min(float(max_delay_s), best + step)
 
         def cost_at(delay: float) -> float:
             value = joint.solve(solutions[best], float(delay))[1]
@@ -414,8 +415,11 @@ def fit_compensated(
         "columns": list(request.columns),
         "delay_s": float(best),
         "delay_interval_s": [min(inside), max(inside)] if inside else [best, best],
-        "delay_search_s": [0.0, float(max_delay_s) if t is not None else 0.0],
-        "delay_at_bound": bool(t is not None and (best <= 0.0 or best >= max_delay_s)),
+        "delay_search_s": [
+            -float(max_delay_s) if t is not None else 0.0,
+            float(max_delay_s) if t is not None else 0.0,
+        ],
+        "delay_at_bound": bool(t is not None and abs(best) >= max_delay_s),
         "terms": report_terms,
         "correlated_residual_before": before,
         "correlated_residual_after": after,

@@ -70,7 +70,7 @@ def summary(cal: Calibration) -> str:
     if report.get("delay_at_bound"):
         low, high = report["delay_search_s"]
         lines.append(
-            f"compensation    the delay is at the end of the search ({1e3 * low:g}-"
+            f"compensation    the delay is at the end of the search ({1e3 * low:g} to "
             f"{1e3 * high:g} ms): the true one may lie beyond it"
         )
     if "correlated_residual_reduction" in report:
