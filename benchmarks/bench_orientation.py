@@ -14,47 +14,25 @@ Run: ``python benchmarks/bench_orientation.py`` (about three minutes on a loaded
 
 from __future__ import annotations
 
-import itertools
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
 import magfit
-from magfit.attitude.autopilot_enums import enum_matrix
+from helpers import cube_rotations, mounted_sensor, true_mount
+from magfit.attitude.autopilot_enums import enum_matrix, rotation_angle_deg
 from magfit.attitude.orientation import detect_orientation
-from magfit.core.calibration import spd_part
 from magfit.studies.simulate import SensorModel, hand_trajectory, random_holds_trajectory, record
 
 SEEDS = (1, 2)
 N_RANDOM = 30
 N_GYRO = 6
-
-
-def _cube() -> list[np.ndarray]:
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product([1.0, -1.0], repeat=3):
-            m = np.zeros((3, 3))
-            m[range(3), perm] = signs
-            if np.linalg.det(m) > 0:
-                out.append(m)
-    return out
-
-
-def _sensor(mount: np.ndarray) -> SensorModel:
-    return SensorModel(misalignment_deg=np.degrees(Rotation.from_matrix(mount.T).as_rotvec()))
-
-
-def _truth(sensor: SensorModel) -> np.ndarray:
-    w = sensor.calibration().soft_iron_matrix
-    return w @ np.linalg.inv(spd_part(w))
-
-
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(Rotation.from_matrix(a @ b.T).magnitude()))
 
 
 def _summary(errors: list[float], determined: list[bool]) -> dict:
@@ -73,25 +51,25 @@ def run_seed(seed: int) -> dict:
     base = magfit.fit(record(hand_trajectory(rng), SensorModel(), rng), "quadric")
     hits = {"ardupilot": 0, "px4": 0}
     cube_err, cube_det = [], []
-    for mount in _cube():
-        sensor = _sensor(mount)
+    for mount in cube_rotations():
+        sensor = mounted_sensor(mount)
         o = detect_orientation(base, record(random_holds_trajectory(rng), sensor, rng))
-        cube_err.append(_angle(o.rotation, _truth(sensor)))
+        cube_err.append(rotation_angle_deg(o.rotation, true_mount(sensor)))
         cube_det.append(o.determined)
         for ap in hits:
             hits[ap] += bool(np.allclose(enum_matrix(ap, o.nearest[ap].value), mount, atol=1e-9))
     rnd_err, rnd_det = [], []
     for mount in Rotation.random(N_RANDOM, random_state=rng).as_matrix():
-        sensor = _sensor(mount)
+        sensor = mounted_sensor(mount)
         o = detect_orientation(base, record(random_holds_trajectory(rng), sensor, rng))
-        rnd_err.append(_angle(o.rotation, _truth(sensor)))
+        rnd_err.append(rotation_angle_deg(o.rotation, true_mount(sensor)))
         rnd_det.append(o.determined)
     gyro_err, gyro_det = [], []
     for mount in Rotation.random(N_GYRO, random_state=rng).as_matrix():
-        sensor = _sensor(mount)
+        sensor = mounted_sensor(mount)
         rec = record(hand_trajectory(rng), sensor, rng)
         o = detect_orientation(magfit.fit(rec, "quadric"), rec, source="gyro")
-        gyro_err.append(_angle(o.rotation, _truth(sensor)))
+        gyro_err.append(rotation_angle_deg(o.rotation, true_mount(sensor)))
         gyro_det.append(o.determined)
     return {
         "right_angle_enum_correct": hits,

@@ -290,6 +290,21 @@ def cube_rotations() -> list[np.ndarray]:
     return out
 
 
+def mounted_sensor(mount: np.ndarray):
+    """The simulator's sensor turned by ``mount`` (sensor → body), no other distortion."""
+    from magfit.studies.simulate import SensorModel
+
+    return SensorModel(misalignment_deg=np.degrees(Rotation.from_matrix(mount.T).as_rotvec()))
+
+
+def true_mount(sensor) -> np.ndarray:
+    """The rotation an orientation fit should find: ``W P⁻¹`` (``P`` the SPD part of ``W``)."""
+    from magfit.core.calibration import spd_part
+
+    w = sensor.calibration().soft_iron_matrix
+    return w @ np.linalg.inv(spd_part(w))
+
+
 def euler_by_hand(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """``Rz(yaw) Ry(pitch) Rx(roll)`` (degrees) from elementary matrices written out."""
     import math

@@ -13,8 +13,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import magfit
-from helpers import cube_rotations
-from magfit.attitude.autopilot_enums import enum_matrix
+from helpers import cube_rotations, mounted_sensor, true_mount
+from magfit.attitude.autopilot_enums import enum_matrix, rotation_angle_deg
 from magfit.attitude.orientation import (
     MAX_STD_DEG,
     detect_orientation,
@@ -32,19 +32,6 @@ from magfit.studies.simulate import (
 )
 
 
-def _sensor(mount: np.ndarray) -> SensorModel:
-    return SensorModel(misalignment_deg=np.degrees(Rotation.from_matrix(mount.T).as_rotvec()))
-
-
-def _truth(sensor: SensorModel) -> np.ndarray:
-    w = sensor.calibration().soft_iron_matrix
-    return w @ np.linalg.inv(spd_part(w))
-
-
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(Rotation.from_matrix(a @ b.T).magnitude()))
-
-
 @pytest.fixture(scope="module")
 def base_fit():
     """One magnitude fit: the SPD part does not depend on the mounting (P = spd(R A))."""
@@ -56,13 +43,13 @@ def base_fit():
 @pytest.mark.parametrize("k", range(24))
 def test_every_right_angle_mount_is_its_enum(base_fit, k):
     mount = cube_rotations()[k]
-    sensor = _sensor(mount)
+    sensor = mounted_sensor(mount)
     rng = np.random.default_rng(100 + k)
     dance = record(random_holds_trajectory(rng), sensor, rng)
     o = detect_orientation(base_fit, dance)
     assert o.determined, o.reason
     assert o.source == "acc"
-    assert _angle(o.rotation, _truth(sensor)) < 0.2
+    assert rotation_angle_deg(o.rotation, true_mount(sensor)) < 0.2
     assert np.max(o.rotation_std_deg) < MAX_STD_DEG
     for autopilot in ("ardupilot", "px4"):
         match = o.nearest[autopilot]
@@ -74,15 +61,15 @@ def test_every_right_angle_mount_is_its_enum(base_fit, k):
 def test_arbitrary_mounts_within_one_degree(base_fit, seed):
     rng = np.random.default_rng(seed)
     for mount in Rotation.random(4, random_state=rng).as_matrix():
-        sensor = _sensor(mount)
+        sensor = mounted_sensor(mount)
         dance = record(random_holds_trajectory(rng), sensor, rng)
         o = detect_orientation(base_fit, dance)
         assert o.determined, o.reason
-        truth = _truth(sensor)
-        assert _angle(o.rotation, truth) < 1.0
+        truth = true_mount(sensor)
+        assert rotation_angle_deg(o.rotation, truth) < 1.0
         roll, pitch, yaw = o.euler_deg
         back = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_matrix()
-        assert _angle(back, truth) < 1.0
+        assert rotation_angle_deg(back, truth) < 1.0
         # the reported std is honest: the error is within 4 sigma on each axis
         err = Rotation.from_matrix(o.rotation @ truth.T).as_rotvec(degrees=True)
         assert np.all(np.abs(err) < 4 * o.rotation_std_deg + 0.05)
@@ -90,13 +77,13 @@ def test_arbitrary_mounts_within_one_degree(base_fit, seed):
 
 def test_gyro_form_on_a_tumbling_dance():
     mount = cube_rotations()[7]
-    sensor = _sensor(mount)
+    sensor = mounted_sensor(mount)
     rng = np.random.default_rng(5)
     rec = record(hand_trajectory(rng), sensor, rng)
     cal = magfit.fit(rec, "quadric")
     o = detect_orientation(cal, rec, source="gyro")
     assert o.source == "gyro" and o.determined, o.reason
-    assert _angle(o.rotation, _truth(sensor)) < 1.0
+    assert rotation_angle_deg(o.rotation, true_mount(sensor)) < 1.0
     assert np.allclose(
         Rotation.from_euler(
             "ZYX", [o.euler_deg[2], o.euler_deg[1], o.euler_deg[0]], degrees=True
@@ -108,7 +95,7 @@ def test_gyro_form_on_a_tumbling_dance():
 
 def test_level_only_holds_are_not_determined(base_fit):
     rng = np.random.default_rng(3)
-    sensor = _sensor(cube_rotations()[3])
+    sensor = mounted_sensor(cube_rotations()[3])
     dance = record(yaw_steps_trajectory(rng), sensor, rng)  # yaw steps, level
     o = detect_orientation(base_fit, dance, source="acc")
     assert not o.determined
@@ -119,7 +106,7 @@ def test_level_only_holds_are_not_determined(base_fit):
 
 def test_oriented_calibration_gives_body_frame_field(base_fit):
     mount = Rotation.from_euler("ZYX", [30.0, 10.0, -20.0], degrees=True).as_matrix()
-    sensor = _sensor(mount)
+    sensor = mounted_sensor(mount)
     rng = np.random.default_rng(8)
     dance = record(random_holds_trajectory(rng), sensor, rng)
     o = detect_orientation(base_fit, dance)
@@ -176,7 +163,7 @@ def test_auto_falls_back_to_the_gyro_form():
     the tumbling before them does with the gyro, and ``auto`` takes it. The holds continue
     the tumble (their attitudes start where it ends), so the gyro integrates across."""
     mount = cube_rotations()[5]
-    sensor = _sensor(mount)
+    sensor = mounted_sensor(mount)
     rng = np.random.default_rng(6)
     tumble = hand_trajectory(rng)
     steps = yaw_steps_trajectory(rng)
@@ -192,4 +179,4 @@ def test_auto_falls_back_to_the_gyro_form():
     assert not detect_orientation(cal, rec, source="acc").determined
     o = detect_orientation(cal, rec)
     assert o.source == "gyro" and o.determined, o.reason
-    assert _angle(o.rotation, _truth(sensor)) < 1.0
+    assert rotation_angle_deg(o.rotation, true_mount(sensor)) < 1.0
