@@ -73,3 +73,15 @@ def serial_table(fleet_inputs):
     import magfit.batch
 
     return magfit.batch.run(fleet_inputs, workers=1, **FLEET_OPTIONS)
+
+
+@pytest.fixture()
+def log_csv(tmp_path):
+    """A small magfit CSV (``t,mx,my,mz``, 300 ellipsoid samples) for the command tests."""
+    from helpers import ellipsoid_data
+
+    mag = ellipsoid_data(300, noise=0.5)
+    path = tmp_path / "data.csv"
+    rows = "\n".join(f"{i * 0.01:.2f},{x:.6f},{y:.6f},{z:.6f}" for i, (x, y, z) in enumerate(mag))
+    path.write_text("t,mx,my,mz\n" + rows + "\n")
+    return path

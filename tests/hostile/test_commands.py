@@ -13,19 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helpers import ellipsoid_data
 from magfit.cli.main import main
 from magfit.core.calibration import Calibration
 from magfit.core.errors import MagfitError
-
-
-@pytest.fixture()
-def csv_file(tmp_path):
-    mag = ellipsoid_data(300, noise=0.5)
-    path = tmp_path / "data.csv"
-    rows = "\n".join(f"{i * 0.01:.2f},{x:.6f},{y:.6f},{z:.6f}" for i, (x, y, z) in enumerate(mag))
-    path.write_text("t,mx,my,mz\n" + rows + "\n")
-    return path
 
 
 def _run(capsys, argv) -> tuple[int, str]:
@@ -54,8 +44,8 @@ def _exit_2_one_line(capsys, argv) -> str:
         ["--mag-instance", "-1"],
     ],
 )
-def test_numeric_options_are_range_checked(capsys, csv_file, option):
-    _exit_2_one_line(capsys, ["fit", csv_file, *option])
+def test_numeric_options_are_range_checked(capsys, log_csv, option):
+    _exit_2_one_line(capsys, ["fit", log_csv, *option])
 
 
 @pytest.mark.parametrize("option", [["--instance", "-1"], ["--field-strength", "-3"]])
@@ -66,15 +56,15 @@ def test_export_numeric_options_are_range_checked(capsys, tmp_path, option):
 
 
 @pytest.mark.parametrize("matrix", [np.zeros((3, 3)), np.diag([1.0, 1.0, 0.0])])
-def test_singular_failed_calibration_refused_everywhere(capsys, tmp_path, csv_file, matrix):
+def test_singular_failed_calibration_refused_everywhere(capsys, tmp_path, log_csv, matrix):
     cal = tmp_path / "cal.json"
     Calibration(np.zeros(3), matrix, success=False, message="did not converge").to_json(cal)
     out = tmp_path / "out"
     for argv in (
-        ["apply", cal, csv_file, "-o", out],
-        ["apply", cal, csv_file, "-o", out, "--force"],
-        ["evaluate", cal, csv_file],
-        ["report", cal, csv_file, "-o", out],
+        ["apply", cal, log_csv, "-o", out],
+        ["apply", cal, log_csv, "-o", out, "--force"],
+        ["evaluate", cal, log_csv],
+        ["report", cal, log_csv, "-o", out],
         ["export", cal, "--format", "ardupilot", "--force"],
         ["export", cal, "--format", "c-header"],
     ):
@@ -83,23 +73,23 @@ def test_singular_failed_calibration_refused_everywhere(capsys, tmp_path, csv_fi
     assert not out.exists()
 
 
-def test_failed_calibration_refused_with_its_reason(capsys, tmp_path, csv_file):
+def test_failed_calibration_refused_with_its_reason(capsys, tmp_path, log_csv):
     cal = tmp_path / "cal.json"
     Calibration(np.zeros(3), np.eye(3), success=False, message="did not\nconverge").to_json(cal)
     for argv in (
-        ["apply", cal, csv_file, "-o", tmp_path / "o.csv"],
-        ["evaluate", cal, csv_file],
+        ["apply", cal, log_csv, "-o", tmp_path / "o.csv"],
+        ["evaluate", cal, log_csv],
         ["export", cal, "--format", "matlab"],
     ):
         err = _exit_2_one_line(capsys, argv)
         assert "failed fit (did not\\nconverge)" in err and "--force" in err
 
 
-def test_evaluate_without_reference_exits_2(capsys, tmp_path, csv_file):
+def test_evaluate_without_reference_exits_2(capsys, tmp_path, log_csv):
     cal = tmp_path / "cal.json"
-    assert main(["fit", str(csv_file), "-o", str(cal)]) == 0
+    assert main(["fit", str(log_csv), "-o", str(cal)]) == 0
     capsys.readouterr()
-    err = _exit_2_one_line(capsys, ["evaluate", cal, csv_file])
+    err = _exit_2_one_line(capsys, ["evaluate", cal, log_csv])
     assert "no reference" in err and "qw,qx,qy,qz" in err
 
 
@@ -132,12 +122,12 @@ def test_ctrl_c_stops_quickly_without_partial_file(tmp_path):
 
 
 @pytest.mark.parametrize("method", ["robust-quadric", "auto"])
-def test_calibration_json_is_byte_identical_across_runs(capsys, tmp_path, csv_file, method):
+def test_calibration_json_is_byte_identical_across_runs(capsys, tmp_path, log_csv, method):
     """The whole `fit -o` pipeline (fit, quality assessment, JSON); de: tests/methods."""
     texts = []
     for i in range(2):
         path = tmp_path / f"cal{i}.json"
-        assert main(["fit", str(csv_file), "--method", method, "-o", str(path)]) == 0
+        assert main(["fit", str(log_csv), "--method", method, "-o", str(path)]) == 0
         texts.append(path.read_bytes())
     assert texts[0] == texts[1]
 
@@ -188,8 +178,8 @@ def test_fuzz_calibration_json_text(text):
         "[[-1,0,0],[0,1,0],[0,0,1]]}",
     ],
 )
-def test_hostile_calibration_files(capsys, tmp_path, csv_file, doc):
+def test_hostile_calibration_files(capsys, tmp_path, log_csv, doc):
     cal = tmp_path / "cal.json"
     cal.write_text(doc)
-    _exit_2_one_line(capsys, ["apply", cal, csv_file, "-o", tmp_path / "o.csv"])
+    _exit_2_one_line(capsys, ["apply", cal, log_csv, "-o", tmp_path / "o.csv"])
     assert not (tmp_path / "o.csv").exists()

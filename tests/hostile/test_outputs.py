@@ -11,7 +11,6 @@ import threading
 import numpy as np
 import pytest
 
-from helpers import ellipsoid_data
 from magfit.cli.main import main
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
@@ -19,18 +18,9 @@ from magfit.core.files import atomic_write_text, protect_inputs
 
 
 @pytest.fixture()
-def csv_file(tmp_path):
-    mag = ellipsoid_data(300, noise=0.5)
-    path = tmp_path / "data.csv"
-    rows = "\n".join(f"{i * 0.01:.2f},{x:.6f},{y:.6f},{z:.6f}" for i, (x, y, z) in enumerate(mag))
-    path.write_text("t,mx,my,mz\n" + rows + "\n")
-    return path
-
-
-@pytest.fixture()
-def cal_file(tmp_path, csv_file):
+def cal_file(tmp_path, log_csv):
     path = tmp_path / "cal.json"
-    assert main(["fit", str(csv_file), "-o", str(path)]) == 0
+    assert main(["fit", str(log_csv), "-o", str(path)]) == 0
     return path
 
 
@@ -44,8 +34,8 @@ def _one_line_exit_2(capsys, argv):
 
 @pytest.mark.parametrize("spell", ["same", "dot", "symlink", "hardlink"])
 @pytest.mark.parametrize("command", ["apply", "fit", "report", "export"])
-def test_output_equal_to_an_input_is_refused(capsys, tmp_path, csv_file, cal_file, command, spell):
-    victim = csv_file if command in ("apply", "fit", "report") else cal_file
+def test_output_equal_to_an_input_is_refused(capsys, tmp_path, log_csv, cal_file, command, spell):
+    victim = log_csv if command in ("apply", "fit", "report") else cal_file
     target = {
         "same": victim,
         "dot": tmp_path / "." / victim.name,
@@ -58,9 +48,9 @@ def test_output_equal_to_an_input_is_refused(capsys, tmp_path, csv_file, cal_fil
         os.link(victim, target)
     before = victim.read_bytes()
     argv = {
-        "apply": ["apply", cal_file, csv_file, "-o", target],
-        "fit": ["fit", csv_file, "-o", target],
-        "report": ["report", cal_file, csv_file, "-o", target],
+        "apply": ["apply", cal_file, log_csv, "-o", target],
+        "fit": ["fit", log_csv, "-o", target],
+        "report": ["report", cal_file, log_csv, "-o", target],
         "export": ["export", cal_file, "--format", "json", "-o", target],
     }[command]
     err = _one_line_exit_2(capsys, argv)
@@ -111,11 +101,11 @@ def test_symlink_to_a_file_keeps_the_link_and_mode(tmp_path):
     assert stat.S_IMODE(real.stat().st_mode) == 0o600
 
 
-def test_existing_mode_is_kept(tmp_path, csv_file):
+def test_existing_mode_is_kept(tmp_path, log_csv):
     out = tmp_path / "cal.json"
     out.write_text("{}")
     out.chmod(0o600)
-    assert main(["fit", str(csv_file), "-o", str(out)]) == 0
+    assert main(["fit", str(log_csv), "-o", str(out)]) == 0
     assert stat.S_IMODE(out.stat().st_mode) == 0o600
     assert Calibration.from_json(out).success
 
@@ -131,10 +121,10 @@ def test_dash_output_is_stdout(tmp_path, cal_file, monkeypatch):
     assert not (tmp_path / "-").exists()
 
 
-def test_dash_input_is_stdin(csv_file, tmp_path):
+def test_dash_input_is_stdin(log_csv, tmp_path):
     res = subprocess.run(
         [sys.executable, "-m", "magfit", "fit", "-", "--json"],
-        stdin=open(csv_file, "rb"),
+        stdin=open(log_csv, "rb"),
         capture_output=True,
         text=True,
     )
