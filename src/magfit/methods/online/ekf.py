@@ -529,7 +529,8 @@ def ekf_pass(
 
     The same filter: the state, ``β``, ``b̃`` and the step halving in Python floats
     (``(I + E)⁻¹c`` by cofactors, Sylvester's test inline), only ``P h`` and the rank-one
-    covariance update in numpy. For a scalar innovation the Joseph form with the gain
+    covariance update in BLAS (``dgemv`` and ``dger`` in place: one call each, no
+    temporaries). For a scalar innovation the Joseph form with the gain
     ``K = s·P h/S`` (``S = hᵀP h + σ_k²``, step fraction ``s``) equals
     ``P − (2s − s²) P h hᵀP / S`` exactly, which is what is computed; the two agree to
     rounding (the tests compare with :class:`EKFCalibrator`'s per-sample
@@ -554,14 +555,19 @@ def ekf_pass(
     updates, skipped, shrunk : int
         Accepted updates, skipped samples, updates with a shrunk step.
     """
+    from scipy.linalg.blas import dgemv, dger
+
     c1, c2, c3, e11, e22, e33, e12, e13, e23 = (float(v) for v in theta)
-    cov = np.array(cov, dtype=float)
+    # Fortran order: BLAS updates it in place (a C-ordered array would be copied)
+    cov = np.array(cov, dtype=float, order="F")
     diag = _DIAG9
     s2, s4 = 4.0 * sigma * sigma, 6.0 * sigma**4
-    margin = MIN_EIGENVALUE
+    one = 1.0 - MIN_EIGENVALUE
     updates = skipped = shrunk = 0
     isfinite = math.isfinite
-    for row, uk in zip(rows.tolist(), u.tolist(), strict=True):
+    for (r0, r1, r2, r3, r4, r5, r6, r7, r8), (x, y, z) in zip(
+        rows.tolist(), u.tolist(), strict=True
+    ):
         a11, a22, a33 = 1.0 + e11, 1.0 + e22, 1.0 + e33
         k11 = a22 * a33 - e23 * e23
         k12 = e13 * e23 - e12 * a33
@@ -577,19 +583,9 @@ def ekf_pass(
         b2 = (k12 * c1 + k22 * c2 + k23 * c3) / det
         b3 = (k13 * c1 + k23 * c2 + k33 * c3) / det
         beta = c1 * b1 + c2 * b2 + c3 * b3
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = row
-        h = (
-            r0 - 2.0 * b1,
-            r1 - 2.0 * b2,
-            r2 - 2.0 * b3,
-            r3 + b1 * b1,
-            r4 + b2 * b2,
-            r5 + b3 * b3,
-            r6 + 2.0 * b1 * b2,
-            r7 + 2.0 * b1 * b3,
-            r8 + 2.0 * b2 * b3,
-        )
-        x, y, z = uk
+        h0, h1, h2 = r0 - 2.0 * b1, r1 - 2.0 * b2, r2 - 2.0 * b3
+        h3, h4, h5 = r3 + b1 * b1, r4 + b2 * b2, r5 + b3 * b3
+        h6, h7, h8 = r6 + 2.0 * b1 * b2, r7 + 2.0 * b1 * b3, r8 + 2.0 * b2 * b3
         predicted = (
             r0 * c1 + r1 * c2 + r2 * c3 + r3 * e11 + r4 * e22 + r5 * e33
             + r6 * e12 + r7 * e13 + r8 * e23
@@ -597,16 +593,18 @@ def ekf_pass(
         innovation = x * x + y * y + z * z - 1.0 - (predicted - beta)
         dx, dy, dz = x - b1, y - b2, z - b3
         var = s2 * (dx * dx + dy * dy + dz * dz) + s4
-        ph = cov @ h
-        p = ph.tolist()
-        total = var + sum(hi * pi for hi, pi in zip(h, p, strict=True))
+        ph = dgemv(1.0, cov, (h0, h1, h2, h3, h4, h5, h6, h7, h8))
+        p0, p1, p2, p3, p4, p5, p6, p7, p8 = ph.tolist()
+        total = var + (
+            h0 * p0 + h1 * p1 + h2 * p2 + h3 * p3 + h4 * p4 + h5 * p5
+            + h6 * p6 + h7 * p7 + h8 * p8
+        )  # fmt: skip
         step = 1.0
         for _ in range(MAX_HALVINGS):
             f = step * innovation / total
-            prior = (c1, c2, c3, e11, e22, e33, e12, e13, e23)
-            n = [v + f * pi for v, pi in zip(prior, p, strict=True)]
-            m11, m22, m33 = 1.0 + n[3] - margin, 1.0 + n[4] - margin, 1.0 + n[5] - margin
-            n12, n13, n23 = n[6], n[7], n[8]
+            n11, n22, n33 = e11 + f * p3, e22 + f * p4, e33 + f * p5
+            n12, n13, n23 = e12 + f * p6, e13 + f * p7, e23 + f * p8
+            m11, m22, m33 = one + n11, one + n22, one + n33
             if (
                 m11 > 0
                 and m11 * m22 - n12 * n12 > 0
@@ -615,22 +613,29 @@ def ekf_pass(
                 + n13 * (n12 * n23 - m22 * n13)
                 > 0
             ):
+                n1, n2, n3 = c1 + f * p0, c2 + f * p1, c3 + f * p2
                 break
             step *= 0.5
         else:
-            n, step = [c1, c2, c3, e11, e22, e33, e12, e13, e23], 0.0
+            n1, n2, n3, n11, n22, n33, n12, n13, n23 = c1, c2, c3, e11, e22, e33, e12, e13, e23
+            step = 0.0
         coef = (2.0 * step - step * step) / total
-        if not (isfinite(coef) and isfinite(sum(n)) and isfinite(sum(p))):
+        if not (
+            isfinite(coef)
+            and isfinite(n1 + n2 + n3 + n11 + n22 + n33 + n12 + n13 + n23)
+            and isfinite(p0 + p1 + p2 + p3 + p4 + p5 + p6 + p7 + p8)
+        ):
             skipped += 1
             continue
         if coef:
-            cov -= coef * (ph[:, None] * ph[None, :])
+            dger(-coef, ph, ph, a=cov, overwrite_a=True)
         if process_noise:
             cov[diag] += process_noise
-        c1, c2, c3, e11, e22, e33, e12, e13, e23 = n
+        c1, c2, c3, e11, e22, e33, e12, e13, e23 = n1, n2, n3, n11, n22, n33, n12, n13, n23
         updates += 1
         shrunk += step < 1.0
-    return np.array([c1, c2, c3, e11, e22, e33, e12, e13, e23]), cov, updates, skipped, shrunk
+    state = np.array([c1, c2, c3, e11, e22, e33, e12, e13, e23])
+    return state, np.ascontiguousarray(cov), updates, skipped, shrunk
 
 
 class _BlockEKF(EKFCalibrator):
