@@ -67,10 +67,11 @@ __all__ = ["MAX_SEARCH_SAMPLES", "fit_de"]
 MAX_SEARCH_SAMPLES = 500
 #: Half-width of the box of the matrix entries ``X_ij`` (§10.2).
 BOX_HALF_WIDTH = 0.5
-#: Samples per block of the vectorised cost: small products stay on one BLAS thread,
-#: which on a busy 2-core machine made the search 4× faster than one large product
-#: (median 1.9 s → 0.35 s for the 2300-sample paper-cb calibration set).
-_BLOCK = 512
+#: Samples per block of the vectorised cost, evaluated in one reused work array: small
+#: products stay on one BLAS thread (on a busy 2-core machine 4× faster than one large
+#: product), and a (90, 128) block of the default population stays in cache, where
+#: 512-sample blocks' fresh temporaries made a cost evaluation 2–3× slower.
+_BLOCK = 128
 
 #: Polish tolerances at machine precision: whichever member the (chaotic) search ends
 #: on, the polished result is then the same to ~1e-14 (with 1e-12 two seeds differed by
@@ -206,15 +207,19 @@ class _Cost:
         coef[:, 6:9] = -2.0 * mb
         coef[:, 9] = np.einsum("si,si->s", b, mb)
         n = self.monomials.shape[1]
-        step = _BLOCK
         cost = np.zeros(len(d))
-        for start in range(0, n, step):
-            sq = coef @ self.monomials[:, start : start + step]
-            ref = self.ref if np.ndim(self.ref) == 0 else self.ref[start : start + step]
+        work = np.empty((len(d), min(n, _BLOCK)))
+        for start in range(0, n, _BLOCK):
+            block = self.monomials[:, start : start + _BLOCK]
+            r = work[:, : block.shape[1]]
+            np.matmul(coef, block, out=r)  # squared magnitudes
+            ref = self.ref if np.ndim(self.ref) == 0 else self.ref[start : start + _BLOCK]
             if self.squared:
-                r = sq - ref * ref
+                r -= ref * ref
             else:
-                r = np.sqrt(np.maximum(sq, 0.0)) - ref
+                np.maximum(r, 0.0, out=r)
+                np.sqrt(r, out=r)
+                r -= ref
             cost += np.einsum("sn,sn->s", r, r)
         self.evaluations += len(d)
         return cost
