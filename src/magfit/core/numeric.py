@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -11,8 +12,10 @@ __all__ = [
     "SYM_FLAT",
     "SYM_PAIRS",
     "UPPER_PAIRS",
+    "all_finite",
     "calibrated_norms",
     "centre_and_scatter",
+    "magnitude_rms",
     "robust_sigma",
     "row_norms",
     "symmetric_basis",
@@ -42,12 +45,18 @@ def centre_and_scatter(
     r"""Sample mean ``μ`` (shape (3,)) and scatter matrix ``Σ (y − μ)(y − μ)ᵀ`` (3, 3).
 
     Computed with BLAS matrix products (several times faster than ``mean(axis=0)`` on
-    ``(N, 3)`` arrays) and chunked, so memory stays small for millions of samples. With
-    ``keep_centred`` the centred samples ``(y − μ)ᵀ`` (shape (3, N)) are returned too when
-    they fit in one chunk (else ``None``).
+    ``(N, 3)`` arrays) and chunked, so the memory beyond ``mag`` stays one chunk for
+    millions of samples (fresh memory is slow to touch: a ones vector of 5,000,000 took
+    0.39 s on first use on the development VM). With ``keep_centred`` the centred samples
+    ``(y − μ)ᵀ`` (shape (3, N)) are returned too when they fit in one chunk (else ``None``).
     """
     n = len(mag)
-    mu = np.ones(n) @ mag / n
+    ones = np.ones(min(n, CHUNK))
+    total = np.zeros(3)
+    for start in range(0, n, CHUNK):
+        block = mag[start : start + CHUNK]
+        total += ones[: len(block)] @ block
+    mu = total / n
     scatter = np.zeros((3, 3))
     d = None
     for start in range(0, n, CHUNK):
@@ -57,6 +66,19 @@ def centre_and_scatter(
     if keep_centred:
         return mu, scatter, d if n <= CHUNK else None
     return mu, scatter
+
+
+def all_finite(x: np.ndarray) -> bool:
+    r"""Whether every value of ``x`` (any shape, float) is finite, without a boolean array.
+
+    The sum is finite only when every value is (a nan or an inf makes it nan or inf); an
+    overflow of the sum is told apart by the exact test, chunk by chunk.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        if math.isfinite(float(np.sum(x))):
+            return True
+    flat = np.asarray(x).reshape(-1)
+    return all(np.isfinite(flat[i : i + CHUNK]).all() for i in range(0, flat.size, CHUNK))
 
 
 def robust_sigma(residual: np.ndarray) -> float:
@@ -71,15 +93,33 @@ def row_norms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
 
-def calibrated_norms(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """``|W (y_k − o)|`` for every row of ``mag`` (shape (N, 3)); shape (N,)."""
-    out = np.empty(len(mag))
+def _norm_chunks(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> Iterator[np.ndarray]:
+    """``|W (y_k − o)|`` of the rows of ``mag`` (N, 3), :data:`CHUNK` rows at a time."""
     for start in range(0, len(mag), CHUNK):
         d = np.array(mag[start : start + CHUNK].T, order="C")  # a copy, never a view
         d -= offset[:, None]
         m = matrix @ d
-        out[start : start + CHUNK] = np.sqrt(np.einsum("ij,ij->j", m, m))
+        yield np.sqrt(np.einsum("ij,ij->j", m, m))
+
+
+def calibrated_norms(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``|W (y_k − o)|`` for every row of ``mag`` (shape (N, 3)); shape (N,)."""
+    out = np.empty(len(mag))
+    start = 0
+    for norms in _norm_chunks(mag, offset, matrix):
+        out[start : start + len(norms)] = norms
+        start += len(norms)
     return out
+
+
+def magnitude_rms(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray, target: float) -> float:
+    r"""RMS of ``|W (y_k − o)| − target`` over the rows of ``mag`` (N, 3), in the units of
+    ``target``; memory of one chunk (no array of N values)."""
+    total = 0.0
+    for norms in _norm_chunks(mag, offset, matrix):
+        norms -= target
+        total += float(norms @ norms)
+    return math.sqrt(total / len(mag)) if len(mag) else math.nan
 
 
 def _pair_index(pairs: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:

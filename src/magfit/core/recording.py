@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from magfit.core.errors import InputError, MagfitWarning
+from magfit.core.numeric import all_finite
 
 __all__ = ["Recording", "as_mag_array", "masked_rows", "parse_range"]
 
@@ -67,7 +68,7 @@ def as_mag_array(mag: object, name: str = "mag") -> np.ndarray:
         arr = arr[~hidden]
         if len(arr) == 0:
             raise InputError(f"`{name}` has no unmasked rows")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         bad = int(np.count_nonzero(~np.all(np.isfinite(arr), axis=1)))
         raise InputError(f"`{name}` has {bad} row(s) with NaN or infinite values.")
     return arr

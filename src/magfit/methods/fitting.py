@@ -18,7 +18,7 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.core.numeric import calibrated_norms
+from magfit.core.numeric import magnitude_rms
 from magfit.core.recording import Recording
 from magfit.core.threads import single_threaded
 from magfit.io.tables import recording_from_frame
@@ -215,7 +215,7 @@ def _finish(
             "order of the magnetometer columns"
         )
     if math.isnan(cal.residual_rms):
-        res = calibrated_norms(problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix)
-        res -= cal.field_strength
-        cal.residual_rms = float(np.sqrt(np.mean(res * res)))
+        cal.residual_rms = magnitude_rms(
+            problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix, cal.field_strength
+        )
     return cal
