@@ -16,8 +16,10 @@ from magfit.core import numeric
 from magfit.core.numeric import (
     SYM_PAIRS,
     UPPER_PAIRS,
+    all_finite,
     calibrated_norms,
     centre_and_scatter,
+    magnitude_rms,
     planarity_index,
     robust_sigma,
     row_norms,
@@ -101,6 +103,32 @@ def test_calibrated_norms_is_the_direct_formula(monkeypatch):
     np.testing.assert_array_equal(got, [2.0])
     monkeypatch.setattr(numeric, "CHUNK", 50)
     np.testing.assert_allclose(calibrated_norms(y, offset, w), want, rtol=1e-13)
+
+
+def test_magnitude_rms_is_the_rms_of_the_direct_formula(monkeypatch):
+    y = _data(301, seed=5)
+    offset = np.array([90.0, -30.0, 5.0])
+    w = np.array([[0.5, 0.1, 0.0], [0.1, 0.8, -0.2], [0.0, -0.2, 1.1]])
+    want = np.sqrt(np.mean((np.linalg.norm((y - offset) @ w.T, axis=1) - 2.5) ** 2))
+    monkeypatch.setattr(numeric, "CHUNK", 64)  # 301 rows: four whole chunks and a part
+    assert magnitude_rms(y, offset, w, 2.5) == pytest.approx(want, rel=1e-13)
+    # by hand: norms 2 and 4 about 3 → rms 1
+    y2 = np.array([[2.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+    assert magnitude_rms(y2, np.zeros(3), np.eye(3), 3.0) == 1.0
+    assert np.isnan(magnitude_rms(np.empty((0, 3)), np.zeros(3), np.eye(3), 1.0))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_all_finite_finds_one_bad_value_and_survives_an_overflowing_sum(monkeypatch, bad):
+    monkeypatch.setattr(numeric, "CHUNK", 7)
+    x = np.full((40, 3), 1e308)  # the sum overflows, yet every value is finite
+    assert all_finite(x)
+    x[33, 2] = bad
+    assert not all_finite(x)
+    x = np.ones((40, 3))
+    x[0, 0] = bad
+    assert not all_finite(x)
+    assert all_finite(np.empty((0, 3)))
 
 
 def test_calibrated_norms_uses_w_not_its_transpose():
