@@ -5,15 +5,16 @@ r"""Hostile-input targets (docs/inputs.md "Limits"): prints one JSON document.
   process (target: refused within 2 s under 300 MB).
 * ``large``: ``--rows`` rows of ``t,mx,my,mz`` (default 5,000,000), the same file read to
   float64 arrays by ``pandas.read_csv(usecols=["t", "mx", "my", "mz"])``, by
-  ``magfit.read_csv`` (then ``magfit.fit(..., "quadric")``, timed apart; pyarrow's
-  parser when it is installed) and by ``magfit.read_csv`` as without pyarrow (pandas'
-  parser in chunks; no fit), each in a fresh process. ``--repeat``
+  ``magfit.read_csv`` (its fast path: pandas' parser on line-aligned blocks in threads;
+  then ``magfit.fit(..., "quadric")``, timed apart) and by ``magfit.read_csv`` without
+  its fast path (pandas' parser in chunks on one stream; no fit), each in a fresh
+  process. ``--repeat``
   rounds, each running the three back to back (the order turned round every round).
   Reported: medians of wall time, CPU time of the process and peak RSS above the
   imports, the median of the rounds' ratios to pandas (wall and CPU) and the ratio of the
-  fastest runs (other work on the machine only adds time). Targets: read
-  time ≤ 1.2 × pandas' (``magfit.read_time_ratio``), peak ≤ 3 × the numeric columns
-  used (rows × 4 × 8 bytes). The 1-minute load average before and after is printed:
+  fastest runs (other work on the machine only adds time). Targets: read and fit
+  time ≤ 1.2 × pandas' read (``magfit.read_and_fit_time_ratio``), peak ≤ 3 × the numeric
+  columns used (rows × 4 × 8 bytes). The 1-minute load average before and after is printed:
   other work on a shared machine moves every wall time.
 
 Run: ``python benchmarks/bench_hostile.py [--rows N] [--repeat K] [--no-bomb]``.
@@ -47,23 +48,25 @@ t0, c0 = time.perf_counter(), time.process_time()
 if what == "pandas":
     frame = pd.read_csv(path, usecols=["t", "mx", "my", "mz"])
     t_read, c_read = time.perf_counter() - t0, time.process_time() - c0
-    t_fit = 0.0
+    t_fit = c_fit = 0.0
 else:
     import warnings
     warnings.simplefilter("ignore")
-    if what == "magfit_pandas_path":  # as without pyarrow: the chunks of pandas' parser
+    if what == "magfit_pandas_path":  # without the fast path: the chunks of pandas' parser
         magfit.io.csvread.available = lambda: False
     rec = magfit.read_csv(path, unit="uT")
     t_read, c_read = time.perf_counter() - t0, time.process_time() - c0
-    t_fit = 0.0
+    t_fit = c_fit = 0.0
     if what == "magfit":
         cal = magfit.fit(rec, "quadric")
         t_fit = time.perf_counter() - t0 - t_read
+        c_fit = time.process_time() - c0 - c_read
 print(json.dumps({"read_s": t_read, "read_cpu_s": c_read, "fit_s": t_fit,
+                  "total_s": t_read + t_fit, "total_cpu_s": c_read + c_fit,
                   "peak_above_imports": rss("VmHWM:") - base}))
 """
-#: The readers timed: pandas (the reference), magfit (pyarrow's parser when installed),
-#: magfit as without pyarrow (pandas' parser in chunks).
+#: The readers timed: pandas (the reference), magfit (its fast path, then a fit), magfit
+#: without its fast path (pandas' parser in chunks).
 _READERS = ("pandas", "magfit", "magfit_pandas_path")
 
 
@@ -136,9 +139,10 @@ def _large(folder: str, rows: int, repeat: int, seed: int) -> dict:
     def low(what: str, key: str) -> float:
         return min(r[key] for r in runs[what])
 
-    def ratios(what: str, key: str) -> list[float]:
-        """``what`` / pandas in each round."""
-        return [m[key] / p[key] for m, p in zip(runs[what], runs["pandas"], strict=True)]
+    def ratios(what: str, key: str, ref: str | None = None) -> list[float]:
+        """``what``'s ``key`` / pandas' ``ref`` (default ``key``) in each round."""
+        ref = key if ref is None else ref
+        return [m[key] / p[ref] for m, p in zip(runs[what], runs["pandas"], strict=True)]
 
     out = {
         "rows": rows,
@@ -150,6 +154,18 @@ def _large(folder: str, rows: int, repeat: int, seed: int) -> dict:
         "pandas_read_cpu_s": round(med("pandas", "read_cpu_s"), 3),
         "pandas_peak_above_imports_mb": round(med("pandas", "peak_above_imports") / 2**20, 1),
         "magfit_fit_s": round(med("magfit", "fit_s"), 3),
+    }
+    total, total_cpu = (
+        ratios("magfit", "total_s", "read_s"),
+        ratios("magfit", "total_cpu_s", "read_cpu_s"),
+    )
+    out["read_and_fit"] = {
+        "total_s": round(med("magfit", "total_s"), 3),
+        # the target: read and fit in at most 1.2 × pandas' read (median of the rounds)
+        "read_and_fit_time_ratio": round(statistics.median(total), 3),
+        "read_and_fit_time_ratios": [round(r, 3) for r in total],
+        "read_and_fit_cpu_ratio": round(statistics.median(total_cpu), 3),
+        "ratio_of_minima": round(low("magfit", "total_s") / low("pandas", "read_s"), 3),
     }
     for what in ("magfit", "magfit_pandas_path"):
         wall, cpu = ratios(what, "read_s"), ratios(what, "read_cpu_s")
@@ -185,7 +201,16 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         doc = {} if args.no_bomb else {"bomb": _bomb(folder)}
-        doc["large"] = _large(folder, args.rows, args.repeat, args.seed)
+        doc["large"] = large = _large(folder, args.rows, args.repeat, args.seed)
+    doc["targets"] = {
+        "read_and_fit_time_ratio<=1.2": large["read_and_fit"]["read_and_fit_time_ratio"] <= 1.2,
+        "peak<=3x_numeric": large["magfit"]["memory_ratio_to_numeric"] <= 3.0,
+    }
+    if "bomb" in doc:
+        doc["targets"]["bombs_refused_2s_300MB"] = all(
+            b["exit_code"] == 2 and b["wall_s"] <= 2.0 and b["peak_rss_mb"] < 300
+            for b in doc["bomb"].values()
+        )
     print(json.dumps(doc, indent=2))
 
 

@@ -1,8 +1,10 @@
-"""io.csvfast: pyarrow's parser gives pandas' values or gives up (NotFast), and read_csv
-gives the same result (or message) by the fast path, pandas' chunks and the csv module.
+"""io.csvfast: pandas' parser on line-aligned blocks in threads gives pandas' values or
+gives up (NotFast), and read_csv gives the same result (or message) by the fast path,
+pandas' chunks and the csv module.
 
-The block sizes are made tiny so that rows straddle the reads of the bounded reader and
-pyarrow's blocks; pandas' own read_csv of the same bytes is the independent oracle."""
+The block sizes are made tiny so that rows straddle the blocks, and the pool has three
+threads whatever the machine, so that blocks finish out of order; pandas' own read_csv of
+the same bytes is the independent oracle."""
 
 from __future__ import annotations
 
@@ -20,24 +22,29 @@ import magfit.io.csvfast as csvfast
 import magfit.io.csvread as csvread
 from helpers import assert_same_outcome, read_outcome
 from magfit.core.errors import InputError
-from magfit.io.csvread import MISSING_WORDS, Limits
+from magfit.io.csvread import Limits
 from magfit.io.tables import read_csv
 
 pd = pytest.importorskip("pandas")
-pytest.importorskip("pyarrow.csv")
+_WORKERS = csvfast.workers  # before the fixture below replaces it
+
+
+@pytest.fixture(autouse=True)
+def three_threads(monkeypatch):
+    """The pool has three threads on any machine (blocks finish out of order)."""
+    monkeypatch.setattr(csvfast, "workers", lambda: 3)
 
 
 @pytest.fixture()
 def tiny_blocks(monkeypatch):
-    """Reads of 7 bytes and pyarrow blocks of 256: rows cross both boundaries."""
-    monkeypatch.setattr(csvread, "_SMALL_BLOCK", 7)
-    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 256)
+    """Blocks of 37 bytes: rows cross the reads, and a block holds a few rows."""
+    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 37)
 
 
-def _fast(data: bytes, names: list[str]) -> list[np.ndarray]:
+def _fast(data: bytes, names: list[str], threads: int = 3) -> list[np.ndarray]:
     """float_columns over ``data`` in reads of 5 bytes, the batches joined."""
     source = io.BytesIO(data)
-    batches = list(csvfast.float_columns(lambda: source.read(5), names, MISSING_WORDS))
+    batches = list(csvfast.float_columns(lambda size: source.read(5), names, threads))
     return [np.concatenate([b[i] for b in batches]) for i in range(len(names))]
 
 
@@ -64,11 +71,13 @@ def test_float_columns_equal_pandas_on_numbers_of_many_formats(monkeypatch):
         "1,2\n3,NAN\n",  # a nan pandas reads as text
         "1,2\n3,nan(1)\n",
         '1,2\n"3",4\n',  # a quote
-        "1,2\n3\n",  # a short row (pandas pads it)
-        "1,2\n3,4,5\n",  # a long row
-        "1,2\n   \n3,4\n",  # a line of blanks (pandas skips it)
+        "1,2\n3,4,5\n",  # a long row (pandas stops)
+        "3,4,5\n1,2\n",  # a long first row (pandas warns and drops a cell)
+        " \t\r\n3,4,5\n1,2\n",  # the same after a blank line
         "1,2\nTrue,4\n",  # a boolean (pandas reads 1.0)
+        "True,2\nFalse,4\n",  # booleans only (typed per chunk by pandas)
         "1,2\n18446744073709551616,4\n",  # pandas reads it as text
+        "1,2\n9223372036854775808,4\n",  # beyond int64: uint64
         "1,2\n3,0x10\n",
         "1,2\n3,\xe9\n",
     ],
@@ -79,19 +88,60 @@ def test_float_columns_give_up_where_pandas_reads_otherwise(text):
         _fast(data, ["a", "b"])
 
 
-def test_checked_counts_nans_against_nulls():
-    values = np.array([1.0, np.nan, 3.0])
-    assert csvfast._checked(values, 1) is values
+@pytest.mark.parametrize(
+    "text",
+    [
+        "1,2\n3\n",  # a short row (pandas pads it)
+        "1,2\n   \n3,4\n",  # a line of blanks (pandas skips it)
+        "1,2\n\r\n3,4\r\n",  # a blank CRLF line
+        "1,2\n3,4",  # no line end at the end
+        "7,-0\n1,2.5\n",  # -0 in an integer column
+    ],
+)
+@pytest.mark.parametrize("threads", [1, 3])
+def test_float_columns_read_what_pandas_reads(text, threads, monkeypatch):
+    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 3)
+    data = text.encode()
+    mine = _fast(data, ["a", "b"], threads)
+    oracle = pd.read_csv(io.BytesIO(data), header=None, names=["a", "b"], index_col=False)
+    for i, name in enumerate("ab"):
+        np.testing.assert_array_equal(mine[i], oracle[name].to_numpy(dtype=float))
+
+
+def test_blocks_end_at_line_ends_and_keep_the_order(monkeypatch):
+    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 64)
+    data = b"".join(b"%d,%d\n" % (i, -i) for i in range(2000))
+    source = io.BytesIO(data)
+    blocks = list(csvfast._blocks(lambda size: source.read(size), 64))
+    assert b"".join(blocks) == data and all(b.endswith(b"\n") for b in blocks)
+    mine = _fast(data, ["a", "b"], threads=3)
+    np.testing.assert_array_equal(mine[0], np.arange(2000.0))
+    np.testing.assert_array_equal(mine[1], -np.arange(2000.0))
+
+
+def test_a_failing_block_stops_the_pool(monkeypatch):
+    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 16)
+    data = b"".join(b"%d,1\n" % i for i in range(500)) + b"x,1\n" + b"1,1\n" * 500
+    calls = []
+    real = csvfast._parse
+    monkeypatch.setattr(csvfast, "_parse", lambda b, n: calls.append(1) or real(b, n))
+    source = io.BytesIO(data)
     with pytest.raises(csvfast.NotFast):
-        csvfast._checked(values, 0)
-    assert csvfast._checked(np.array([np.inf, -np.inf, 2.0**62]), 0).size == 3
-    with pytest.raises(csvfast.NotFast):
-        csvfast._checked(np.array([np.nan, -(2.0**63)]), 1)
+        for _ in csvfast.float_columns(lambda size: source.read(size), ["a", "b"], 2):
+            pass
+    assert len(calls) < len(data) // 16  # the blocks after the bad one are not all parsed
+
+
+def test_workers_follow_the_cpus_of_the_process(monkeypatch):
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0}, raising=False)
+    assert _WORKERS() == 1
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: set(range(64)), raising=False)
+    assert _WORKERS() == csvfast.MAX_WORKERS
 
 
 # --------------------------------------------- read_csv: the three paths give one result
 def _outcome(path, *, small_bytes: int, fast: bool, monkeypatch):
-    """read_csv's arrays or message and its warnings, with pyarrow or as without it."""
+    """read_csv's arrays or message and its warnings, by the fast path or as without it."""
     monkeypatch.setattr(csvread, "available", (lambda: True) if fast else (lambda: False))
     return read_outcome(path, Limits(small_bytes=small_bytes))
 
@@ -185,7 +235,7 @@ def test_gzip_and_limits_by_the_fast_path(tmp_path, monkeypatch):
     monkeypatch.setattr(csvread, "available", lambda: True)
     with pytest.raises(InputError, match="more than 100 data rows"):
         read_csv(plain, limits=Limits(small_bytes=0, max_rows=100))
-    long = text.replace("\n", "\n" + "1" * 300 + ",1,2,3,4\n", 1)  # a number pyarrow reads
+    long = text.replace("\n", "\n" + "1" * 300 + ",1,2,3,4\n", 1)  # a long number
     plain.write_text(long)
     with pytest.raises(InputError, match="a line longer than 200 bytes"):
         read_csv(plain, limits=Limits(small_bytes=0, max_line_bytes=200))
@@ -220,8 +270,7 @@ def test_stdin_is_not_read_twice(tmp_path, monkeypatch):
     crlf=st.booleans(),
 )
 def test_random_tables_give_one_result_by_every_path(tmp_path, monkeypatch, rows, crlf):
-    monkeypatch.setattr(csvread, "_SMALL_BLOCK", 11)
-    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 400)
+    monkeypatch.setattr(csvfast, "BLOCK_BYTES", 41)
     end = "\r\n" if crlf else "\n"
     path = tmp_path / f"r{random.random()}.csv"
     path.write_bytes((end.join(["t,mx,my,mz"] + [",".join(r) for r in rows]) + end).encode())

@@ -1,42 +1,48 @@
-r"""The fast path of the CSV reader: pyarrow's streaming parser, when it is installed.
+r"""The fast path of the CSV reader: pandas' parser on line-aligned blocks, in threads.
 
-A large all-numeric text is parsed by :func:`pyarrow.csv.open_csv` in blocks of
-:data:`BLOCK_BYTES` (1 MiB; read by pyarrow's reading thread, parsed in the calling
-thread), every column read as float64, pandas' default missing-value words read as
-missing (nan). The bytes come from the bounded reader of :mod:`magfit.io.csvread`, so
-its limits hold as on the other paths. Its time against pandas' is in
-docs/performance.md "Large CSV files".
+A large table of numbers is cut into blocks of about :data:`BLOCK_BYTES` (8 MiB) that end
+at a line end, and each block is parsed by :func:`pandas.read_csv` (its C parser, which
+releases the GIL while it tokenises and converts) in a pool of :func:`workers` threads;
+the blocks' columns come back in file order. The bytes come from the bounded reader of
+:mod:`magfit.io.csvread`, so its limits hold as on the other paths, and at most
+``workers + 1`` blocks are in flight (bounded memory). Its time against a plain
+:func:`pandas.read_csv` is in docs/performance.md "Large CSV files".
 
-The values are those of pandas' parser (equal on random numbers of many formats,
-tested), and this path promises nothing else: whenever the text is not a plain
-table of numbers it raises :class:`NotFast`, and the caller reads the file again by the
-chunk reader (pandas), whose result and messages are then the ones given. It gives up
-on a quote (pyarrow and pandas may split quoted text differently), a row with another
-number of cells than the header, a line of blanks, a cell that is neither a number nor
-a missing-value word, a nan spelt otherwise than pandas' words (``NAN``, ``nan(1)``:
-pyarrow reads them, pandas does not), text that is not UTF-8 and a magnitude of 2**63
-or more (pandas reads a longer integer as text). One difference remains: a column of
-integers in which ``-0`` is written gives ``-0.0`` here and in the :mod:`csv` module
-path, ``0.0`` from pandas' integer parser (equal as numbers).
+The parser is the one of the chunk reader, called the same way, so the values are its
+values; what a cut into blocks could change is refused with :class:`NotFast`, and the
+caller then reads the file again by the chunk reader (pandas' chunks on one stream),
+whose result and messages are the ones given. It gives up on:
+
+* a quote (a quoted cell may hold a line end, which the cut would split);
+* a row with more cells than the header (pandas warns, or stops, by the row's place);
+* a column that is not numeric in a block, including booleans and integers beyond
+  int64 (pandas types a column per chunk, and the blocks are not the chunks);
+* anything pandas' parser refuses (text that is not UTF-8, a malformed row).
+
+One difference remains, as between any two chunkings by pandas: a column read as
+integers in one block and as floats in the chunk reader's chunk turns ``-0`` into
+``0.0`` in the first and ``-0.0`` in the second (equal as numbers).
 """
 
 from __future__ import annotations
 
-import threading
+import io
+import os
+from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Any
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from magfit.core.optional import installed
+__all__ = ["BLOCK_BYTES", "MAX_WORKERS", "NotFast", "available", "float_columns", "workers"]
 
-__all__ = ["BLOCK_BYTES", "NotFast", "available", "float_columns"]
-
-#: Bytes pyarrow parses at a time (1 MiB: faster than 4 MiB, the block stays in cache).
-BLOCK_BYTES = 1 << 20
-#: Magnitudes from here on are refused: pandas reads an integer of 2**64 or more as text
-#: (below it, pandas' integer parsers and pyarrow round to the same float).
-_LARGEST = float(2**63)
+#: Bytes per block (8 MiB: on 5,000,000 rows 2 MiB blocks took 1.4× the wall time, 16 MiB
+#: the same as 8; see docs/performance.md).
+BLOCK_BYTES = 8 << 20
+#: Threads at most: the parse is memory bound past a few cores.
+MAX_WORKERS = 4
+#: pandas' dtype kinds kept: floats and int64 (read as float64, as the chunk reader does).
+_NUMERIC_KINDS = "fi"
 
 
 class NotFast(Exception):
@@ -48,130 +54,125 @@ class NotFast(Exception):
 
 
 def available() -> bool:
-    r"""Whether pyarrow's CSV parser can be imported."""
-    return installed("pyarrow.csv")
+    r"""Whether the fast path may run: pandas is a dependency, so always (kept as the
+    one switch that tests and benchmarks turn off to time the chunk reader alone)."""
+    return True
 
 
-class _Source:
-    """A binary reader over ``read()``'s blocks for pyarrow, which takes what one read
-    returns as a whole block: each read gathers ``size`` bytes (but at the end), without
-    a copy when they lie in one block. A quote is :class:`NotFast`.
+def workers() -> int:
+    r"""Threads of the pool: the CPUs this process may run on, at most :data:`MAX_WORKERS`."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(MAX_WORKERS, cpus))
 
-    pyarrow reads in a thread of its own, possibly ahead: :meth:`stop` waits for a read
-    under way and makes the next ones empty, so that the caller may then use (rewind)
-    the source.
+
+def _first_row(block: bytes) -> bytes | None:
+    """The first line of ``block`` that is not blank (``None``: blank lines only).
+
+    A line of blanks, tabs and a CR is blank: pandas skips it.
     """
+    start = 0
+    while start < len(block):
+        end = block.find(b"\n", start)
+        end = len(block) if end == -1 else end
+        line = block[start:end]
+        if line.strip(b" \t\r"):
+            return line
+        start = end + 1
+    return None
 
-    def __init__(self, read: Callable[[], bytes]) -> None:
-        self._read = read
-        self._data = b""
-        self._at = 0  # bytes of _data handed on
-        self._end = False
-        self._lock = threading.Lock()
-        self.closed = False
 
-    def stop(self) -> None:
-        with self._lock:
-            self._end = True
+def _parse(block: bytes, names: list[str]) -> list[np.ndarray]:
+    """One block's float64 columns, or :class:`NotFast`."""
+    import pandas as pd
 
-    def readable(self) -> bool:
-        return True
+    first = _first_row(block)
+    if first is None:  # blank lines only: pandas skips them
+        return [np.empty(0) for _ in names]
+    # pandas warns (and drops cells) for a long first row of a parse and stops at a later
+    # one; the blocks are not the chunk reader's parses, so both are refused (no quotes
+    # are in a block: every comma separates cells)
+    if first.count(b",") >= len(names):
+        raise NotFast("a row longer than the header")
+    try:
+        frame = pd.read_csv(
+            io.BytesIO(block), header=None, names=names, index_col=False, encoding="utf-8"
+        )
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise NotFast(type(exc).__name__) from None
+    out = []
+    for name in names:
+        column = frame[name]
+        if column.dtype.kind not in _NUMERIC_KINDS:
+            raise NotFast("a column that is not numeric in a block")
+        out.append(column.to_numpy(dtype=float))
+    return out
 
-    def _next(self) -> bytes:
-        data = self._read()
+
+def _blocks(read: Callable[[int], bytes], size: int) -> Iterator[bytes]:
+    """The text ``read`` returns, cut after a line end about every ``size`` bytes."""
+    rest = b""
+    while True:
+        data = read(size)
         if b'"' in data:
             raise NotFast("a quote")
-        self._end = not data
-        return data
-
-    def read(self, size: int = -1) -> bytes:
-        with self._lock:
-            return self._gather(size)
-
-    def _gather(self, size: int) -> Any:
-        parts, have = [], 0
-        while (size < 0 or have < size) and not self._end:
-            if self._at == len(self._data):
-                self._data, self._at = self._next(), 0
-                continue
-            take = len(self._data) - self._at if size < 0 else size - have
-            part = memoryview(self._data)[self._at : self._at + take]
-            self._at += len(part)
-            parts.append(part)
-            have += len(part)
-        if len(parts) == 1:  # the common case: no copy
-            return parts[0]
-        return b"".join(parts)  # b"" at the end
-
-    def close(self) -> None:
-        self.closed = True
-
-
-def _checked(values: np.ndarray, nulls: int) -> np.ndarray:
-    """``values`` (a column of one batch, nulls as nan), or :class:`NotFast` for a nan
-    that was not a missing-value word or a magnitude of :data:`_LARGEST` or more."""
-    if values.size and -_LARGEST < values.min() <= values.max() < _LARGEST:
-        return values  # no nan, no inf, nothing large: the common case, two passes
-    if int(np.count_nonzero(np.isnan(values))) != nulls:
-        raise NotFast("a nan that is no missing-value word")
-    finite = values[np.isfinite(values)]
-    if finite.size and np.abs(finite).max() >= _LARGEST:
-        raise NotFast("a magnitude of 2**63 or more")
-    return values
+        if not data:
+            if rest.strip(b" \t\r\n"):
+                yield rest
+            return
+        cut = data.rfind(b"\n") + 1
+        if not cut:  # no line end: a long line, bounded by the reader's line limit
+            rest += data
+            continue
+        yield b"".join((rest, memoryview(data)[:cut])) if rest else data[:cut]
+        rest = data[cut:]
 
 
 def float_columns(
-    read: Callable[[], bytes], names: list[str], missing: frozenset[str]
+    read: Callable[[int], bytes], names: list[str], threads: int | None = None
 ) -> Iterator[list[np.ndarray]]:
     r"""The rows of the text ``read()`` returns, in batches of float64 columns.
 
     Parameters
     ----------
     read : callable
-        Returns the next bytes of the text after the header (``b""`` at the end); it
-        enforces the reader's limits (its errors are raised as they are).
+        ``read(size)`` returns about ``size`` next bytes of the text after the header
+        (``b""`` at the end); it enforces the reader's limits (its errors are raised as
+        they are).
     names : list of str
         The header's names.
-    missing : frozenset of str
-        The cells read as missing (nan): pandas' default words.
+    threads : int, optional
+        Threads of the pool (default :func:`workers`); 1 parses in the calling thread.
 
     Yields
     ------
     list of ndarray, shape (n,)
-        float64, one per name, in file order.
+        float64, one per name, in file order; one batch per block.
 
     Raises
     ------
     NotFast
         See the module docstring.
     """
-    import pyarrow as pa
-    import pyarrow.csv as pc
-
-    source = _Source(read)
+    threads = workers() if threads is None else threads
+    blocks = _blocks(read, BLOCK_BYTES)
+    if threads <= 1:
+        for block in blocks:
+            yield _parse(block, names)
+        return
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="magfit-csv")
+    pending: deque[Future] = deque()
     try:
-        reader = pc.open_csv(
-            pa.PythonFile(source, mode="r"),
-            read_options=pc.ReadOptions(
-                use_threads=False, block_size=BLOCK_BYTES, column_names=names
-            ),
-            parse_options=pc.ParseOptions(delimiter=",", newlines_in_values=False),
-            convert_options=pc.ConvertOptions(
-                column_types={name: pa.float64() for name in names},
-                null_values=sorted(missing),
-                strings_can_be_null=True,
-                quoted_strings_can_be_null=True,
-            ),
-            # malloc's pool gives the blocks' memory back when they are freed; pyarrow's
-            # default pool would keep about 50 MB of it past the read
-            memory_pool=pa.system_memory_pool(),
-        )
-        for batch in reader:
-            yield [
-                _checked(col.to_numpy(zero_copy_only=False), col.null_count)
-                for col in batch.columns
-            ]
-    except pa.ArrowException as exc:  # ArrowInvalid: a cell, a row, the encoding
-        raise NotFast(type(exc).__name__) from None
+        for block in blocks:
+            pending.append(pool.submit(_parse, block, names))
+            del block
+            if len(pending) > threads:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
     finally:
-        source.stop()  # no read of pyarrow's thread after this (the caller may rewind)
+        for future in pending:
+            future.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -18,10 +18,10 @@ where every cell is a number, else the cells' text). A text of at most
 (its import costs more than parsing a few thousand rows); the typing rules are pandas'
 own (the number syntax of its C parser, its default missing-value words and booleans), so
 both parsers give the same columns, values and messages (tested on the same files).
-With ``fast=True``, a larger text of a regular file is parsed by pyarrow when it is
-installed (:mod:`magfit.io.csvfast`), which gives up (:class:`NotFast`) wherever its
-result could differ from pandas': the caller then calls :meth:`CsvStream.rewind` and
-reads the chunks.
+With ``fast=True``, a larger text of a regular file is parsed in line-aligned blocks by
+pandas' parser in threads (:mod:`magfit.io.csvfast`), which gives up (:class:`NotFast`)
+wherever its result could differ from the chunks': the caller then calls
+:meth:`CsvStream.rewind` and reads the chunks.
 """
 
 from __future__ import annotations
@@ -60,10 +60,6 @@ __all__ = [
 
 _MIB = 1 << 20
 _BLOCK = 4 << 20  # bytes read from the source at a time
-#: Bytes read at a time for pyarrow (:meth:`_Capped.read_block`), the size of its blocks:
-#: blocks this small, read in pyarrow's thread, go back to the allocator when freed (of
-#: 4 MiB blocks about 40 MB stayed allocated in that thread's arena after a large read).
-_SMALL_BLOCK = 1 << 20
 _GZIP_MAGIC = b"\x1f\x8b"
 
 
@@ -87,8 +83,8 @@ class Limits:
     ratio_allowance : int
         Decompressed bytes read before the ratio is checked (default 16 MiB).
     chunk_rows : int
-        Rows parsed at a time by pandas (default 1,000,000; pyarrow's fast path parses
-        :data:`magfit.io.csvfast.BLOCK_BYTES` at a time).
+        Rows parsed at a time by pandas (default 1,000,000; the fast path parses
+        blocks of :data:`magfit.io.csvfast.BLOCK_BYTES`).
     small_bytes : int
         A text of at most this many bytes (after the header, decompressed) is parsed
         without pandas (default 1 MiB, about 20,000 rows of ``t,mx,my,mz``; 0: always
@@ -204,17 +200,17 @@ class _Capped(io.RawIOBase):
         self._pending = data[n:] if n < len(data) else b""
         return n
 
-    def read_block(self) -> bytes:
-        """The next bytes, the bytes read ahead first (at most a block at a time), then
-        :data:`_SMALL_BLOCK` at a time; ``b""`` at the end."""
+    def read_block(self, size: int) -> bytes:
+        """The next bytes: those read ahead first (at most ``size`` at a time), then
+        ``size`` at a time from the source; ``b""`` at the end."""
         data = self._pending
         if not data:
-            return self._next_block(_SMALL_BLOCK)
-        if len(data) <= _BLOCK:
+            return self._next_block(size)
+        if len(data) <= size:
             self._pending = b""
             return data
-        self._pending = data[_BLOCK:]
-        return data[:_BLOCK]
+        self._pending = data[size:]
+        return data[:size]
 
     def readline_raw(self) -> bytes:
         """The first line (through ``\\n``), bounded by the line limit."""
@@ -507,8 +503,8 @@ class CsvStream:
         Parameters
         ----------
         fast : bool
-            A larger text of a regular file (plain or gzip) is parsed by pyarrow when it
-            is installed (:mod:`magfit.io.csvfast`; all-numeric tables). When that
+            A larger text of a regular file (plain or gzip) is parsed in blocks by
+            pandas' parser in threads (:mod:`magfit.io.csvfast`; tables of numbers). When that
             cannot give the result of :meth:`chunks`, :class:`NotFast` is raised,
             possibly after some chunks were yielded: the caller drops them, calls
             :meth:`rewind` and reads again with ``fast=False``.
@@ -548,7 +544,7 @@ class CsvStream:
         """The rows parsed by :func:`float_columns`, counted against the row limit."""
         self._reader.prefetch()
         done = 0
-        for arrays in float_columns(self._reader.read_block, names, MISSING_WORDS):
+        for arrays in float_columns(self._reader.read_block, names):
             n = len(arrays[0])
             if done + n > self.limits.max_rows:
                 raise self._too_many_rows()

@@ -6,8 +6,8 @@ other columns are kept in :attr:`Recording.extra` when numeric. Rows with a non-
 magnetometer value are dropped with a :class:`~magfit.core.errors.MagfitWarning` that says how
 many. Files are read through :mod:`magfit.io.csvread` (bounded by its
 :class:`~magfit.io.csvread.Limits`; ``"-"`` is standard input): a small file by the
-:mod:`csv` module, a large one by pyarrow's parser (:mod:`magfit.io.csvfast`, when it is
-installed and the file is a plain table of numbers) or else in chunks parsed by
+:mod:`csv` module, a large one in line-aligned blocks by pandas' parser in threads
+(:mod:`magfit.io.csvfast`, when the file is a plain table of numbers) or else in chunks parsed by
 :func:`pandas.read_csv`, with the same result. :func:`read_csv` copies each chunk into
 arrays allocated once for the rows the file's size predicts (grown by half when it holds
 more), before the next chunk is parsed, so a large file is never held as text, as a
