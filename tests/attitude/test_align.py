@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 import magfit
 from helpers import F_MG, INCLINATION_DEG, O_GEN, T_GEN, inertial_data
 from magfit.attitude.align import (
+    Alignment,
     _integrate,
     align_calibration,
     dot_product_alignment,
@@ -400,6 +401,70 @@ def test_gyro_bias_and_time_offset_are_estimated_jointly():
     plain = gyro_alignment(cal, rec.mag, late, rec.t)
     fixed = gyro_alignment(cal, rec.mag, late, rec.t, estimate_bias=True)
     assert fixed.extra["shape_mismatch"] < 0.01 < plain.extra["shape_mismatch"]
+    # the refusal names the mismatch; with the bias removed nothing is held against it
+    from magfit.attitude.align import MAX_SHAPE_MISMATCH, gyro_shape_refusal
+
+    assert "differs from the fit by" in gyro_shape_refusal(plain, MAX_SHAPE_MISMATCH, 0.3)
+    assert gyro_shape_refusal(fixed, MAX_SHAPE_MISMATCH, 0.3) == ""
+
+
+def test_gyro_bias_shows_in_the_jackknife_noise_does_not():
+    """Bias-free gyro on noisy samples: the ellipsoids differ by noise only, the Hotelling
+    test keeps quiet and the rotation's block jackknife std stays small, so nothing is held
+    against the rotation. A gyro bias of about 6°/s makes the blocks disagree: the
+    jackknife std exceeds the 0.3° gate on every seed, and a mismatch above 1 % is refused
+    (the Hotelling test is weak here: the bias does not make it significant)."""
+    from magfit.attitude.align import MAX_SHAPE_MISMATCH, gyro_shape_refusal, shape_test
+    from magfit.studies.simulate import simulate_scenario
+
+    for seed in range(4):
+        rec = simulate_scenario("paper-cb", seed=seed).recordings["calib"]
+        cal = magfit.fit(rec, "quadric")
+        clean = gyro_alignment(cal, rec.mag, rec.gyr, rec.t)
+        assert clean.extra["shape_test"]["significant"] == 0.0
+        assert max(clean.extra["rotation_jackknife_std_deg"]) < 0.3
+        assert gyro_shape_refusal(clean, MAX_SHAPE_MISMATCH, 0.3) == ""
+        bias = np.array([0.1, -0.05, 0.075])  # rad/s
+        biased = gyro_alignment(cal, rec.mag, rec.gyr + bias, rec.t)
+        assert max(biased.extra["rotation_jackknife_std_deg"]) > 0.3
+        if biased.extra["shape_mismatch"] > MAX_SHAPE_MISMATCH:
+            assert "jackknife std" in gyro_shape_refusal(biased, MAX_SHAPE_MISMATCH, 0.3)
+    # shape_test by hand: a full solution equal to the reference gives F = 0
+    w = cal.soft_iron_matrix
+    same = shape_test(w, [w * (1 + 1e-3 * k) for k in range(-10, 10)], w)
+    assert same["f"] == 0.0 and same["significant"] == 0.0
+    # and one far outside its replicates' spread is significant
+    far = shape_test(1.1 * w, [w * (1 + 1e-4 * k) for k in range(-10, 10)], w)
+    assert far["significant"] == 1.0 and far["f"] > far["limit"]
+
+
+def test_a_noisy_shape_mismatch_is_forgiven_only_with_a_determined_rotation():
+    import dataclasses
+
+    from magfit.attitude.align import gyro_shape_refusal
+
+    base = Alignment(
+        rotation=np.eye(3),
+        rotation_vector_deg=np.zeros(3),
+        rotation_std_deg=np.full(3, 0.05),
+        diversity=math.nan,
+        n_used=500,
+        source="gyro",
+        extra={"shape_mismatch": 0.02},
+    )
+    assert "2.0 %" in gyro_shape_refusal(base, 0.01, 0.3)  # no test: the 1 % rule
+    noisy = dataclasses.replace(
+        base,
+        extra={
+            "shape_mismatch": 0.02,
+            "shape_test": {"f": 1.0, "limit": 7.4, "blocks": 20.0, "significant": 0.0},
+            "rotation_jackknife_std_deg": [0.1, 0.2, 0.1],
+        },
+    )
+    assert gyro_shape_refusal(noisy, 0.01, 0.3) == ""
+    assert "jackknife std 0.200 deg > 0.1" in gyro_shape_refusal(noisy, 0.01, 0.1)
+    small = dataclasses.replace(base, extra={"shape_mismatch": 0.005})
+    assert gyro_shape_refusal(small, 0.01, 0.3) == ""
 
 
 def _steep_cap(seed, *, inc_deg=70.0, cap_deg=22.0, n=2500, true_deg=(1.5, -2.0, 1.0)):

@@ -36,6 +36,7 @@ Minimum data
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -75,6 +76,12 @@ MIN_DIVERSITY = 0.1
 MAX_ROTATION_STD_DEG = 0.3
 MAX_RESIDUAL_DEG = 3.0
 MAX_INCLINATION_DIFF_DEG = 3.0
+#: Shape mismatch (relative difference of ``WᵀW``) from which a gyro rotation is refused,
+#: when the mismatch is also significant (:func:`shape_test`): a few percent of gyro bias
+#: or noise still leave the rotation good to a fraction of a degree.
+MAX_SHAPE_MISMATCH = 0.01
+#: Contiguous blocks of sample pairs of the gyro form's jackknife (:func:`shape_test`).
+SHAPE_TEST_BLOCKS = 20
 
 
 @dataclass
@@ -409,7 +416,7 @@ def gyro_calibration(
     InputError
         Bad shapes, non-increasing ``t``, or fewer than 5 sample pairs at this lag.
     """
-    return _gyro_solutions(mag, gyr, t, (lag_s,), field_strength, gyro_bias, time_offset_s)[0]
+    return _gyro_solutions(mag, gyr, t, (lag_s,), field_strength, gyro_bias, time_offset_s)[0][:3]
 
 
 def _gyro_solutions(
@@ -430,20 +437,122 @@ def _gyro_solutions(
     mu, scale = precondition(mag)
     u = (mag - mu) / scale
     out = []
-    for lag_s in lags:
+    for number, lag_s in enumerate(lags):
         k, j = _pairs(t, lag_s)
-        _, _, vt = np.linalg.svd(_gyro_rows(u, orient, k, j), full_matrices=False)
-        x = vt[-1]
-        w_u = x[:9].reshape(3, 3)
-        c_u = x[9:]
-        if np.linalg.det(w_u) < 0:
-            w_u, c_u = -w_u, -c_u
-        o_u = np.linalg.solve(w_u, c_u)
-        offset = mu + scale * o_u
-        matrix = w_u / scale
-        mean_norm = float(np.mean(np.linalg.norm((mag - offset) @ matrix.T, axis=1)))
-        out.append((offset, matrix * (field_strength / mean_norm), len(k)))
+        rows = _gyro_rows(u, orient, k, j)
+        _, _, vt = np.linalg.svd(rows, full_matrices=False)
+        offset, matrix = _gyro_solution(vt[-1], mu, scale, mag, field_strength)
+        replicates = None
+        if number == 0 and len(k) >= SHAPE_TEST_BLOCKS * 5:
+            replicates = _jackknife_matrices(rows, len(k), mu, scale, mag, field_strength)
+        out.append((offset, matrix, len(k), replicates))
     return out
+
+
+def _gyro_solution(
+    x: np.ndarray, mu: np.ndarray, scale: float, mag: np.ndarray, field_strength: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Offset (3,) and matrix (3, 3), raw units, of a null vector ``x`` (12,) of the system."""
+    w_u = x[:9].reshape(3, 3)
+    c_u = x[9:]
+    if np.linalg.det(w_u) < 0:
+        w_u, c_u = -w_u, -c_u
+    o_u = np.linalg.solve(w_u, c_u)
+    offset = mu + scale * o_u
+    matrix = w_u / scale
+    mean_norm = float(np.mean(np.linalg.norm((mag - offset) @ matrix.T, axis=1)))
+    return offset, matrix * (field_strength / mean_norm)
+
+
+def _jackknife_matrices(
+    rows: np.ndarray, n_pairs: int, mu, scale: float, mag: np.ndarray, field_strength: float
+) -> list[np.ndarray]:
+    """The gyro solution's matrix with each of :data:`SHAPE_TEST_BLOCKS` contiguous blocks
+    of sample pairs left out (from the blocks' normal matrices)."""
+    a = rows.reshape(n_pairs, 3, 12)
+    edges = np.linspace(0, n_pairs, SHAPE_TEST_BLOCKS + 1).astype(int)
+    grams = [np.einsum("nri,nrj->ij", a[lo:hi], a[lo:hi]) for lo, hi in itertools.pairwise(edges)]
+    total = sum(grams)
+    out = []
+    for gram in grams:
+        _, vectors = np.linalg.eigh(total - gram)
+        out.append(_gyro_solution(vectors[:, 0], mu, scale, mag, field_strength)[1])
+    return out
+
+
+def _procrustes(m: np.ndarray) -> np.ndarray:
+    """The rotation nearest to ``m`` (3, 3) (polar factor, det +1)."""
+    u, _, vt = np.linalg.svd(m)
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
+def shape_test(
+    matrix: np.ndarray, replicates: list[np.ndarray], reference: np.ndarray
+) -> dict[str, float]:
+    r"""Whether the gyro solution's ellipsoid differs from ``reference`` beyond its noise.
+
+    ``d`` = the six upper entries of ``(WᵀW − W_refᵀW_ref)/|W_refᵀW_ref|`` of the full-data
+    solution; its covariance ``S`` is the block jackknife's over the ``B`` leave-one-block-out
+    ``replicates`` (contiguous blocks of sample pairs, so correlated noise stays inside a
+    block). Hotelling's ``T² = dᵀS⁻¹d`` gives ``F = T² (B − 6)/(6 (B − 1))``, compared with
+    the ``1 − GUARD_ALPHA`` quantile of ``F(6, B − 6)``.
+
+    Returns
+    -------
+    dict
+        ``f``, ``limit``, ``blocks`` and ``significant`` (1.0 or 0.0).
+    """
+    from scipy.special import fdtri
+
+    m_ref = reference.T @ reference
+    norm = float(np.linalg.norm(m_ref))
+    upper = np.triu_indices(3)
+
+    def entries(w: np.ndarray) -> np.ndarray:
+        return ((w.T @ w - m_ref) / norm)[upper]
+
+    d = entries(matrix)
+    reps = np.array([entries(w) for w in replicates])
+    b, p = len(reps), len(d)
+    centred = reps - reps.mean(axis=0)
+    cov = (b - 1) / b * centred.T @ centred
+    try:
+        t2 = float(d @ np.linalg.solve(cov, d))
+    except np.linalg.LinAlgError:
+        t2 = math.inf
+    f = t2 * (b - p) / (p * (b - 1)) if math.isfinite(t2) else math.inf
+    limit = float(fdtri(p, b - p, 1.0 - GUARD_ALPHA))
+    return {"f": f, "limit": limit, "blocks": float(b), "significant": float(not f <= limit)}
+
+
+def gyro_shape_refusal(alignment: Alignment, limit: float, max_std_deg: float) -> str:
+    r"""Why a gyro rotation is not trusted for its ellipsoid, or ``""``.
+
+    Refused when the shape mismatch exceeds ``limit`` (a fraction), unless the mismatch is
+    within the noise of the gyro solution (not significant by :func:`shape_test`) and the
+    rotation's block-jackknife std is at most ``max_std_deg`` on every axis: a noisy gyro
+    solution may differ in shape and still fix the rotation.
+    """
+    mismatch = alignment.extra.get("shape_mismatch", 0.0)
+    if not mismatch > limit:
+        return ""
+    test = alignment.extra.get("shape_test")
+    jack = alignment.extra.get("rotation_jackknife_std_deg")
+    if test is not None and not test["significant"]:
+        worst = float(np.max(jack))
+        if worst <= max_std_deg:
+            return ""
+        return (
+            f"the gyro solution's ellipsoid differs from the fit by {100 * mismatch:.1f} % "
+            f"(> {100 * limit:g} %, within its noise), and its rotation is not determined "
+            f"well enough to be trusted in spite of it (jackknife std {worst:.3f} deg > "
+            f"{max_std_deg:g} deg)"
+        )
+    beyond = "" if test is None else f", significant: F = {test['f']:.3g} > {test['limit']:.3g}"
+    return (
+        f"the gyro solution's ellipsoid differs from the fit by {100 * mismatch:.1f} % "
+        f"(> {100 * limit:g} %{beyond}): gyro bias or timing error"
+    )
 
 
 def _corrected(gyr: np.ndarray, t: np.ndarray, bias, offset_s: float) -> np.ndarray:
@@ -574,29 +683,39 @@ def gyro_alignment(
         ``source="gyro"``; ``rotation_std_deg`` is the rotation between the alignments
         obtained at ``lag_s`` and ``lag_s/2`` (a consistency measure, not a formal std),
         ``extra["shape_mismatch"]`` the relative difference of ``WᵀW`` between the gyro
-        solution and ``calibration``.
+        solution and ``calibration``; with at least 5 sample pairs per block,
+        ``extra["shape_test"]`` its significance (:func:`shape_test`) and
+        ``extra["rotation_jackknife_std_deg"]`` the rotation's block-jackknife std over
+        :data:`SHAPE_TEST_BLOCKS` contiguous blocks of sample pairs.
     """
     w_ref = calibration.soft_iron_matrix
     bias, offset, info = None, 0.0, {}
     if estimate_bias:
         bias, offset, info = estimate_gyro_bias_and_offset(mag, gyr, t, lag_s=lag_s)
         info = {**info, "gyro_bias": bias.tolist(), "time_offset_s": offset}
-    results = []
     solutions = _gyro_solutions(
         mag, gyr, t, (lag_s, 0.5 * lag_s), calibration.field_strength, bias, offset
     )
-    for _, w_g, n in solutions:
-        u, _, vt = np.linalg.svd(w_g @ np.linalg.inv(w_ref))
-        rot = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-        results.append((rot, w_g, n))
-    rot, w_g, n = results[0]
-    spread = matrix_rotvec(results[1][0] @ rot.T)
+    w_ref_inv = np.linalg.inv(w_ref)
+    rot, w_g, n = _procrustes(solutions[0][1] @ w_ref_inv), solutions[0][1], solutions[0][2]
+    spread = np.abs(np.degrees(matrix_rotvec(_procrustes(solutions[1][1] @ w_ref_inv) @ rot.T)))
     m_ref = w_ref.T @ w_ref
     mismatch = float(np.linalg.norm(w_g.T @ w_g - m_ref) / np.linalg.norm(m_ref))
+    replicates = solutions[0][3]
+    if replicates is not None:
+        # the rotation's block-jackknife std (contiguous blocks of sample pairs)
+        vectors = np.array([matrix_rotvec(_procrustes(w @ w_ref_inv) @ rot.T) for w in replicates])
+        b = len(vectors)
+        jack = np.degrees(np.sqrt((b - 1) / b * np.sum((vectors - vectors.mean(0)) ** 2, axis=0)))
+        info = {
+            **info,
+            "shape_test": shape_test(w_g, replicates, w_ref),
+            "rotation_jackknife_std_deg": jack.tolist(),
+        }
     return Alignment(
         rotation=rot,
         rotation_vector_deg=np.degrees(matrix_rotvec(rot)),
-        rotation_std_deg=np.abs(np.degrees(spread)),
+        rotation_std_deg=spread,
         diversity=math.nan,
         n_used=n,
         source="gyro",
@@ -685,11 +804,10 @@ def _refusal(alignment: Alignment, inclination: float | None, gates: dict) -> st
                     f"{math.degrees(inclination):.2f} deg by {diff:.2f} deg (> {tol:.2f}): "
                     "accelerometer and magnetometer disagree"
                 )
-    elif a.extra.get("shape_mismatch", 0.0) > 0.01:
-        return (
-            f"the gyro solution's ellipsoid differs from the fit by "
-            f"{100 * a.extra['shape_mismatch']:.1f} % (> 1 %): gyro bias or timing error"
-        )
+    else:
+        why = gyro_shape_refusal(a, MAX_SHAPE_MISMATCH, gates["max_rotation_std_deg"])
+        if why:
+            return why
     if a.source == "acc" and "ss_identity" in a.extra:
         why = _guard(a)
         if why:

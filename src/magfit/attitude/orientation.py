@@ -41,12 +41,14 @@ from scipy.spatial.transform import Rotation
 
 from magfit.attitude.align import (
     MAX_RESIDUAL_DEG,
+    MAX_SHAPE_MISMATCH,
     MIN_DIVERSITY,
     MIN_STATIC,
     Alignment,
     dot_product_alignment,
     down_vectors,
     gyro_alignment,
+    gyro_shape_refusal,
 )
 from magfit.attitude.static import static_mask
 from magfit.core.autopilot_enums import (
@@ -74,8 +76,6 @@ __all__ = [
 SNAP_DEG = 2.0
 #: Largest per-axis standard deviation (degrees) of a trusted orientation.
 MAX_STD_DEG = SNAP_DEG / 3.0
-#: Largest relative ellipsoid mismatch of the gyro form (as the alignment gate).
-MAX_SHAPE_MISMATCH = 0.01
 
 
 @dataclass
@@ -214,12 +214,10 @@ def _refusal(al: Alignment) -> str:
                 f"dot-product residual {al.residual_deg:.2f} deg > {MAX_RESIDUAL_DEG} deg: "
                 "the holds were not still or the field is disturbed"
             )
-    elif al.extra.get("shape_mismatch", 0.0) > MAX_SHAPE_MISMATCH:
-        return (
-            f"the gyro solution's ellipsoid differs from the fit by "
-            f"{100 * al.extra['shape_mismatch']:.1f} % (> {100 * MAX_SHAPE_MISMATCH:g} %): "
-            "gyro bias or timing error"
-        )
+    else:
+        why = gyro_shape_refusal(al, MAX_SHAPE_MISMATCH, MAX_STD_DEG)
+        if why:
+            return why
     worst = float(np.max(al.rotation_std_deg))
     if not worst <= MAX_STD_DEG:
         return f"rotation not well determined (std {worst:.3f} deg > {MAX_STD_DEG:.3f} deg)"
