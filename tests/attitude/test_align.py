@@ -420,12 +420,15 @@ def test_gyro_bias_shows_in_the_jackknife_noise_does_not():
     for seed in range(4):
         rec = simulate_scenario("paper-cb", seed=seed).recordings["calib"]
         cal = magfit.fit(rec, "quadric")
-        clean = gyro_alignment(cal, rec.mag, rec.gyr, rec.t)
+        clean = gyro_alignment(cal, rec.mag, rec.gyr, rec.t, test_above=0.0)
         assert clean.extra["shape_test"]["significant"] == 0.0
         assert max(clean.extra["rotation_jackknife_std_deg"]) < 0.3
         assert gyro_shape_refusal(clean, MAX_SHAPE_MISMATCH, 0.3) == ""
         bias = np.array([0.1, -0.05, 0.075])  # rad/s
-        biased = gyro_alignment(cal, rec.mag, rec.gyr + bias, rec.t)
+        biased = gyro_alignment(cal, rec.mag, rec.gyr + bias, rec.t, test_above=0.0)
+        # by default the test is made only where the refusal needs it (above 1 %)
+        plain = gyro_alignment(cal, rec.mag, rec.gyr, rec.t)
+        assert ("shape_test" in plain.extra) == (plain.extra["shape_mismatch"] > 0.01)
         assert max(biased.extra["rotation_jackknife_std_deg"]) > 0.3
         if biased.extra["shape_mismatch"] > MAX_SHAPE_MISMATCH:
             assert "jackknife std" in gyro_shape_refusal(biased, MAX_SHAPE_MISMATCH, 0.3)

@@ -36,6 +36,7 @@ Minimum data
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -442,9 +443,11 @@ def _gyro_solutions(
         rows = _gyro_rows(u, orient, k, j)
         _, _, vt = np.linalg.svd(rows, full_matrices=False)
         offset, matrix = _gyro_solution(vt[-1], mu, scale, mag, field_strength)
-        replicates = None
+        replicates = None  # computed on demand: the jackknife costs 20 more solutions
         if number == 0 and len(k) >= SHAPE_TEST_BLOCKS * 5:
-            replicates = _jackknife_matrices(rows, len(k), mu, scale, mag, field_strength)
+            replicates = functools.partial(
+                _jackknife_matrices, rows, len(k), mu, scale, mag, field_strength
+            )
         out.append((offset, matrix, len(k), replicates))
     return out
 
@@ -661,6 +664,7 @@ def gyro_alignment(
     *,
     lag_s: float = 0.5,
     estimate_bias: bool = False,
+    test_above: float = MAX_SHAPE_MISMATCH,
 ) -> Alignment:
     r"""Rotation ``R`` with ``R W ≈ W_gyro`` (Procrustes) from :func:`gyro_calibration`.
 
@@ -676,6 +680,9 @@ def gyro_alignment(
         As in :func:`gyro_calibration`.
     lag_s : float
         Lag in seconds.
+    test_above : float
+        Shape mismatch above which the jackknife test is made (default
+        :data:`MAX_SHAPE_MISMATCH`, where :func:`gyro_shape_refusal` needs it; 0: always).
 
     Returns
     -------
@@ -683,9 +690,10 @@ def gyro_alignment(
         ``source="gyro"``; ``rotation_std_deg`` is the rotation between the alignments
         obtained at ``lag_s`` and ``lag_s/2`` (a consistency measure, not a formal std),
         ``extra["shape_mismatch"]`` the relative difference of ``WᵀW`` between the gyro
-        solution and ``calibration``; with at least 5 sample pairs per block,
-        ``extra["shape_test"]`` its significance (:func:`shape_test`) and
-        ``extra["rotation_jackknife_std_deg"]`` the rotation's block-jackknife std over
+        solution and ``calibration``; with at least 5 sample pairs per block and a
+        mismatch above ``test_above``, ``extra["shape_test"]`` its significance
+        (:func:`shape_test`) and ``extra["rotation_jackknife_std_deg"]`` the rotation's
+        block-jackknife std over
         :data:`SHAPE_TEST_BLOCKS` contiguous blocks of sample pairs.
     """
     w_ref = calibration.soft_iron_matrix
@@ -701,8 +709,8 @@ def gyro_alignment(
     spread = np.abs(np.degrees(matrix_rotvec(_procrustes(solutions[1][1] @ w_ref_inv) @ rot.T)))
     m_ref = w_ref.T @ w_ref
     mismatch = float(np.linalg.norm(w_g.T @ w_g - m_ref) / np.linalg.norm(m_ref))
-    replicates = solutions[0][3]
-    if replicates is not None:
+    if solutions[0][3] is not None and mismatch > test_above:
+        replicates = solutions[0][3]()
         # the rotation's block-jackknife std (contiguous blocks of sample pairs)
         vectors = np.array([matrix_rotvec(_procrustes(w @ w_ref_inv) @ rot.T) for w in replicates])
         b = len(vectors)
