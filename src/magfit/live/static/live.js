@@ -278,7 +278,9 @@
     drawView();
     if (!state) return;
     fillPanel(state);
-    const now = performance.timeOrigin + performance.now();
+    // the wall clock, as the server's sample times (Python's time.time()): the monotonic
+    // performance.timeOrigin + now() drifted 17 ms from it within one test on a VM
+    const now = Date.now();
     stats.frames += 1;
     stats.n_points = state.rawPts.length / 3;
     stats.coverage = state.coverage ? state.coverage.percent : 0;
