@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -235,10 +236,18 @@ def test_cli_json(cal_and_test, capsys):
     assert f["azimuth_rmse_deg"] < 1.0
 
 
-def test_cli_human_and_raw(cal_and_test, capsys):
+def test_cli_human_and_raw(cal_and_test, tmp_path, capsys):
     _, csv = cal_and_test
-    assert main(["evaluate", "none", str(csv), "--world", "ned", "--static-only"]) == 2
+    # the test recording's rows are separate still poses (static); shaken by a vibration
+    # of 3 m/s² per axis, none is
+    rec = _test_recording(noise=2.0, n=400)
+    shaken = tmp_path / "shaken.csv"
+    acc = rec.acc + np.random.default_rng(0).normal(scale=3.0, size=rec.acc.shape)
+    magfit.write_csv(dataclasses.replace(rec, acc=acc), shaken)
+    assert main(["evaluate", "none", str(shaken), "--world", "ned", "--static-only"]) == 2
     assert "no static rows" in capsys.readouterr().err
+    assert main(["evaluate", "none", str(csv), "--world", "ned", "--static-only"]) == 0
+    capsys.readouterr()
     assert main(["evaluate", "none", str(csv), "--world", "ned"]) == 0
     out = capsys.readouterr().out
     assert "heading" in out and "test.csv" in out

@@ -99,6 +99,28 @@ def test_without_a_gyro_the_accelerometer_spread_finds_a_turn():
     assert not static_mask(acc, None, t)[690:730].any()
 
 
+def test_separate_still_poses_are_judged_row_by_row():
+    """Independent still poses logged at 100 Hz without a gyro: every row is still on its
+    own, but the window spread of test 3 is that of the poses' directions. The rows are
+    no continuous motion (median turn between rows near 90°), so each row is judged as
+    without a time column; the same poses shaken by vibration stay refused."""
+    n = 600
+    t = np.arange(n) / RATE
+    rng = np.random.default_rng(3)
+    poses = Rotation.random(n, random_state=rng)
+    acc = poses.inv().apply([0.0, 0.0, G]) + rng.normal(scale=0.034, size=(n, 3))
+    mask = static_mask(acc, None, t)
+    assert mask.mean() > 0.99  # the accelerometer noise is 0.034 m/s², 1/6 of ACC_TOL
+    np.testing.assert_array_equal(mask, static_mask(acc, None, None))  # as without t
+    shaken = acc + rng.normal(scale=3.0, size=(n, 3))  # vibration of 3 m/s² per axis
+    assert not static_mask(shaken, None, t).any()
+    # a quarter of the rows jolted: still 3/4 of the rows on their own, poses found
+    jolted = acc.copy()
+    jolted[::4] *= 1.2
+    got = static_mask(jolted, None, t)
+    assert not got[::4].any() and got[1::4].mean() > 0.99
+
+
 def test_non_finite_rows_are_never_static_and_gyro_only_works():
     acc, gyr, t = _still(300)
     acc[100] = np.nan

@@ -35,7 +35,10 @@ Tolerances (defaults)
     pass also drops the first and last 0.1 s of every hold, where a slew starts or ends
     below the thresholds.
     Without a time column the rows are not assumed to be a time series: ``window``
-    (default 1 sample) applies, i.e. per-sample tests 1 and 2 only.
+    (default 1 sample) applies, i.e. per-sample tests 1 and 2 only. The same holds, with
+    a time column but no gyro, for rows that are separate still poses (most rows pass
+    test 1 on their own while the accelerometer direction jumps by a median of 20° or
+    more from row to row: no continuous motion does that, see ``_still_poses``).
 """
 
 from __future__ import annotations
@@ -57,6 +60,10 @@ ACC_TOL = 0.2
 GYR_TOL = 0.1
 #: Default window length, s.
 WINDOW_S = 0.2
+#: Rows of separate still poses (:func:`_still_poses`): the share of rows still on their
+#: own, and the median turn of the accelerometer direction between consecutive rows.
+POSE_STILL_FRACTION = 0.5
+POSE_TURN_DEG = 20.0
 
 
 def _positive(name: str, value: object) -> float:
@@ -179,6 +186,8 @@ def static_mask(
         tol = acc_tol * g / GRAVITY  # m/s² → unit of acc
         with np.errstate(invalid="ignore"):
             ok &= np.abs(norms - g) < tol
+        if gyr is None and half > 0 and _still_poses(acc, ok):
+            half = 0  # rows of separate still poses, not one motion: per-sample tests
         if gyr is None and half > 0:
             a = np.where(finite[:, None], acc, 0.0)
             mean = _window_mean(a, half)
@@ -191,6 +200,27 @@ def static_mask(
     if half > 0:
         ok = _all_in_window(ok, half)
     return ok & quiet
+
+
+def _still_poses(acc: np.ndarray, still: np.ndarray) -> bool:
+    r"""Whether the rows are separate still poses rather than one continuous motion.
+
+    True when at least :data:`POSE_STILL_FRACTION` of the rows pass test 1 on their own
+    and the accelerometer direction turns by a median of at least
+    :data:`POSE_TURN_DEG` between consecutive rows. A continuous motion turns the down
+    vector by a few degrees per sample (20° per sample at 50 Hz is 1,000 °/s), and
+    vibration strong enough to scatter the direction by tens of degrees leaves few
+    samples with ``|a|`` within ``acc_tol`` of ``g``; still poses pass test 1 by more
+    than 5 σ of accelerometer noise. Such rows are judged one by one, as rows without a
+    time column are.
+    """
+    if len(acc) < 3 or not np.count_nonzero(still) >= POSE_STILL_FRACTION * len(acc):
+        return False
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+        cos = np.einsum("ij,ij->i", u[1:], u[:-1])
+    cos = cos[np.isfinite(cos)]
+    return bool(cos.size) and float(np.median(cos)) <= math.cos(math.radians(POSE_TURN_DEG))
 
 
 def _window_mean(values: np.ndarray, half: int) -> np.ndarray:
