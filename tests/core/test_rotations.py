@@ -283,3 +283,19 @@ def test_rotation_angle_by_hand():
     for deg in (0.0, 1e-6, 0.5, 30.0, 120.0, 179.0, 179.999999, 180.0):
         got = rotation_angle_deg(about_diagonal(math.radians(deg)) @ base, base)
         assert isinstance(got, float) and got == pytest.approx(deg, abs=1e-9)
+
+
+def test_nearest_rotation_is_the_polar_factor_and_always_proper():
+    from magfit.core.rotations import nearest_rotation
+
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        r = Rotation.random(random_state=rng).as_matrix()
+        q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        p = q @ np.diag(rng.uniform(0.5, 2.0, 3)) @ q.T  # symmetric positive definite
+        np.testing.assert_allclose(nearest_rotation(r @ p), r, atol=1e-12)
+    # a reflection: the nearest proper rotation, by hand (diag(1, 1, -1) → the identity
+    # up to the smallest singular direction; here diag(2, 3, -1) → I)
+    got = nearest_rotation(np.diag([2.0, 3.0, -1.0]))
+    np.testing.assert_allclose(got, np.eye(3), atol=1e-15)
+    assert np.linalg.det(nearest_rotation(-np.eye(3) @ np.diag([1.0, 2.0, 3.0]))) > 0

@@ -54,6 +54,7 @@ from magfit.core.rotations import (
     cumulative_product,
     matrices,
     matrix_rotvec,
+    nearest_rotation,
     product,
     rotvec_matrix,
     rotvec_quat,
@@ -215,8 +216,7 @@ def _dp_linear_init(m_hat: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, fl
     m = x[:9].reshape(3, 3)
     if np.linalg.det(m) < 0:
         m = -m
-    u, _, vt3 = np.linalg.svd(m)
-    rot = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt3))]) @ vt3
+    rot = nearest_rotation(m)
     kappa = float(np.mean(np.einsum("ij,ij->i", down, m_hat @ rot.T)))
     return rot, kappa
 
@@ -483,12 +483,6 @@ def _jackknife_matrices(
     return out
 
 
-def _procrustes(m: np.ndarray) -> np.ndarray:
-    """The rotation nearest to ``m`` (3, 3) (polar factor, det +1)."""
-    u, _, vt = np.linalg.svd(m)
-    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-
-
 def shape_test(
     matrix: np.ndarray, replicates: list[np.ndarray], reference: np.ndarray
 ) -> dict[str, float]:
@@ -705,14 +699,17 @@ def gyro_alignment(
         mag, gyr, t, (lag_s, 0.5 * lag_s), calibration.field_strength, bias, offset
     )
     w_ref_inv = np.linalg.inv(w_ref)
-    rot, w_g, n = _procrustes(solutions[0][1] @ w_ref_inv), solutions[0][1], solutions[0][2]
-    spread = np.abs(np.degrees(matrix_rotvec(_procrustes(solutions[1][1] @ w_ref_inv) @ rot.T)))
+    (_, w_g, n, jackknife), (_, w_half, _, _) = solutions
+    rot = nearest_rotation(w_g @ w_ref_inv)
+    spread = np.abs(np.degrees(matrix_rotvec(nearest_rotation(w_half @ w_ref_inv) @ rot.T)))
     m_ref = w_ref.T @ w_ref
     mismatch = float(np.linalg.norm(w_g.T @ w_g - m_ref) / np.linalg.norm(m_ref))
-    if solutions[0][3] is not None and mismatch > test_above:
-        replicates = solutions[0][3]()
+    if jackknife is not None and mismatch > test_above:
+        replicates = jackknife()
         # the rotation's block-jackknife std (contiguous blocks of sample pairs)
-        vectors = np.array([matrix_rotvec(_procrustes(w @ w_ref_inv) @ rot.T) for w in replicates])
+        vectors = np.array(
+            [matrix_rotvec(nearest_rotation(w @ w_ref_inv) @ rot.T) for w in replicates]
+        )
         b = len(vectors)
         jack = np.degrees(np.sqrt((b - 1) / b * np.sum((vectors - vectors.mean(0)) ** 2, axis=0)))
         info = {

@@ -48,6 +48,7 @@ from magfit.core.errors import FormatVersionError, InputError, UnitMismatchError
 from magfit.core.files import STDIO, atomic_write_text, message_text
 from magfit.core.interference import Interference, check_terms, remove_interference
 from magfit.core.recording import masked_rows
+from magfit.core.rotations import nearest_rotation
 
 __all__ = [
     "FORMAT_VERSION",
@@ -826,12 +827,9 @@ class Calibration:
         """
         _check_other(other)
         try:
-            product = other.soft_iron_matrix @ np.linalg.inv(self.soft_iron_matrix)
-            u, _, vt = np.linalg.svd(product)
+            return nearest_rotation(other.soft_iron_matrix @ np.linalg.inv(self.soft_iron_matrix))
         except np.linalg.LinAlgError:
             raise InputError("`soft_iron_matrix` is singular or not finite") from None
-        d = np.sign(np.linalg.det(u @ vt))
-        return u @ np.diag([1.0, 1.0, d]) @ vt
 
     def scaled(self, field_strength: float) -> Calibration:
         r"""Copy with ``W``, :attr:`field_strength` and ``residual_rms`` scaled.

@@ -11,8 +11,9 @@ so that ``magfit fit`` does not import :mod:`scipy.spatial` (which brings qhull,
 tree and :mod:`scipy.sparse`: 0.1–0.4 s of start-up): :func:`matrices` (quaternion →
 matrix), :func:`rotvec_quat` and :func:`rotvec_matrix` (rotation vector → quaternion,
 matrix), :func:`matrix_rotvec` (matrix → rotation vector), :func:`product` and
-:func:`conjugate` (the Hamilton product and the inverse) and :func:`cumulative_product`
-(the running products that integrate body rates). Each equals SciPy's ``Rotation`` to
+:func:`conjugate` (the Hamilton product and the inverse), :func:`cumulative_product`
+(the running products that integrate body rates) and :func:`nearest_rotation` (the
+orthogonal Procrustes solution). Each equals SciPy's ``Rotation`` to
 rounding (tested with SciPy as the oracle). :func:`from_scalar_first`,
 :func:`as_scalar_first` and :func:`accumulate` take or give SciPy ``Rotation`` objects
 and import SciPy on first call.
@@ -37,6 +38,7 @@ __all__ = [
     "from_scalar_first",
     "matrices",
     "matrix_rotvec",
+    "nearest_rotation",
     "product",
     "rotation_angle_deg",
     "rotvec_matrix",
@@ -279,6 +281,30 @@ def matrix_rotvec(matrix: object) -> np.ndarray:
     theta = 2.0 * np.arctan2(sin_half, q[..., 0])
     scale = np.divide(theta, sin_half, out=np.zeros_like(theta), where=sin_half > 0.0)
     return scale[..., None] * q[..., 1:]
+
+
+def nearest_rotation(matrix: object) -> np.ndarray:
+    r"""The proper rotation nearest to ``matrix`` in the Frobenius norm (Procrustes).
+
+    ``R = U diag(1, 1, det(U Vᵀ)) Vᵀ`` from the SVD ``M = U Σ Vᵀ``: the rotation factor
+    of the polar decomposition when ``det M > 0``, and a proper rotation (``det R = +1``)
+    also when ``M`` holds a reflection.
+
+    Parameters
+    ----------
+    matrix : array_like, shape (3, 3)
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        The SVD did not converge (a non-finite matrix).
+    """
+    u, _, vt = np.linalg.svd(np.asarray(matrix, dtype=float))
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
 
 
 def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float | np.ndarray:
