@@ -524,3 +524,13 @@ def test_guard_keeps_a_helpful_rotation_at_a_steep_inclination(seed):
     out = align_calibration(magfit.Calibration(np.zeros(3), np.eye(3)), m_hat, acc=acc)
     assert out.frame == "aligned", out.diagnostics["alignment"]["reason"]
     assert _angle_deg(out.soft_iron_matrix, true) < 0.5
+
+
+def test_jackknife_covariance_of_the_mean_is_the_classical_one():
+    from magfit.attitude.align import jackknife_covariance
+
+    np.testing.assert_array_equal(jackknife_covariance([[1.0], [3.0]]), [[1.0]])  # by hand
+    x = np.random.default_rng(4).normal(size=(30, 2))
+    loo = [(x.sum(0) - row) / (len(x) - 1) for row in x]  # leave-one-out means
+    # for the mean, the jackknife variance is the sample covariance over n (Quenouille)
+    np.testing.assert_allclose(jackknife_covariance(loo), np.cov(x.T) / len(x), rtol=1e-12)

@@ -317,9 +317,8 @@ def dot_product_alignment(
             )
             vecs.append(matrix_rotvec(r_i @ rot.T))
             kaps.append(k_i)
-        vecs, kaps = np.array(vecs), np.array(kaps)
-        jack = np.sqrt((k - 1) / k * np.sum((vecs - vecs.mean(0)) ** 2, axis=0))
-        jack_k = math.sqrt((k - 1) / k * np.sum((kaps - kaps.mean()) ** 2))
+        jack = np.sqrt(np.diag(jackknife_covariance(vecs)))
+        jack_k = math.sqrt(jackknife_covariance(np.array(kaps)[:, None])[0, 0])
         extra["rotation_std_jackknife_deg"] = np.degrees(jack).tolist()
         std = np.r_[np.maximum(std[:3], jack), max(std[3], jack_k)]
     kappa_c = min(max(kappa, -1.0), 1.0)
@@ -483,6 +482,14 @@ def _jackknife_matrices(
     return out
 
 
+def jackknife_covariance(replicates) -> np.ndarray:
+    r"""Jackknife covariance ``(B − 1)/B · Σ_b (θ_b − θ̄)(θ_b − θ̄)ᵀ`` of ``B`` leave-one-out
+    estimates ``replicates`` (array_like, shape (B, p)); shape (p, p)."""
+    reps = np.asarray(replicates, dtype=float)
+    centred = reps - reps.mean(axis=0)
+    return (len(reps) - 1) / len(reps) * centred.T @ centred
+
+
 def shape_test(
     matrix: np.ndarray, replicates: list[np.ndarray], reference: np.ndarray
 ) -> dict[str, float]:
@@ -509,10 +516,8 @@ def shape_test(
         return ((w.T @ w - m_ref) / norm)[upper]
 
     d = entries(matrix)
-    reps = np.array([entries(w) for w in replicates])
-    b, p = len(reps), len(d)
-    centred = reps - reps.mean(axis=0)
-    cov = (b - 1) / b * centred.T @ centred
+    b, p = len(replicates), len(d)
+    cov = jackknife_covariance([entries(w) for w in replicates])
     try:
         t2 = float(d @ np.linalg.solve(cov, d))
     except np.linalg.LinAlgError:
@@ -707,11 +712,8 @@ def gyro_alignment(
     if jackknife is not None and mismatch > test_above:
         replicates = jackknife()
         # the rotation's block-jackknife std (contiguous blocks of sample pairs)
-        vectors = np.array(
-            [matrix_rotvec(nearest_rotation(w @ w_ref_inv) @ rot.T) for w in replicates]
-        )
-        b = len(vectors)
-        jack = np.degrees(np.sqrt((b - 1) / b * np.sum((vectors - vectors.mean(0)) ** 2, axis=0)))
+        turns = [matrix_rotvec(nearest_rotation(w @ w_ref_inv) @ rot.T) for w in replicates]
+        jack = np.degrees(np.sqrt(np.diag(jackknife_covariance(turns))))
         info = {
             **info,
             "shape_test": shape_test(w_g, replicates, w_ref),
