@@ -42,6 +42,7 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import MagfitWarning
+from magfit.core.numeric import magnitude_rms
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import add_alias, register
@@ -155,9 +156,7 @@ def fit_minmax(problem: FitProblem, *, scale: bool, percentile: float) -> Calibr
     matrix = np.diag(field / radii) if scale else np.eye(3) * (field / radii.mean())
     gaps = extreme_gaps(mag, offset, radii)
     missing = [name for name, gap in zip(_AXIS_NAMES, gaps, strict=True) if gap > GAP_WARN_DEG]
-    m = (mag - offset) @ matrix.T
-    res = np.sqrt(np.einsum("ij,ij->i", m, m)) - field
-    rms = float(np.sqrt(np.mean(res * res)))
+    rms = magnitude_rms(mag, offset, matrix, field)
     relative = rms / field
     diagnostics.update(
         extreme_gap_deg=gaps.tolist(),

@@ -80,7 +80,7 @@ from magfit.core.errors import InputError
 from magfit.core.linear import (
     precondition,
 )
-from magfit.core.numeric import SYM_PAIRS, calibrated_norms
+from magfit.core.numeric import SYM_PAIRS, magnitude_rms
 from magfit.methods.online.streaming import (
     _Streaming,
     batch_solution,
@@ -715,8 +715,7 @@ def fit_ekf(
     if cal.success and np.isfinite(cal.soft_iron_matrix).all():
         # A filter can diverge (e.g. on long, highly correlated, slowly turning records):
         # never report that as a calibration. 10 % of the field is far above any noise.
-        norms = calibrated_norms(problem.mag, cal.hard_iron_offset, cal.soft_iron_matrix)
-        rel = float(np.sqrt(np.mean((norms / cal.field_strength - 1.0) ** 2)))
+        rel = _relative_residual(problem.mag, cal)
         cal.diagnostics["relative_residual"] = rel
         if not rel < DIVERGED_RELATIVE_RESIDUAL:
             cal.success = False
@@ -729,10 +728,7 @@ def fit_ekf(
             # settled on another ellipsoid leaves clearly larger magnitude residuals
             ref = run("quadric", problem)
             if ref.success:
-                ref_norms = calibrated_norms(
-                    problem.mag, ref.hard_iron_offset, ref.soft_iron_matrix
-                )
-                ref_rel = float(np.sqrt(np.mean((ref_norms / ref.field_strength - 1.0) ** 2)))
+                ref_rel = _relative_residual(problem.mag, ref)
                 cal.diagnostics["batch_relative_residual"] = ref_rel
                 if rel > NOT_CONVERGED_RATIO * max(ref_rel, ROUNDING_RESIDUAL):
                     cal.success = False
@@ -741,3 +737,9 @@ def fit_ekf(
                         f"{100 * ref_rel:.2f} % for the batch quadric fit of the same data"
                     )
     return cal
+
+
+def _relative_residual(mag: np.ndarray, cal: Calibration) -> float:
+    """RMS of ``|W (y − o)|/F − 1`` over ``mag`` (dimensionless)."""
+    rms = magnitude_rms(mag, cal.hard_iron_offset, cal.soft_iron_matrix, cal.field_strength)
+    return rms / cal.field_strength
