@@ -13,7 +13,8 @@ r"""Hostile-input targets (docs/inputs.md "Limits"): prints one JSON document.
   Reported: medians of wall time, CPU time of the process and peak RSS above the
   imports, the median of the rounds' ratios to pandas (wall and CPU) and the ratio of the
   fastest runs (other work on the machine only adds time). Targets: read and fit
-  time ≤ 1.2 × pandas' read (``magfit.read_and_fit_time_ratio``), peak ≤ 3 × the numeric
+  time ≤ 1.2 × pandas' read (``magfit.read_and_fit_time_ratio``, the median of the rounds,
+  and ``read_and_fit_fastest_runs``, the fastest runs), peak ≤ 3 × the numeric
   columns used (rows × 4 × 8 bytes). The 1-minute load average before and after is printed:
   other work on a shared machine moves every wall time.
 
@@ -204,6 +205,8 @@ def main() -> None:
         doc["large"] = large = _large(folder, args.rows, args.repeat, args.seed)
     doc["targets"] = {
         "read_and_fit_time_ratio<=1.2": large["read_and_fit"]["read_and_fit_time_ratio"] <= 1.2,
+        # the least disturbed estimate: the fastest runs of each
+        "read_and_fit_fastest_runs<=1.2": large["read_and_fit"]["ratio_of_minima"] <= 1.2,
         "peak<=3x_numeric": large["magfit"]["memory_ratio_to_numeric"] <= 3.0,
     }
     if "bomb" in doc:
