@@ -13,8 +13,8 @@ r"""Hostile-input targets (docs/inputs.md "Limits"): prints one JSON document.
   Reported: medians of wall time, CPU time of the process and peak RSS above the
   imports, the median of the rounds' ratios to pandas (wall and CPU) and the ratio of the
   fastest runs (other work on the machine only adds time). Targets: read and fit
-  time ≤ 1.2 × pandas' read (``magfit.read_and_fit_time_ratio``, the median of the rounds,
-  and ``read_and_fit_fastest_runs``, the fastest runs), peak ≤ 3 × the numeric
+  time ≤ 1.2 × pandas' read (``targets``: ``read_and_fit_time_ratio``, the median of the
+  rounds, and ``read_and_fit_fastest_runs``, the fastest runs), peak ≤ 3 × the numeric
   columns used (rows × 4 × 8 bytes). The 1-minute load average before and after is printed:
   other work on a shared machine moves every wall time.
 

@@ -48,6 +48,7 @@ import math
 import numpy as np
 
 from magfit.core.errors import InputError
+from magfit.core.numeric import row_norms
 from magfit.core.recording import Recording, as_rows
 
 __all__ = ["ACC_TOL", "GRAVITY", "GYR_TOL", "WINDOW_S", "static_mask"]
@@ -217,7 +218,7 @@ def _still_poses(acc: np.ndarray, still: np.ndarray) -> bool:
     if len(acc) < 3 or not np.count_nonzero(still) >= POSE_STILL_FRACTION * len(acc):
         return False
     with np.errstate(invalid="ignore", divide="ignore"):
-        u = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+        u = acc / row_norms(acc)[:, None]
         cos = np.einsum("ij,ij->i", u[1:], u[:-1])
     cos = cos[np.isfinite(cos)]
     return bool(cos.size) and float(np.median(cos)) <= math.cos(math.radians(POSE_TURN_DEG))
