@@ -13,9 +13,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from helpers import unit_vectors
+from magfit.core import linear
 from magfit.core.linear import (
     SYMMETRIC_FORM,
     QuadricDesign,
+    chunked_gram,
     gram_lstsq,
     lstsq_rows,
     precondition,
@@ -117,6 +119,22 @@ def test_gram_lstsq_matches_numpy_lstsq():
     # the pre-computed centred samples give the same result
     theta_c, _ = gram_lstsq(y, mu, s, _sphere_cols, 4, _sphere_rows, centred_t=(y - mu).T)
     np.testing.assert_allclose(theta_c, theta, rtol=1e-12)
+
+
+@pytest.mark.parametrize("chunk", [7, 64, 1000])
+def test_chunked_gram_is_the_gram_of_the_whole_design(monkeypatch, chunk):
+    # chunks of 7 and 64 rows (the last one short), or one chunk: the pre-conditioned
+    # design built chunk by chunk into work arrays sums to the one built at once
+    monkeypatch.setattr(linear, "CHUNK", chunk)
+    y, _, _ = _ellipsoid(333, seed=4)
+    before = y.copy()
+    mu, s = precondition(y)
+    design = quadric_design((y - mu) / s)
+    got = chunked_gram(
+        y, lambda ut, out: quadric_design(ut, out=out, transposed=True), 10, mu=mu, scale=s
+    )
+    np.testing.assert_allclose(got, design.T @ design, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(y, before)  # the input is never a work array
 
 
 def test_gram_lstsq_falls_back_to_qr_when_ill_conditioned():

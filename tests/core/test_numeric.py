@@ -71,6 +71,17 @@ def test_centre_and_scatter_chunked_equals_unchunked(monkeypatch):
     np.testing.assert_allclose(scatter_c, 1002 * np.cov(y.T), rtol=1e-10)
 
 
+def test_centre_and_scatter_one_pass_survives_an_unrepresentative_first_chunk(monkeypatch):
+    # beyond one chunk the scatter is summed about the first chunk's mean and corrected;
+    # a first chunk far from the rest (a drift), on a large offset, must not cost accuracy
+    y = _data(2000, seed=3) + 1e6
+    y[:100] += [40.0, -25.0, 60.0]
+    monkeypatch.setattr(numeric, "CHUNK", 100)
+    mu, scatter = centre_and_scatter(y)
+    np.testing.assert_allclose(mu, y.mean(axis=0), rtol=1e-15)
+    np.testing.assert_allclose(scatter, 1999 * np.cov(y.T), rtol=1e-9)
+
+
 def test_centre_and_scatter_keep_centred(monkeypatch):
     y = _data(50, seed=2)
     mu, scatter, d = centre_and_scatter(y, keep_centred=True)

@@ -206,16 +206,23 @@ def chunked_gram(
     -------
     ndarray, shape (nrows, nrows)
     """
+    n = len(x)
+    if centred_t is not None and n <= CHUNK:
+        block = np.empty((nrows, n))
+        build_t(centred_t / scale, block)
+        return block @ block.T
     gram = np.zeros((nrows, nrows))
-    block = np.empty((nrows, min(CHUNK, len(x))))
-    for start in range(0, len(x), CHUNK):
+    size = min(CHUNK, n)
+    block = np.empty((nrows, size))
+    work = None if mu is None else np.empty((x.shape[1], size))
+    for start in range(0, n, CHUNK):
         chunk = x[start : start + CHUNK]
-        if centred_t is not None and len(x) <= CHUNK:
-            ut = centred_t / scale
-        elif mu is not None:
-            ut = (chunk.T - mu[:, None]) / scale
-        else:
+        if work is None:
             ut = chunk.T
+        else:  # pre-conditioned into the one work array (never a view of x)
+            ut = work[:, : len(chunk)]
+            np.subtract(chunk.T, mu[:, None], out=ut)
+            ut /= scale
         out = block[:, : len(chunk)]
         build_t(ut, out)
         gram += out @ out.T

@@ -23,8 +23,10 @@ __all__ = [
     "symmetric_values",
 ]
 
-#: Rows per chunk when building design matrices (bounds memory for large N).
-CHUNK = 65536
+#: Rows per chunk of the kernels that work through large N (bounds memory). A chunk of
+#: 16,384 samples stays in a core's cache: on 5,000,000 samples the Gram pass of
+#: ``quadric`` took 0.14 s with it and 0.16-0.18 s with 32,768 or 65,536 (dev VM).
+CHUNK = 16384
 
 #: The one table of the six independent entries ``(i, j)`` of a symmetric 3×3 matrix
 #: ``M``: the diagonal, then the upper off-diagonal entries row by row —
@@ -45,27 +47,36 @@ def centre_and_scatter(
     r"""Sample mean ``μ`` (shape (3,)) and scatter matrix ``Σ (y − μ)(y − μ)ᵀ`` (3, 3).
 
     Computed with BLAS matrix products (several times faster than ``mean(axis=0)`` on
-    ``(N, 3)`` arrays) and chunked, so the memory beyond ``mag`` stays one chunk for
-    millions of samples (fresh memory is slow to touch: a ones vector of 5,000,000 took
-    0.39 s on first use on the development VM). With ``keep_centred`` the centred samples
-    ``(y − μ)ᵀ`` (shape (3, N)) are returned too when they fit in one chunk (else ``None``).
+    ``(N, 3)`` arrays). Up to :data:`CHUNK` samples the mean comes first and the scatter
+    is taken about it; with ``keep_centred`` the centred samples ``(y − μ)ᵀ`` (shape
+    (3, N)) are then returned too. Beyond, one pass over the data, chunk by chunk, sums
+    ``d = y − c`` and ``d dᵀ`` about the first chunk's mean ``c``, and
+    ``Σ (y − μ)(y − μ)ᵀ = Σ d dᵀ − N δ δᵀ`` with ``δ = μ − c`` (small against the
+    spread, as ``c`` is a mean of the same data). The memory beyond ``mag`` stays one
+    chunk (fresh memory is slow to touch: a ones vector of 5,000,000 took 0.39 s on first
+    use on the development VM), and the centred samples are not kept (``None``).
     """
     n = len(mag)
-    ones = np.ones(min(n, CHUNK))
+    if n <= CHUNK:
+        mu = np.ones(n) @ mag / n if n else np.full(3, np.nan)
+        d = np.array(mag.T, order="C")  # always a copy: fast rows
+        d -= mu[:, None]
+        return (mu, d @ d.T, d) if keep_centred else (mu, d @ d.T)
+    work = np.empty((3, CHUNK))
+    ones = np.ones(CHUNK)
+    centre = ones @ mag[:CHUNK] / CHUNK
     total = np.zeros(3)
+    scatter = np.zeros((3, 3))
     for start in range(0, n, CHUNK):
         block = mag[start : start + CHUNK]
-        total += ones[: len(block)] @ block
-    mu = total / n
-    scatter = np.zeros((3, 3))
-    d = None
-    for start in range(0, n, CHUNK):
-        d = np.array(mag[start : start + CHUNK].T, order="C")  # always a copy: fast rows
-        d -= mu[:, None]
+        d = work[:, : len(block)]
+        np.subtract(block.T, centre[:, None], out=d)
+        total += d @ ones[: len(block)]
         scatter += d @ d.T
-    if keep_centred:
-        return mu, scatter, d if n <= CHUNK else None
-    return mu, scatter
+    delta = total / n
+    scatter -= n * np.outer(delta, delta)
+    mu = centre + delta
+    return (mu, scatter, None) if keep_centred else (mu, scatter)
 
 
 def all_finite(x: np.ndarray) -> bool:
@@ -94,10 +105,16 @@ def row_norms(x: np.ndarray) -> np.ndarray:
 
 
 def _norm_chunks(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> Iterator[np.ndarray]:
-    """``|W (y_k − o)|`` of the rows of ``mag`` (N, 3), :data:`CHUNK` rows at a time."""
+    """``|W (y_k − o)|`` of the rows of ``mag`` (N, 3), :data:`CHUNK` rows at a time.
+
+    Each chunk is centred into one work array (never a view of ``mag``); every yielded
+    array is new.
+    """
+    work = np.empty((3, min(CHUNK, len(mag))))
     for start in range(0, len(mag), CHUNK):
-        d = np.array(mag[start : start + CHUNK].T, order="C")  # a copy, never a view
-        d -= offset[:, None]
+        block = mag[start : start + CHUNK]
+        d = work[:, : len(block)]
+        np.subtract(block.T, offset[:, None], out=d)
         m = matrix @ d
         yield np.sqrt(np.einsum("ij,ij->j", m, m))
 
