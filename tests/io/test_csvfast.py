@@ -113,7 +113,8 @@ def test_blocks_end_at_line_ends_and_keep_the_order(monkeypatch):
     data = b"".join(b"%d,%d\n" % (i, -i) for i in range(2000))
     source = io.BytesIO(data)
     blocks = list(csvfast._blocks(lambda size: source.read(size), 64))
-    assert b"".join(blocks) == data and all(b.endswith(b"\n") for b in blocks)
+    texts = [bytes(b) for b in blocks]
+    assert b"".join(texts) == data and all(t.endswith(b"\n") for t in texts)
     mine = _fast(data, ["a", "b"], threads=3)
     np.testing.assert_array_equal(mine[0], np.arange(2000.0))
     np.testing.assert_array_equal(mine[1], -np.arange(2000.0))

@@ -31,6 +31,7 @@ import os
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 
@@ -68,27 +69,62 @@ def workers() -> int:
     return max(1, min(MAX_WORKERS, cpus))
 
 
-def _first_row(block: bytes) -> bytes | None:
-    """The first line of ``block`` that is not blank (``None``: blank lines only).
+class _Block(io.RawIOBase):
+    r"""One block of text as a binary file for pandas, read without joining its parts.
 
-    A line of blanks, tabs and a CR is blank: pandas skips it.
+    The block is the partial line ``head`` carried from the read before (no line end in
+    it) followed by ``data[:end]`` (``end`` just after a line end, or the end of the
+    text). pandas' parser reads it a few hundred KiB at a time, so the block is never
+    copied whole (a join of 8 MiB per block cost the reading thread 0.05 s on
+    5,000,000 rows).
     """
-    start = 0
-    while start < len(block):
-        end = block.find(b"\n", start)
-        end = len(block) if end == -1 else end
-        line = block[start:end]
-        if line.strip(b" \t\r"):
-            return line
-        start = end + 1
-    return None
+
+    def __init__(self, head: bytes, data: bytes, end: int) -> None:
+        super().__init__()
+        self._head, self._data, self._end = head, data, end
+        self._pos = 0  # in the concatenation head + data[:end]
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, size: int | None = -1) -> bytes:
+        n_head, total = len(self._head), len(self._head) + self._end
+        stop = total if size is None or size < 0 else min(total, self._pos + size)
+        start, self._pos = self._pos, stop
+        if start >= n_head:
+            return self._data[start - n_head : stop - n_head]
+        return self._head[start:stop] + self._data[: max(stop - n_head, 0)]
+
+    def readinto(self, buffer: Any) -> int:
+        data = self.read(len(buffer))
+        buffer[: len(data)] = data
+        return len(data)
+
+    def __bytes__(self) -> bytes:
+        return self._head + self._data[: self._end]
+
+    def first_row(self) -> bytes | None:
+        """The first line that is not blank (``None``: blank lines only).
+
+        A line of blanks, tabs and a CR is blank: pandas skips it.
+        """
+        data, end = self._data, self._end
+        start = 0
+        while start < end or (start == 0 and self._head):
+            stop = data.find(b"\n", start, end)
+            stop = end if stop == -1 else stop
+            line = self._head + data[:stop] if start == 0 else data[start:stop]
+            if line.strip(b" \t\r"):
+                return line
+            start = stop + 1
+        return None
 
 
-def _parse(block: bytes, names: list[str]) -> list[np.ndarray]:
+def _parse(block: _Block, names: list[str]) -> list[np.ndarray]:
     """One block's float64 columns, or :class:`NotFast`."""
     import pandas as pd
 
-    first = _first_row(block)
+    first = block.first_row()
     if first is None:  # blank lines only: pandas skips them
         return [np.empty(0) for _ in names]
     # pandas warns (and drops cells) for a long first row of a parse and stops at a later
@@ -97,9 +133,7 @@ def _parse(block: bytes, names: list[str]) -> list[np.ndarray]:
     if first.count(b",") >= len(names):
         raise NotFast("a row longer than the header")
     try:
-        frame = pd.read_csv(
-            io.BytesIO(block), header=None, names=names, index_col=False, encoding="utf-8"
-        )
+        frame = pd.read_csv(block, header=None, names=names, index_col=False, encoding="utf-8")
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise NotFast(type(exc).__name__) from None
     out = []
@@ -111,7 +145,7 @@ def _parse(block: bytes, names: list[str]) -> list[np.ndarray]:
     return out
 
 
-def _blocks(read: Callable[[int], bytes], size: int) -> Iterator[bytes]:
+def _blocks(read: Callable[[int], bytes], size: int) -> Iterator[_Block]:
     """The text ``read`` returns, cut after a line end about every ``size`` bytes."""
     rest = b""
     while True:
@@ -120,13 +154,13 @@ def _blocks(read: Callable[[int], bytes], size: int) -> Iterator[bytes]:
             raise NotFast("a quote")
         if not data:
             if rest.strip(b" \t\r\n"):
-                yield rest
+                yield _Block(b"", rest, len(rest))
             return
         cut = data.rfind(b"\n") + 1
         if not cut:  # no line end: a long line, bounded by the reader's line limit
             rest += data
             continue
-        yield b"".join((rest, memoryview(data)[:cut])) if rest else data[:cut]
+        yield _Block(rest, data, cut)
         rest = data[cut:]
 
 
