@@ -8,7 +8,8 @@ r"""Hostile-input targets (docs/inputs.md "Limits"): prints one JSON document.
   ``magfit.read_csv`` (its fast path: pandas' parser on line-aligned blocks in threads;
   then ``magfit.fit(..., "quadric")``, timed apart) and by ``magfit.read_csv`` without
   its fast path (pandas' parser in chunks on one stream; no fit), each in a fresh
-  process. ``--repeat``
+  process, with every module it uses imported before the clock starts (pandas for the
+  reference; the reader and the fit's modules for magfit). ``--repeat``
   rounds, each running the three back to back (the order turned round every round).
   Reported: medians of wall time, CPU time of the process and peak RSS above the
   imports, the median of the rounds' ratios to pandas (wall and CPU) and the ratio of the
@@ -42,7 +43,9 @@ def rss(key):
         if line.startswith(key):
             return int(line.split()[1]) * 1024
 import numpy as np, pandas as pd, magfit
-import magfit.io.csvread
+# every library this child uses is imported before the clock starts, as pandas is for
+# the reference: the reader, and the modules the first fit loads
+import magfit.io.csvread, magfit.methods.fitting, magfit.methods.quadric
 base = rss("VmRSS:")
 what, path = sys.argv[1], sys.argv[2]
 t0, c0 = time.perf_counter(), time.process_time()
