@@ -263,6 +263,9 @@ def test_data_that_determine_no_model_fail_with_the_reason(kind):
     assert not cal.success
     assert words in cal.message
     assert cal.diagnostics["auto"]["choice"]["model"] == "none"
+    # the reason is said once, not again among auto's notes
+    reasons = [part.strip() for part in cal.message.replace("auto:", ";").split(";")]
+    assert len(reasons) == len(set(reasons)), cal.message
 
 
 def test_robust_step_keeps_the_samples_of_clean_partial_coverage():

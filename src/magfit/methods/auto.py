@@ -702,6 +702,7 @@ def fit_auto(problem: FitProblem, *, robust: bool) -> Calibration:
     info["choice"] = choice
     info["reasons"] = reasons
     cal.diagnostics["auto"] = info
-    note = "; ".join(reasons)
+    # a reason that is the result's own message (a line of samples) is not said twice
+    note = "; ".join(r for r in reasons if r != cal.message)
     cal.message = f"{cal.message}; auto: {note}" if cal.message else f"auto: {note}"
     return cal
