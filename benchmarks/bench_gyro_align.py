@@ -5,7 +5,10 @@ For each recording with a reference (``magfit.io.datasets.data_dir``): ``quadric
 calibration window, then the gyro-form rotation without and with the estimate; the
 ellipsoid mismatch between the gyro solution and the magnitude fit (the alignment gate
 refuses > 1 %), the rotation, its consistency between lags, and the azimuth RMSE on the
-test recordings for the SPD frame and for each rotated calibration.
+test recordings for the SPD frame and for each rotated calibration. Then the user's path,
+``magfit.fit(rec, "aligned", source="gyro")`` without and with ``gyro_bias=True``: the
+frame it returns (``"aligned"`` when the rotation passed the gates), its message, its
+time, and the azimuth RMSE on the tests.
 
 Run: ``python benchmarks/bench_gyro_align.py`` (about a minute).
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 import warnings
 
 import numpy as np
@@ -76,6 +80,18 @@ def main() -> int:
                     for k in ("gyro_bias", "time_offset_s", "residual_before", "residual_after")
                     if k in al.extra
                 },
+            }
+        # the user's path: ``aligned`` with the gyro form and its option ``gyro_bias``
+        for name, estimate in (("aligned_plain", False), ("aligned_gyro_bias", True)):
+            start = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fitted = magfit.fit(rec, "aligned", source="gyro", gyro_bias=estimate)
+            row[name] = {
+                "seconds": round(time.perf_counter() - start, 3),
+                "frame": fitted.frame,
+                "message": fitted.message,
+                "azimuth_rmse_deg": azimuth(fitted),
             }
         out[f"{calib} {window or 'all'}"] = row
     json.dump(out, sys.stdout, indent=1)

@@ -845,6 +845,7 @@ def align_calibration(
     max_residual_deg: float = MAX_RESIDUAL_DEG,
     max_inclination_diff_deg: float = MAX_INCLINATION_DIFF_DEG,
     lag_s: float = 0.5,
+    gyro_bias: bool = False,
 ) -> Calibration:
     r"""Rotate a calibration into the accelerometer/gyro frame when the data determine it.
 
@@ -872,6 +873,12 @@ def align_calibration(
         Gates; see the module docstring.
     lag_s : float
         Lag of the gyro form, s.
+    gyro_bias : bool
+        Before the gyro form, estimate the gyro bias and the gyro-to-magnetometer time
+        offset jointly and remove them (:func:`estimate_gyro_bias_and_offset`; about a
+        second per thousand samples). Hand-held recordings need it: an uncorrected bias
+        makes the gyro solution's ellipsoid disagree with the magnitude fit, and the
+        rotation is refused. Default ``False``.
 
     Returns
     -------
@@ -930,7 +937,7 @@ def align_calibration(
         al.extra["static_fraction"] = n_static / len(mag)
         al.reason = _refusal(al, inclination, gates)
         if al.reason and auto_source and gyr is not None and t is not None:
-            gyro = _gyro_or_none(calibration, mag, gyr, t, lag_s)
+            gyro = _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias)
             if gyro is not None:
                 gyro.reason = _refusal(gyro, inclination, gates)
                 gyro.extra["acc_refused"] = al.reason
@@ -939,7 +946,7 @@ def align_calibration(
                 else:
                     al.reason = f"{al.reason}; gyro form: {gyro.reason}"
     else:
-        al = _gyro_or_none(calibration, mag, gyr, t, lag_s)
+        al = _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias)
         if al is None:
             return _keep(calibration, None, "the gyro form could not be solved on these data")
         al.reason = _refusal(al, inclination, gates)
@@ -954,9 +961,9 @@ def align_calibration(
     return out
 
 
-def _gyro_or_none(calibration, mag, gyr, t, lag_s) -> Alignment | None:
+def _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias=False) -> Alignment | None:
     try:
-        return gyro_alignment(calibration, mag, gyr, t, lag_s=lag_s)
+        return gyro_alignment(calibration, mag, gyr, t, lag_s=lag_s, estimate_bias=gyro_bias)
     except (InputError, np.linalg.LinAlgError):
         return None
 

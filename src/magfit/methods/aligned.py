@@ -91,6 +91,12 @@ OPTIONS = (
         unit="deg",
     ),
     Option("lag_s", 0.5, float, "largest gyro–magnetometer lag searched", low=0.0, unit="s"),
+    Option(
+        "gyro_bias",
+        False,
+        bool,
+        "estimate the gyro bias and time offset before the gyro form (hand-held data)",
+    ),
 )
 
 
@@ -111,6 +117,7 @@ def fit_aligned(
     max_residual_deg: float,
     max_inclination_diff_deg: float,
     lag_s: float,
+    gyro_bias: bool,
 ) -> Calibration:
     r"""Base fit, then :func:`magfit.attitude.align.align_calibration`.
 
@@ -125,6 +132,10 @@ def fit_aligned(
     min_static, min_diversity, max_rotation_std_deg, max_residual_deg,
     max_inclination_diff_deg, lag_s
         Gates and the gyro lag, see :mod:`magfit.attitude.align`.
+    gyro_bias : bool
+        Estimate the gyro bias and the gyro-to-magnetometer time offset jointly before
+        the gyro form (:func:`magfit.attitude.align.estimate_gyro_bias_and_offset`);
+        default ``False``. The estimate is in ``diagnostics["alignment"]``.
 
     Returns
     -------
@@ -147,4 +158,5 @@ def fit_aligned(
         max_residual_deg=max_residual_deg,
         max_inclination_diff_deg=max_inclination_diff_deg,
         lag_s=lag_s,
+        gyro_bias=gyro_bias,
     )
