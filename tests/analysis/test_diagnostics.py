@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -94,6 +95,32 @@ def test_near_planar_is_insufficient_with_advice():
     assert q.metrics["planarity_index"] < 0.1
     assert any("x and y axes" in a for a in q.advice)
     assert q.predicted_heading_error_deg > 1.0
+
+
+def test_near_planar_tilt_aided_fit_is_judged_by_its_prediction():
+    # the tilt-aided fit takes the out-of-plane terms from the accelerometer, so near-planar
+    # data do not make it "insufficient": its predicted error decides (here 0.6-0.7°, and
+    # the heading difference to the truth is 0.7°). The same fit judged without its
+    # accelerometer rows, and a magnitude-only fit of the same data, stay insufficient.
+    from magfit.analysis.diagnostics import heading_difference_deg
+    from magfit.core.calibration import Calibration
+
+    inc = math.radians(53.7)
+    mag, acc = near_planar_data(tau_deg=4.0, n=600, seed=1)
+    rec = magfit.Recording(mag=mag, acc=acc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = magfit.fit(rec, "auto", field_strength=F_MG, inclination=inc)
+        quad = magfit.fit(mag, "quadric", field_strength=F_MG)
+    assert cal.diagnostics["auto"]["choice"]["model"] == "tilt-aided"
+    q = assess(cal, rec, inclination=inc)
+    assert q.metrics["planarity_index"] < 0.1
+    assert q.verdict == "good", q.reasons
+    truth = Calibration(O_GEN, np.linalg.inv(T_GEN), field_strength=F_MG)
+    measured = heading_difference_deg(cal, truth, inc)
+    assert 0.5 < q.predicted_heading_error_deg / measured < 2.0
+    assert assess(cal, mag, inclination=inc).verdict == "insufficient"
+    assert assess(quad, rec, inclination=inc).verdict == "insufficient"
 
 
 def test_xio_partial_coverage(data_dir):

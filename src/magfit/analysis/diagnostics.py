@@ -1241,7 +1241,11 @@ def assess(
 
     k = metrics["planarity_index"]
     lo, hi = th["planarity_index"]
-    if k < lo:
+    # a tilt-aided fit takes the out-of-plane terms from the accelerometer and the
+    # inclination, not from the magnitude: near-planar data are what it is made for, and
+    # its predicted error (with its own parameter covariance) decides the verdict
+    tilted = _free_parameters(calibration) == "tilt" and getattr(data, "acc", None) is not None
+    if k < lo and not tilted:
         flag(2, f"planarity index {k:.3f} < {lo}: the data do not determine 9 parameters", rot_tip)
     elif k < hi:
         tip(f"planarity index {k:.3f} < {hi}: {rot_tip}")
