@@ -196,6 +196,44 @@ def test_rotation_heading_error_matches_a_direct_computation():
     assert lin == pytest.approx(float(np.sqrt(np.mean(np.square(mc)))), rel=0.1)
 
 
+def test_a_measured_frame_is_combined_with_the_prior_per_axis():
+    # Gaussian posterior of a measured rotation θ̂ ± σ under the prior N(0, τ²), by hand:
+    # σ = 0 keeps θ̂ exactly, σ = τ halves it with std τ/√2, σ ≫ τ gives the prior alone
+    from magfit.analysis.diagnostics import (
+        FRAME_PRIOR_STD_DEG,
+        _measured_frame,
+        rotation_heading_error_deg,
+    )
+    from magfit.attitude.align import Alignment
+
+    tau, inc = FRAME_PRIOR_STD_DEG, math.radians(55.0)
+    theta = np.array([2.0, -1.0, 3.0])
+
+    def frame(std):
+        al = Alignment(
+            rotation=np.eye(3),
+            rotation_vector_deg=theta,
+            rotation_std_deg=np.asarray(std, dtype=float),
+        )
+        return _measured_frame(al, inc, "gyro")
+
+    exact = frame([0.0, 0.0, 0.0])
+    assert exact["frame"] == pytest.approx(rotation_heading_error_deg(theta, inc))
+    half = frame([tau, tau, tau])
+    assert half["frame"] == pytest.approx(
+        rotation_heading_error_deg(theta / 2, inc, np.full(3, tau / math.sqrt(2)))
+    )
+    assert half["posterior_rotation_deg"] == pytest.approx(np.linalg.norm(theta) / 2)
+    vague = frame([np.inf, 1e6, np.inf])
+    prior = rotation_heading_error_deg(np.zeros(3), inc, np.full(3, tau))
+    assert vague["frame"] == pytest.approx(prior, rel=1e-3)
+    # one axis well measured, the others not: only that axis keeps its value
+    mixed = frame([0.0, np.inf, np.inf])
+    assert mixed["frame"] == pytest.approx(
+        rotation_heading_error_deg([2.0, 0.0, 0.0], inc, [0.0, tau, tau]), rel=1e-3
+    )
+
+
 def test_rotation_advice_names_an_axis_only_when_one_is_missing():
     from magfit.analysis.diagnostics import _rotation_advice
 

@@ -551,14 +551,29 @@ def rotation_heading_error_deg(
 
 
 def _measured_frame(al: Any, inclination: float, source: str) -> dict:
-    """:func:`frame_error`'s result for a measured rotation (an ``Alignment``)."""
+    r""":func:`frame_error`'s result for a measured rotation (an ``Alignment``).
+
+    The measured rotation vector ``θ̂`` (std ``σ`` per component) is combined with the
+    prior of the undetermined case, ``θ ~ N(0, τ²)`` per component with
+    ``τ =`` :data:`FRAME_PRIOR_STD_DEG`, as a Gaussian posterior: mean
+    ``θ̂ τ²/(τ² + σ²)``, std ``τσ/√(τ² + σ²)``. A well measured component (``σ ≪ τ``)
+    keeps its value and std; a component the data hardly determine (``σ ≫ τ``, e.g. a
+    rotation about an axis the motion never turned about) falls back to the prior
+    instead of adding its whole measurement noise to the prediction.
+    """
     std = np.where(np.isfinite(al.rotation_std_deg), al.rotation_std_deg, 180.0)
+    theta = np.asarray(al.rotation_vector_deg, dtype=float)
+    tau2 = FRAME_PRIOR_STD_DEG**2
+    gain = tau2 / (tau2 + std * std)
+    mean, post_std = gain * theta, np.sqrt(gain) * std
     return {
-        "frame": rotation_heading_error_deg(al.rotation_vector_deg, inclination, std),
+        "frame": rotation_heading_error_deg(mean, inclination, post_std),
         "determined": True,
         "source": source,
-        "rotation_deg": float(np.linalg.norm(al.rotation_vector_deg)),
+        "rotation_deg": float(np.linalg.norm(theta)),
         "rotation_std_deg": [float(v) for v in std],
+        "posterior_rotation_deg": float(np.linalg.norm(mean)),
+        "posterior_std_deg": [float(v) for v in post_std],
     }
 
 
