@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -534,3 +535,49 @@ def test_jackknife_covariance_of_the_mean_is_the_classical_one():
     loo = [(x.sum(0) - row) / (len(x) - 1) for row in x]  # leave-one-out means
     # for the mean, the jackknife variance is the sample covariance over n (Quenouille)
     np.testing.assert_allclose(jackknife_covariance(loo), np.cov(x.T) / len(x), rtol=1e-12)
+
+
+def test_the_gyro_form_leaves_out_the_samples_a_robust_fit_distrusted():
+    # a disturbance burst of 60 samples: robust-quadric down-weights it, the plain gyro
+    # system does not, so its ellipsoid disagrees with the fit and its rotation is pulled.
+    # Left out of the gyro system, the two agree and the rotation is the clean data's.
+    from magfit.attitude.align import distrusted_samples
+    from magfit.studies.simulate import simulate_scenario
+
+    for seed in (1, 2, 3):
+        rec = simulate_scenario("paper-cb", seed=seed).recordings["calib"]
+        mag = rec.mag.copy()
+        mag[100:160] += [150.0, -80.0, 60.0]  # mG
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            robust = magfit.fit(mag, "robust-quadric")
+            clean = gyro_alignment(magfit.fit(rec.mag, "quadric"), rec.mag, rec.gyr, rec.t)
+        mask = distrusted_samples(robust, len(mag))
+        assert mask[100:160].mean() > 0.8 and mask.sum() < 70
+        plain = gyro_alignment(robust, mag, rec.gyr, rec.t)
+        kept = gyro_alignment(robust, mag, rec.gyr, rec.t, exclude=mask)
+        assert kept.extra["shape_mismatch"] < 0.5 * plain.extra["shape_mismatch"]
+        assert kept.n_used < plain.n_used
+        near = _angle_deg(kept.rotation, clean.rotation)
+        assert near < 0.3 < _angle_deg(plain.rotation, clean.rotation), near
+        # and through a fit: aligned on the robust base uses the same samples
+        rec_burst = magfit.Recording(mag=mag, gyr=rec.gyr, t=rec.t)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out = magfit.fit(rec_burst, "aligned", base="robust-quadric", source="gyro")
+        assert out.diagnostics["alignment"]["n_used"] == kept.n_used
+
+
+def test_distrusted_samples_only_for_a_robust_fit_of_the_same_samples():
+    from magfit.attitude.align import distrusted_samples
+
+    y = inertial_data(400, noise=2.0, seed=3)["mag"]
+    y[50:70] += [200.0, 0.0, 0.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        robust = magfit.fit(y, "robust-quadric")
+        plain = magfit.fit(y, "quadric")
+    mask = distrusted_samples(robust, len(y))
+    assert mask is not None and mask[50:70].all()
+    assert distrusted_samples(plain, len(y)) is None  # no robust weights
+    assert distrusted_samples(robust, len(y) + 1) is None  # another set of samples

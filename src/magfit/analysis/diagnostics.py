@@ -54,6 +54,7 @@ from magfit.analysis.uncertainty import (
 from magfit.attitude.align import (
     MIN_DIVERSITY,
     MIN_STATIC,
+    distrusted_samples,
     dot_product_alignment,
     down_vectors,
     gyro_alignment,
@@ -616,7 +617,9 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
                 return _measured_frame(al, inclination, "accelerometer")
     if gyr is not None and t is not None and len(gyr) == len(mag):
         try:
-            g = gyro_alignment(calibration, mag, gyr, t)
+            g = gyro_alignment(
+                calibration, mag, gyr, t, exclude=distrusted_samples(calibration, len(mag))
+            )
         except (InputError, np.linalg.LinAlgError):
             g = None
         if (

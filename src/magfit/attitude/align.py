@@ -64,6 +64,7 @@ __all__ = [
     "GRAVITY",
     "Alignment",
     "align_calibration",
+    "distrusted_samples",
     "dot_product_alignment",
     "down_vectors",
     "estimate_gyro_bias_and_offset",
@@ -420,9 +421,19 @@ def gyro_calibration(
 
 
 def _gyro_solutions(
-    mag, gyr, t, lags: tuple[float, ...], field_strength: float, gyro_bias, time_offset_s: float
+    mag,
+    gyr,
+    t,
+    lags: tuple[float, ...],
+    field_strength: float,
+    gyro_bias,
+    time_offset_s: float,
+    exclude: np.ndarray | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """:func:`gyro_calibration` at each of ``lags``, on one integration of the rates."""
+    """:func:`gyro_calibration` at each of ``lags``, on one integration of the rates.
+
+    ``exclude`` (bool, shape (N,)) drops the sample pairs with an excluded end.
+    """
     mag = as_mag_array(mag)
     gyr = as_mag_array(gyr, "gyr")
     t = np.asarray(t, dtype=float)
@@ -439,6 +450,11 @@ def _gyro_solutions(
     out = []
     for number, lag_s in enumerate(lags):
         k, j = _pairs(t, lag_s)
+        if exclude is not None:
+            keep = ~(exclude[k] | exclude[j])
+            if keep.sum() < 5:
+                raise InputError("fewer than 5 sample pairs outside the excluded samples")
+            k, j = k[keep], j[keep]
         rows = _gyro_rows(u, orient, k, j)
         _, _, vt = np.linalg.svd(rows, full_matrices=False)
         offset, matrix = _gyro_solution(vt[-1], mu, scale, mag, field_strength)
@@ -664,6 +680,7 @@ def gyro_alignment(
     lag_s: float = 0.5,
     estimate_bias: bool = False,
     test_above: float = MAX_SHAPE_MISMATCH,
+    exclude: np.ndarray | None = None,
 ) -> Alignment:
     r"""Rotation ``R`` with ``R W ≈ W_gyro`` (Procrustes) from :func:`gyro_calibration`.
 
@@ -682,6 +699,10 @@ def gyro_alignment(
     test_above : float
         Shape mismatch above which the jackknife test is made (default
         :data:`MAX_SHAPE_MISMATCH`, where :func:`gyro_shape_refusal` needs it; 0: always).
+    exclude : ndarray of bool, shape (N,), optional
+        Samples the magnitude fit did not trust (a robust fit's down-weighted ones): the
+        sample pairs that end on one are left out of the gyro system, so that it and the
+        fit it is compared with rest on the same samples.
 
     Returns
     -------
@@ -701,7 +722,7 @@ def gyro_alignment(
         bias, offset, info = estimate_gyro_bias_and_offset(mag, gyr, t, lag_s=lag_s)
         info = {**info, "gyro_bias": bias.tolist(), "time_offset_s": offset}
     solutions = _gyro_solutions(
-        mag, gyr, t, (lag_s, 0.5 * lag_s), calibration.field_strength, bias, offset
+        mag, gyr, t, (lag_s, 0.5 * lag_s), calibration.field_strength, bias, offset, exclude
     )
     w_ref_inv = np.linalg.inv(w_ref)
     (_, w_g, n, jackknife), (_, w_half, _, _) = solutions
@@ -961,9 +982,47 @@ def align_calibration(
     return out
 
 
+#: Methods whose ``downweighted_indices`` are positions of the samples they were fitted on
+#: (one robust weight per sample); ``auto`` counts when it chose one of them.
+PER_SAMPLE_WEIGHTS = ("robust-quadric",)
+
+
+def distrusted_samples(calibration: Calibration, n: int) -> np.ndarray | None:
+    r"""The samples a robust fit down-weighted (bool, shape (n,)), when it lists them all.
+
+    Only for a fit by one of :data:`PER_SAMPLE_WEIGHTS` of these ``n`` samples
+    (``n_samples`` 0, as inside a method, or ``n``); ``None`` otherwise.
+    """
+    d = calibration.diagnostics
+    method = calibration.method or d.get("base_method") or ""
+    if method == "auto":
+        method = d.get("auto", {}).get("choice", {}).get("model", "")
+    elif not method and "scale" in d and "loss" in d and "solver" not in d:
+        method = "robust-quadric"  # its bare result, inside a method (no name set yet)
+    if method not in PER_SAMPLE_WEIGHTS or calibration.n_samples not in (0, n):
+        return None
+    idx = d.get("downweighted_indices")
+    if not idx or d.get("downweighted_truncated") or d.get("n_downweighted") != len(idx):
+        return None
+    idx = np.asarray(idx, dtype=int)
+    if idx.min() < 0 or idx.max() >= n:
+        return None
+    mask = np.zeros(n, bool)
+    mask[idx] = True
+    return mask
+
+
 def _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias=False) -> Alignment | None:
     try:
-        return gyro_alignment(calibration, mag, gyr, t, lag_s=lag_s, estimate_bias=gyro_bias)
+        return gyro_alignment(
+            calibration,
+            mag,
+            gyr,
+            t,
+            lag_s=lag_s,
+            estimate_bias=gyro_bias,
+            exclude=distrusted_samples(calibration, len(mag)),
+        )
     except (InputError, np.linalg.LinAlgError):
         return None
 
