@@ -543,3 +543,30 @@ def test_tilt_aided_parameter_term_matches_monte_carlo_on_near_planar_data():
     predicted = math.sqrt(np.mean(np.square(preds)))
     assert 0.5 < predicted / measured < 2.0, (predicted, measured)  # the ×2 of the target
     assert np.median(magnitude_only) > 3 * predicted
+
+
+def test_a_gyro_aligned_frame_carries_the_gyro_rotations_jackknife_std():
+    # measured again by the same gyro form, a calibration that form aligned shows no
+    # rotation by construction; its remaining error is the rotation's sampling error (the
+    # block jackknife), not the agreement between two lags, which the spd fit keeps
+    from magfit.analysis.diagnostics import frame_error
+    from magfit.attitude.align import gyro_alignment
+    from magfit.studies.simulate import simulate_scenario
+
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    data = magfit.Recording(mag=rec.mag, gyr=rec.gyr, t=rec.t)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        aligned = magfit.fit(data, "aligned", source="gyro")
+        spd = magfit.fit(data, "quadric")
+    assert aligned.frame == "aligned" and aligned.diagnostics["alignment"]["source"] == "gyro"
+    lags = gyro_alignment(aligned, data.mag, data.gyr, data.t)
+    full = gyro_alignment(aligned, data.mag, data.gyr, data.t, jackknife_rotation=True)
+    assert "rotation_jackknife_std_deg" not in lags.extra  # below 1 %: not computed
+    assert "shape_test" not in full.extra  # the jackknife alone, without the shape test
+    jack = np.asarray(full.extra["rotation_jackknife_std_deg"])
+    want = np.maximum(np.asarray(lags.rotation_std_deg), jack)
+    np.testing.assert_allclose(frame_error(aligned, data, 1.0)["rotation_std_deg"], want)
+    assert max(jack) > 3 * max(lags.rotation_std_deg[1:])
+    spd_lags = gyro_alignment(spd, data.mag, data.gyr, data.t).rotation_std_deg
+    np.testing.assert_allclose(frame_error(spd, data, 1.0)["rotation_std_deg"], spd_lags)

@@ -551,7 +551,7 @@ def rotation_heading_error_deg(
     return float(np.degrees(np.sqrt(np.mean(var))))
 
 
-def _measured_frame(al: Any, inclination: float, source: str) -> dict:
+def _measured_frame(al: Any, inclination: float, source: str, jackknife: bool = False) -> dict:
     r""":func:`frame_error`'s result for a measured rotation (an ``Alignment``).
 
     The measured rotation vector ``θ̂`` (std ``σ`` per component) is combined with the
@@ -562,7 +562,11 @@ def _measured_frame(al: Any, inclination: float, source: str) -> dict:
     rotation about an axis the motion never turned about) falls back to the prior
     instead of adding its whole measurement noise to the prediction.
     """
-    std = np.where(np.isfinite(al.rotation_std_deg), al.rotation_std_deg, 180.0)
+    std = np.asarray(al.rotation_std_deg, dtype=float)
+    jack = (al.extra or {}).get("rotation_jackknife_std_deg") if jackknife else None
+    if jack is not None:  # the rotation's own sampling error (frame_error says when)
+        std = np.maximum(std, np.asarray(jack, dtype=float))
+    std = np.where(np.isfinite(std), std, 180.0)
     theta = np.asarray(al.rotation_vector_deg, dtype=float)
     tau2 = FRAME_PRIOR_STD_DEG**2
     gain = tau2 / (tau2 + std * std)
@@ -616,9 +620,18 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
             if al is not None and al.diversity >= MIN_DIVERSITY:
                 return _measured_frame(al, inclination, "accelerometer")
     if gyr is not None and t is not None and len(gyr) == len(mag):
+        applied = calibration.diagnostics.get("alignment", {})
+        # a calibration the gyro form aligned measures ≈ 0 against the same gyro form by
+        # construction: what it leaves is the rotation's own sampling error, its jackknife
+        by_gyro = bool(applied.get("applied")) and applied.get("source") == "gyro"
         try:
             g = gyro_alignment(
-                calibration, mag, gyr, t, exclude=distrusted_samples(calibration, len(mag))
+                calibration,
+                mag,
+                gyr,
+                t,
+                exclude=distrusted_samples(calibration, len(mag)),
+                jackknife_rotation=by_gyro,
             )
         except (InputError, np.linalg.LinAlgError):
             g = None
@@ -627,7 +640,7 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
             and np.all(np.isfinite(g.rotation_vector_deg))
             and g.extra["shape_mismatch"] <= GYRO_SHAPE_LIMIT
         ):
-            out = _measured_frame(g, inclination, "gyro")
+            out = _measured_frame(g, inclination, "gyro", jackknife=by_gyro)
             out["shape_mismatch"] = float(g.extra["shape_mismatch"])
             return out
     al = calibration.diagnostics.get("alignment", {})

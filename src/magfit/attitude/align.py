@@ -681,6 +681,7 @@ def gyro_alignment(
     estimate_bias: bool = False,
     test_above: float = MAX_SHAPE_MISMATCH,
     exclude: np.ndarray | None = None,
+    jackknife_rotation: bool = False,
 ) -> Alignment:
     r"""Rotation ``R`` with ``R W ≈ W_gyro`` (Procrustes) from :func:`gyro_calibration`.
 
@@ -703,6 +704,10 @@ def gyro_alignment(
         Samples the magnitude fit did not trust (a robust fit's down-weighted ones): the
         sample pairs that end on one are left out of the gyro system, so that it and the
         fit it is compared with rest on the same samples.
+    jackknife_rotation : bool
+        Compute the rotation's block-jackknife std whatever the mismatch (the shape test
+        only above ``test_above``): the uncertainty of the rotation itself, where
+        ``rotation_std_deg`` is the agreement between two lags.
 
     Returns
     -------
@@ -730,16 +735,15 @@ def gyro_alignment(
     spread = np.abs(np.degrees(matrix_rotvec(nearest_rotation(w_half @ w_ref_inv) @ rot.T)))
     m_ref = w_ref.T @ w_ref
     mismatch = float(np.linalg.norm(w_g.T @ w_g - m_ref) / np.linalg.norm(m_ref))
-    if jackknife is not None and mismatch > test_above:
+    tested = mismatch > test_above
+    if jackknife is not None and (tested or jackknife_rotation):
         replicates = jackknife()
         # the rotation's block-jackknife std (contiguous blocks of sample pairs)
         turns = [matrix_rotvec(nearest_rotation(w @ w_ref_inv) @ rot.T) for w in replicates]
         jack = np.degrees(np.sqrt(np.diag(jackknife_covariance(turns))))
-        info = {
-            **info,
-            "shape_test": shape_test(w_g, replicates, w_ref),
-            "rotation_jackknife_std_deg": jack.tolist(),
-        }
+        info = {**info, "rotation_jackknife_std_deg": jack.tolist()}
+        if tested:
+            info["shape_test"] = shape_test(w_g, replicates, w_ref)
     return Alignment(
         rotation=rot,
         rotation_vector_deg=np.degrees(matrix_rotvec(rot)),
