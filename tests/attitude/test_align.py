@@ -581,3 +581,11 @@ def test_distrusted_samples_only_for_a_robust_fit_of_the_same_samples():
     assert mask is not None and mask[50:70].all()
     assert distrusted_samples(plain, len(y)) is None  # no robust weights
     assert distrusted_samples(robust, len(y) + 1) is None  # another set of samples
+
+
+@pytest.mark.parametrize("bad", [np.zeros(5, bool), np.zeros(300), [1, 0, 1]])
+def test_gyro_alignment_refuses_an_exclusion_mask_of_the_wrong_kind(bad):
+    y, gyr, t = _smooth_trajectory(duration=3.0)
+    cal = magfit.fit(y, "quadric", field_strength=F_MG)
+    with pytest.raises(InputError, match="`exclude` must be a boolean array"):
+        gyro_alignment(cal, y, gyr, t, exclude=bad)

@@ -703,7 +703,8 @@ def gyro_alignment(
     exclude : ndarray of bool, shape (N,), optional
         Samples the magnitude fit did not trust (a robust fit's down-weighted ones): the
         sample pairs that end on one are left out of the gyro system, so that it and the
-        fit it is compared with rest on the same samples.
+        fit it is compared with rest on the same samples (the bias estimate of
+        ``estimate_bias`` still uses every pair).
     jackknife_rotation : bool
         Compute the rotation's block-jackknife std whatever the mismatch (the shape test
         only above ``test_above``): the uncertainty of the rotation itself, where
@@ -722,6 +723,10 @@ def gyro_alignment(
         :data:`SHAPE_TEST_BLOCKS` contiguous blocks of sample pairs.
     """
     w_ref = calibration.soft_iron_matrix
+    if exclude is not None:
+        exclude = np.asarray(exclude)
+        if exclude.dtype != bool or exclude.shape != (len(mag),):
+            raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
     bias, offset, info = None, 0.0, {}
     if estimate_bias:
         bias, offset, info = estimate_gyro_bias_and_offset(mag, gyr, t, lag_s=lag_s)
