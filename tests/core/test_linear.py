@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from helpers import unit_vectors
-from magfit.core import linear
+from magfit.core import numeric
 from magfit.core.linear import (
     SYMMETRIC_FORM,
     QuadricDesign,
@@ -125,7 +125,7 @@ def test_gram_lstsq_matches_numpy_lstsq():
 def test_chunked_gram_is_the_gram_of_the_whole_design(monkeypatch, chunk):
     # chunks of 7 and 64 rows (the last one short), or one chunk: the pre-conditioned
     # design built chunk by chunk into work arrays sums to the one built at once
-    monkeypatch.setattr(linear, "CHUNK", chunk)
+    monkeypatch.setattr(numeric, "CHUNK", chunk)
     y, _, _ = _ellipsoid(333, seed=4)
     before = y.copy()
     mu, s = precondition(y)

@@ -26,6 +26,7 @@ from magfit.core.numeric import (
     CHUNK,
     SYM_PAIRS,
     centre_and_scatter,
+    centred_chunks,
     row_norms,
     symmetric_matrix,
 )
@@ -206,24 +207,18 @@ def chunked_gram(
     -------
     ndarray, shape (nrows, nrows)
     """
-    n = len(x)
-    if centred_t is not None and n <= CHUNK:
-        block = np.empty((nrows, n))
+    if centred_t is not None and centred_t.shape[1] == len(x):
+        block = np.empty((nrows, len(x)))
         build_t(centred_t / scale, block)
         return block @ block.T
     gram = np.zeros((nrows, nrows))
-    size = min(CHUNK, n)
-    block = np.empty((nrows, size))
-    work = None if mu is None else np.empty((x.shape[1], size))
-    for start in range(0, n, CHUNK):
-        chunk = x[start : start + CHUNK]
-        if work is None:
-            ut = chunk.T
-        else:  # pre-conditioned into the one work array (never a view of x)
-            ut = work[:, : len(chunk)]
-            np.subtract(chunk.T, mu[:, None], out=ut)
+    block = None
+    for ut in centred_chunks(x, mu):  # pre-conditioned in one work array when mu is given
+        if mu is not None:
             ut /= scale
-        out = block[:, : len(chunk)]
+        if block is None:  # the first chunk is the longest
+            block = np.empty((nrows, ut.shape[1]))
+        out = block[:, : ut.shape[1]]
         build_t(ut, out)
         gram += out @ out.T
     return gram

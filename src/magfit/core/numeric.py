@@ -15,6 +15,7 @@ __all__ = [
     "all_finite",
     "calibrated_norms",
     "centre_and_scatter",
+    "centred_chunks",
     "magnitude_rms",
     "robust_sigma",
     "row_norms",
@@ -62,16 +63,12 @@ def centre_and_scatter(
         d = np.array(mag.T, order="C")  # always a copy: fast rows
         d -= mu[:, None]
         return (mu, d @ d.T, d) if keep_centred else (mu, d @ d.T)
-    work = np.empty((3, CHUNK))
     ones = np.ones(CHUNK)
     centre = ones @ mag[:CHUNK] / CHUNK
     total = np.zeros(3)
     scatter = np.zeros((3, 3))
-    for start in range(0, n, CHUNK):
-        block = mag[start : start + CHUNK]
-        d = work[:, : len(block)]
-        np.subtract(block.T, centre[:, None], out=d)
-        total += d @ ones[: len(block)]
+    for d in centred_chunks(mag, centre):
+        total += d @ ones[: d.shape[1]]
         scatter += d @ d.T
     delta = total / n
     scatter -= n * np.outer(delta, delta)
@@ -104,17 +101,30 @@ def row_norms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
 
-def _norm_chunks(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> Iterator[np.ndarray]:
-    """``|W (y_k − o)|`` of the rows of ``mag`` (N, 3), :data:`CHUNK` rows at a time.
+def centred_chunks(x: np.ndarray, centre: np.ndarray | None) -> Iterator[np.ndarray]:
+    r"""``(x − centre)ᵀ`` of the rows of ``x`` (N, m), :data:`CHUNK` rows at a time.
 
-    Each chunk is centred into one work array (never a view of ``mag``); every yielded
-    array is new.
+    Each chunk, shape (m, ≤ :data:`CHUNK`), is written into one work array that the next
+    chunk overwrites (never a view of ``x``, which is left unchanged): the memory beyond
+    ``x`` is one chunk whatever N is. With ``centre=None`` the chunks are views ``xᵀ``
+    of ``x`` itself (read them, do not write them).
     """
-    work = np.empty((3, min(CHUNK, len(mag))))
-    for start in range(0, len(mag), CHUNK):
-        block = mag[start : start + CHUNK]
+    if centre is None:
+        for start in range(0, len(x), CHUNK):
+            yield x[start : start + CHUNK].T
+        return
+    work = np.empty((x.shape[1], min(CHUNK, len(x))))
+    for start in range(0, len(x), CHUNK):
+        block = x[start : start + CHUNK]
         d = work[:, : len(block)]
-        np.subtract(block.T, offset[:, None], out=d)
+        np.subtract(block.T, centre[:, None], out=d)
+        yield d
+
+
+def _norm_chunks(mag: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> Iterator[np.ndarray]:
+    """``|W (y_k − o)|`` of the rows of ``mag`` (N, 3), :data:`CHUNK` rows at a time (each
+    yielded array is new)."""
+    for d in centred_chunks(mag, offset):
         m = matrix @ d
         yield np.sqrt(np.einsum("ij,ij->j", m, m))
 
