@@ -581,6 +581,10 @@ def test_distrusted_samples_only_for_a_robust_fit_of_the_same_samples():
     assert mask is not None and mask[50:70].all()
     assert distrusted_samples(plain, len(y)) is None  # no robust weights
     assert distrusted_samples(robust, len(y) + 1) is None  # another set of samples
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        on_robust = magfit.fit(y, "aligned", base="robust-quadric")
+    np.testing.assert_array_equal(distrusted_samples(on_robust, len(y)), mask)  # its base
 
 
 @pytest.mark.parametrize("bad", [np.zeros(5, bool), np.zeros(300), [1, 0, 1]])

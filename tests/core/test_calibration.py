@@ -553,3 +553,17 @@ def test_truncated_json_text_is_refused_cleanly():
     for end in range(len(text) - 2):
         with pytest.raises(InputError):
             Calibration.from_json_text(text[:end])
+
+
+def test_model_is_the_fit_behind_the_result():
+    cal = Calibration(np.zeros(3), np.eye(3), method="sphere")
+    assert cal.model == "sphere"
+    auto = Calibration(
+        np.zeros(3), np.eye(3), method="auto", diagnostics={"auto": {"choice": {"model": "nxp7"}}}
+    )
+    assert auto.model == "nxp7"
+    aligned = Calibration(
+        np.zeros(3), np.eye(3), method="aligned", diagnostics={"base_method": "robust-quadric"}
+    )
+    assert aligned.model == "robust-quadric"
+    assert Calibration(np.zeros(3), np.eye(3), method="auto").model == ""

@@ -128,3 +128,21 @@ def test_resolve_returns_copy_of_preset():
     _spec, preset = resolve("A")
     preset["precondition"] = True
     assert resolve("A")[1] == {"precondition": False}
+
+
+def test_call_names_the_result_after_the_method():
+    # inside a method (auto, aligned) a result is not finished by magfit.fit: call gives
+    # it the registry key, so that auto can tell li-griffiths from quadric
+    from helpers import hyperboloid_data
+    from magfit.methods.auto import _ellipsoid
+    from magfit.methods.problem import FitProblem
+    from magfit.methods.registry import call, check_options
+
+    spec, preset = resolve("sphere")
+    problem = FitProblem(mag=ellipsoid_data(300, seed=2))
+    assert call(spec, problem, check_options(spec, preset)).method == "sphere"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bent = _ellipsoid(FitProblem(mag=hyperboloid_data(600)), None)
+        plain = _ellipsoid(problem, None)
+    assert (bent.method, plain.method) == ("li-griffiths", "quadric")

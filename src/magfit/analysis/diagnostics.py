@@ -293,11 +293,8 @@ _MODEL_FREE = {
 
 
 def _free_parameters(calibration: Calibration) -> str:
-    """The parameter family of the model behind ``calibration`` (``auto``: the chosen one)."""
-    name = calibration.method or ""
-    if name == "auto":
-        name = calibration.diagnostics.get("auto", {}).get("choice", {}).get("model", "")
-    return _MODEL_FREE.get(name, "full")
+    """The parameter family of the model behind ``calibration`` (:attr:`Calibration.model`)."""
+    return _MODEL_FREE.get(calibration.model, "full")
 
 
 #: Default ``target_deg`` of :func:`assess` (docs/verdict.md): half the 3° heading error

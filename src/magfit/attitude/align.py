@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -429,9 +430,11 @@ def _gyro_solutions(
     gyro_bias,
     time_offset_s: float,
     exclude: np.ndarray | None = None,
-) -> list[tuple[np.ndarray, np.ndarray, int]]:
+) -> list[tuple[np.ndarray, np.ndarray, int, Callable[[], list[np.ndarray]] | None]]:
     """:func:`gyro_calibration` at each of ``lags``, on one integration of the rates.
 
+    Each entry is the offset, the matrix, the number of sample pairs and, for the first
+    lag with enough pairs, a function giving the block-jackknife matrices (else ``None``).
     ``exclude`` (bool, shape (N,)) drops the sample pairs with an excluded end.
     """
     mag = as_mag_array(mag)
@@ -999,16 +1002,12 @@ PER_SAMPLE_WEIGHTS = ("robust-quadric",)
 def distrusted_samples(calibration: Calibration, n: int) -> np.ndarray | None:
     r"""The samples a robust fit down-weighted (bool, shape (n,)), when it lists them all.
 
-    Only for a fit by one of :data:`PER_SAMPLE_WEIGHTS` of these ``n`` samples
-    (``n_samples`` 0, as inside a method, or ``n``); ``None`` otherwise.
+    Only for a model (:attr:`Calibration.model`) in :data:`PER_SAMPLE_WEIGHTS` fitted on
+    these ``n`` samples (``n_samples`` 0, as inside a method, or ``n``); ``None``
+    otherwise.
     """
     d = calibration.diagnostics
-    method = calibration.method or d.get("base_method") or ""
-    if method == "auto":
-        method = d.get("auto", {}).get("choice", {}).get("model", "")
-    elif not method and "scale" in d and "loss" in d and "solver" not in d:
-        method = "robust-quadric"  # its bare result, inside a method (no name set yet)
-    if method not in PER_SAMPLE_WEIGHTS or calibration.n_samples not in (0, n):
+    if calibration.model not in PER_SAMPLE_WEIGHTS or calibration.n_samples not in (0, n):
         return None
     idx = d.get("downweighted_indices")
     if not idx or d.get("downweighted_truncated") or d.get("n_downweighted") != len(idx):

@@ -487,6 +487,16 @@ class Calibration:
     def __post_init__(self) -> None:
         self.validate()
 
+    @property
+    def model(self) -> str:
+        r"""Registry key of the model behind the result: ``auto``'s chosen model,
+        ``aligned``'s base method, else :attr:`method` (``""`` when not known)."""
+        if self.method == "auto":
+            return self.diagnostics.get("auto", {}).get("choice", {}).get("model", "")
+        if self.method == "aligned":
+            return self.diagnostics.get("base_method", self.method)
+        return self.method
+
     def validate(self) -> None:
         r"""Check every field and normalise its type in place.
 

@@ -296,16 +296,20 @@ def run(name: str, problem, **options) -> Calibration:
 
 
 def call(found: MethodSpec, problem, options: dict) -> Calibration:
-    """Run ``found``'s function with validated ``options``.
+    """Run ``found``'s function with validated ``options``; the result's ``method`` is
+    ``found.key`` when the function left it empty.
 
     A result the method marked successful but that is no calibration (a reflection, a
     singular or non-finite matrix: :class:`~magfit.core.calibration.InvalidCalibrationError`)
     comes back as a failed result instead of an exception.
     """
     try:
-        return found.func(problem, **options)
+        cal = found.func(problem, **options)
     except InvalidCalibrationError as exc:
-        return exc.failed()
+        cal = exc.failed()
+    if not cal.method:  # named here, so that a caller inside a method can tell (auto)
+        cal.method = found.key
+    return cal
 
 
 def option_tables() -> str:
