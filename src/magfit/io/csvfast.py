@@ -109,14 +109,14 @@ class _Block(io.RawIOBase):
         A line of blanks, tabs and a CR is blank: pandas skips it.
         """
         data, end = self._data, self._end
-        start = 0
-        while start < end or (start == 0 and self._head):
+        start, head = 0, self._head  # the carried part belongs to the first line only
+        while start < end or head:
             stop = data.find(b"\n", start, end)
             stop = end if stop == -1 else stop
-            line = self._head + data[:stop] if start == 0 else data[start:stop]
+            line = head + data[start:stop]
             if line.strip(b" \t\r"):
                 return line
-            start = stop + 1
+            start, head = stop + 1, b""
         return None
 
 
