@@ -218,6 +218,16 @@ def test_script_parses():
     assert done.returncode == 0, done.stderr
 
 
+def _to_fixed(value: float, digits: int) -> float:
+    """JavaScript's ``value.toFixed(digits)`` as a number: the exact binary value rounded,
+    a tie to the larger neighbour (Python's ``round`` takes the even one: 56.25 → 56.2,
+    where the page shows 56.3)."""
+    from decimal import ROUND_HALF_UP, Decimal
+
+    step = Decimal(1).scaleb(-digits)
+    return float(Decimal(value).quantize(step, rounding=ROUND_HALF_UP))
+
+
 @NO_CHROMIUM
 def test_page_in_headless_chromium(tmp_path):
     seed = int(os.environ.get("MAGFIT_LIVE_SEED", "1"))
@@ -269,7 +279,8 @@ def test_page_in_headless_chromium(tmp_path):
             " +document.getElementById('coverage').textContent,"
             " document.getElementById('verdict').textContent]"
         )
-        assert final == [len(snap["raw"]), round(snap["coverage"]["percent"], 1), snap["verdict"]]
+        percent = _to_fixed(snap["coverage"]["percent"], 1)
+        assert final == [len(snap["raw"]), percent, snap["verdict"]]
         assert snap["has_acc"] and browser.js("!document.getElementById('dial-box').hidden")
         assert browser.messages() == []
 
