@@ -220,3 +220,24 @@ def test_robust_sigma_by_hand():
     # median 3, absolute deviations (2, 1, 0, 1, 97): their median is 1
     assert robust_sigma(np.array([1.0, 2.0, 3.0, 4.0, 100.0])) == pytest.approx(1.4826)
     assert robust_sigma(np.full(5, 2.0)) == 0.0
+
+
+def test_golden_minimum_finds_a_parabola_vertex_and_an_end():
+    calls = []
+
+    def parabola(x: float) -> float:
+        calls.append(x)
+        return (x - 0.3) ** 2 + 1.0
+
+    x, fx, n = numeric.golden_minimum(parabola, -1.0, 1.0, 1e-6)
+    assert abs(x - 0.3) < 1e-6 and abs(fx - 1.0) < 1e-12
+    assert n == len(calls)
+    # 2/0.618^k < 1e-6 after k = 31 shrinks: 2 + 31 interior points and the two ends
+    assert n == 2 + 31 + 2
+    # a minimum at the end of the bracket is returned as that end
+    x, fx, _ = numeric.golden_minimum(lambda v: v, 2.0, 5.0, 1e-3)
+    assert x == 2.0 and fx == 2.0
+    with pytest.raises(ValueError, match="lo < hi"):
+        numeric.golden_minimum(parabola, 1.0, 1.0, 1e-3)
+    with pytest.raises(ValueError, match="xtol"):
+        numeric.golden_minimum(parabola, 0.0, 1.0, 0.0)

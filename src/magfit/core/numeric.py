@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -16,6 +16,7 @@ __all__ = [
     "calibrated_norms",
     "centre_and_scatter",
     "centred_chunks",
+    "golden_minimum",
     "magnitude_rms",
     "robust_sigma",
     "row_norms",
@@ -224,3 +225,55 @@ def planarity_index(mag: np.ndarray, scatter: np.ndarray | None = None) -> float
     if eig[-1] <= 0:
         return 0.0
     return float(math.sqrt(max(eig[0], 0.0) / eig[-1]))
+
+
+#: ``(√5 − 1)/2``: the golden-section ratio.
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+def golden_minimum(
+    func: Callable[[float], float], lo: float, hi: float, xtol: float
+) -> tuple[float, float, int]:
+    r"""Minimum of a unimodal ``func`` on ``[lo, hi]`` by golden-section search.
+
+    Each step keeps the sub-interval that holds the smaller of two interior values and
+    shrinks the bracket by ``(√5 − 1)/2``, until it is narrower than ``xtol``; about
+    ``log(xtol/(hi − lo))/log 0.618`` evaluations. (SciPy's bounded Brent search does the
+    same job; importing ``scipy.optimize`` costs a ``fit`` more time than the search.)
+
+    Parameters
+    ----------
+    func : callable
+        ``float -> float``.
+    lo, hi : float
+        The bracket, ``lo < hi``.
+    xtol : float
+        Width (in ``x``) at which to stop, > 0.
+
+    Returns
+    -------
+    x : float
+        Where the smallest value seen was, including the two ends.
+    fx : float
+    evaluations : int
+    """
+    if not (hi > lo and xtol > 0):
+        raise ValueError("golden_minimum needs lo < hi and xtol > 0")
+    a, b = float(lo), float(hi)
+    c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+    fc, fd = func(c), func(d)
+    seen = [(fc, c), (fd, d)]
+    while b - a > xtol:
+        if fc <= fd:
+            b, d, fd = d, c, fc
+            c = b - _GOLDEN * (b - a)
+            fc = func(c)
+            seen.append((fc, c))
+        else:
+            a, c, fc = c, d, fd
+            d = a + _GOLDEN * (b - a)
+            fd = func(d)
+            seen.append((fd, d))
+    seen += [(func(float(lo)), float(lo)), (func(float(hi)), float(hi))]
+    fx, x = min(seen)
+    return x, fx, len(seen)

@@ -20,7 +20,7 @@ The fit (:func:`fit_compensated`):
 3. **Delay.** The residual sum of squares ``S(Δt)`` of step 2 is profiled on a grid of
    step ``min(5 ms, half the median sample interval)``, at least ``max_delay_s/20`` (at
    most 41 points) over ``[−max_delay_s, max_delay_s]``, then
-   refined by a bounded scalar search around the best grid point. The 95 % interval is
+   refined by a golden-section search around the best grid point. The 95 % interval is
    the set of grid delays with ``S(Δt) − S_min ≤ 3.84 σ̂²`` (the likelihood-ratio bound of
    one parameter, ``σ̂² = S_min/(N − p)``); successive samples are correlated, so it is a
    lower bound of the true uncertainty. A best delay on a bound of the search
@@ -57,6 +57,7 @@ from magfit.core.interference import (
     interference_field,
     unit_of,
 )
+from magfit.core.numeric import golden_minimum
 from magfit.core.recording import Recording
 from magfit.methods.lsq import magnitude_jacobian, magnitude_residual, solve
 
@@ -349,11 +350,9 @@ def fit_compensated(
             profile[float(delay)] = value
             return value
 
-        from scipy.optimize import minimize_scalar  # SciPy on use: start-up time
-
-        found = minimize_scalar(cost_at, bounds=(lo, hi), method="bounded", options={"xatol": 2e-4})
-        if found.fun < profile[best]:
-            best = float(found.x)
+        found, value, _ = golden_minimum(cost_at, lo, hi, 2e-4)
+        if value < profile[best]:
+            best = float(found)
     p, cost, xd = joint.solve(solutions.get(best, p), best)
     n, n_par = len(mag), len(p)
     sigma2 = cost / max(n - n_par, 1)
