@@ -64,13 +64,7 @@ from magfit.core.calibration import Calibration, _jsonable, spd_part
 from magfit.core.errors import InputError
 from magfit.core.grid import COVERAGE_GRID, REGION_GRID, EqualAreaGrid
 from magfit.core.interference import remove_interference
-from magfit.core.linear import (
-    precondition,
-    quadric_design,
-    quadric_parts,
-    quadric_to_ellipsoid,
-    sphere_lstsq,
-)
+from magfit.core.linear import algebraic_ellipsoid, precondition, quadric_design, sphere_lstsq
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter, robust_sigma
 from magfit.core.numeric import planarity_index as _planarity
 from magfit.core.recording import Recording, as_mag_array
@@ -424,26 +418,6 @@ def _distance_residual(offset: np.ndarray, matrix: np.ndarray, mag: np.ndarray) 
     return (norm - 1.0) / np.linalg.norm(h @ p, axis=1)
 
 
-def _algebraic_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    mu, s = precondition(mag)
-    if not s > 0:
-        return None
-    u = (mag - mu) / s
-    a = quadric_design(u, columns=range(9))
-    gram = a.T @ a
-    rhs = a.sum(axis=0)
-    lam = np.linalg.eigvalsh(gram)
-    if lam[0] > 1e-10 * lam[-1]:  # normal equations on pre-conditioned data (§2.2)
-        theta = np.linalg.solve(gram, rhs)
-    else:
-        theta, *_ = np.linalg.lstsq(a, np.ones(len(u)), rcond=None)
-    a_q, lin = quadric_parts(theta)
-    offset_u, w_u, _, message = quadric_to_ellipsoid(a_q, lin, -1.0)
-    if message or not np.all(np.isfinite(w_u)):
-        return None
-    return mu + s * offset_u, w_u / s
-
-
 def reference_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     r"""A robust 9-parameter ellipsoid fit (docs/theory.md §3.1) as ``(o, W)``, ``|m| = 1``.
 
@@ -453,7 +427,7 @@ def reference_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None
     missing part of the distortion (:func:`predict_heading_error`). ``None`` when the
     samples make no real ellipsoid.
     """
-    fit = _algebraic_ellipsoid(mag)
+    fit = algebraic_ellipsoid(mag)
     for _ in range(2):
         if fit is None:
             return None
@@ -462,7 +436,7 @@ def reference_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None
         keep = np.abs(r - np.median(r)) <= 3.5 * sigma
         if not sigma > 0 or keep.all() or keep.sum() < 20:
             break
-        fit = _algebraic_ellipsoid(mag[keep])
+        fit = algebraic_ellipsoid(mag[keep])
     return fit
 
 

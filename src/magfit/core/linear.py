@@ -36,6 +36,7 @@ __all__ = [
     "QUADRIC_TERMS",
     "SYMMETRIC_FORM",
     "QuadricDesign",
+    "algebraic_ellipsoid",
     "centre_and_scatter",
     "chunked_gram",
     "design_r_factor",
@@ -432,3 +433,40 @@ def sphere_lstsq(
     beta, cond = gram_lstsq(mag, mu, scale, _sphere_columns, 4, _sphere_rows, centred_t)
     centre = 0.5 * beta[:3]
     return centre, float(beta[3] + centre @ centre), cond
+
+
+def algebraic_ellipsoid(mag: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    r"""The 9-parameter algebraic ellipsoid of ``mag`` as ``(o, W)`` with ``|W (y − o)| ≈ 1``.
+
+    Method A's linear least squares (docs/theory.md §3.1, ``uᵀMu + lᵀu = 1`` on
+    pre-conditioned samples, normal equations when well conditioned), converted to an
+    offset and a symmetric matrix by :func:`quadric_to_ellipsoid`.
+
+    Parameters
+    ----------
+    mag : ndarray, shape (N, 3)
+        Raw samples.
+
+    Returns
+    -------
+    (ndarray, ndarray) or None
+        Offset, shape (3,), raw units, and ``W``, shape (3, 3), per raw unit; ``None``
+        when the samples make no real ellipsoid.
+    """
+    mu, s = precondition(mag)
+    if not s > 0:
+        return None
+    u = (mag - mu) / s
+    a = quadric_design(u, columns=range(9))
+    gram = a.T @ a
+    rhs = a.sum(axis=0)
+    lam = np.linalg.eigvalsh(gram)
+    if lam[0] > 1e-10 * lam[-1]:  # normal equations on pre-conditioned data (§2.2)
+        theta = np.linalg.solve(gram, rhs)
+    else:
+        theta, *_ = np.linalg.lstsq(a, np.ones(len(u)), rcond=None)
+    a_q, lin = quadric_parts(theta)
+    offset_u, w_u, _, message = quadric_to_ellipsoid(a_q, lin, -1.0)
+    if message or not np.all(np.isfinite(w_u)):
+        return None
+    return mu + s * offset_u, w_u / s
