@@ -259,8 +259,12 @@ def test_tyrex_hand_tumbling_not_worse(data_dir):
     al = magfit.fit(calib, "aligned")
     e_q = evaluate(quad, test, world="enu", forward="y")
     e_a = evaluate(al, test, world="enu", forward="y")
-    assert e_a.azimuth_rmse_deg <= e_q.azimuth_rmse_deg + 1e-9
-    assert e_a.heading_rmse_deg <= e_q.heading_rmse_deg + 1e-9
+    # the gyro form, with its time offset estimated, measures a rotation of about 0.1°
+    # and applies it; a rotation by θ moves no heading by more than θ
+    turn = al.diagnostics["alignment"].get("rotation_angle_deg", 0.0)
+    assert turn < 0.3
+    assert e_a.azimuth_rmse_deg <= e_q.azimuth_rmse_deg + turn + 1e-9
+    assert e_a.heading_rmse_deg <= e_q.heading_rmse_deg + turn + 1e-9
     # a naive DP on every (dynamic) sample is worse: the gates are what protect the user
     naive = dot_product_alignment(quad.apply(calib.mag), down_vectors(calib.acc))
     worse = quad.replace(soft_iron_matrix=naive.rotation @ quad.soft_iron_matrix)
@@ -319,7 +323,8 @@ def _gyro_form_oracle(mag, gyr, t, lag_s, field_strength):
 def test_gyro_form_equals_an_independent_implementation():
     y, gyr, t = _smooth_trajectory(seed=5, duration=12.0)
     cal = magfit.fit(y, "quadric", field_strength=F_MG)
-    al = gyro_alignment(cal, y, gyr, t)
+    # the system itself, at the rates' own times (no offset estimated)
+    al = gyro_alignment(cal, y, gyr, t, estimate_offset=False)
     for lag in (0.5, 0.25):  # the two lags gyro_alignment solves on one integration
         o, w, n = gyro_calibration(y, gyr, t, lag_s=lag, field_strength=F_MG)
         o_ref, w_ref, n_ref = _gyro_form_oracle(y, gyr, t, lag, F_MG)
@@ -386,6 +391,35 @@ def test_guard_refuses_a_rotation_that_moves_the_inclination():
     assert "spurious" in _guard(spurious)
 
 
+def test_the_time_offset_is_estimated_alone():
+    from magfit.attitude.align import estimate_gyro_bias_and_offset, estimate_time_offset
+    from magfit.studies.simulate import simulate_scenario
+
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    dt = float(np.median(np.diff(rec.t)))
+    # the simulator's rate is the mean over the following interval: half a sample early
+    # for the trapezoidal integration, so the offset found is -dt/2
+    offset, info = estimate_time_offset(rec.mag, rec.gyr, rec.t)
+    assert abs(offset + 0.5 * dt) < 0.1 * dt
+    assert info["residual_after"] < info["residual_before"]
+    late = np.vstack([rec.gyr[3:], rec.gyr[-3:]])  # gyro clock 3 samples (0.03 s) off
+    offset, _ = estimate_time_offset(rec.mag, late, rec.t)
+    assert abs(offset - (-3.0 * dt - 0.5 * dt)) < 0.1 * dt
+    # the joint estimate with the bias agrees (no bias here)
+    _, joint, _ = estimate_gyro_bias_and_offset(rec.mag, late, rec.t)
+    assert abs(joint - offset) < 0.3 * dt
+    # applied by default, it brings the gyro solution onto the magnitude fit's shape
+    cal = magfit.fit(rec, "quadric")
+    raw = gyro_alignment(cal, rec.mag, late, rec.t, estimate_offset=False)
+    fixed = gyro_alignment(cal, rec.mag, late, rec.t)
+    assert fixed.extra["time_offset_s"] == offset
+    assert fixed.extra["shape_mismatch"] < 0.2 * raw.extra["shape_mismatch"]
+    with pytest.raises(InputError, match="max_offset_s"):
+        estimate_time_offset(rec.mag, rec.gyr, rec.t, max_offset_s=0.0)
+    with pytest.raises(InputError, match="strictly increasing"):
+        estimate_time_offset(rec.mag, rec.gyr, rec.t[::-1])
+
+
 def test_gyro_bias_and_time_offset_are_estimated_jointly():
     from magfit.attitude.align import estimate_gyro_bias_and_offset
     from magfit.studies.simulate import simulate_scenario
@@ -399,7 +433,7 @@ def test_gyro_bias_and_time_offset_are_estimated_jointly():
     assert abs(got_offset - (-0.03 - 0.005)) < 0.003
     assert info["residual_after"] < 0.05 * info["residual_before"]
     cal = magfit.fit(rec, "quadric")
-    plain = gyro_alignment(cal, rec.mag, late, rec.t)
+    plain = gyro_alignment(cal, rec.mag, late, rec.t, estimate_offset=False)
     fixed = gyro_alignment(cal, rec.mag, late, rec.t, estimate_bias=True)
     assert fixed.extra["shape_mismatch"] < 0.01 < plain.extra["shape_mismatch"]
     # the refusal names the mismatch; with the bias removed nothing is held against it
@@ -593,3 +627,38 @@ def test_gyro_alignment_refuses_an_exclusion_mask_of_the_wrong_kind(bad):
     cal = magfit.fit(y, "quadric", field_strength=F_MG)
     with pytest.raises(InputError, match="`exclude` must be a boolean array"):
         gyro_alignment(cal, y, gyr, t, exclude=bad)
+
+
+def test_the_shape_test_counts_the_fits_own_variation():
+    # the gyro solution and the magnitude fit are both estimates from the same samples:
+    # a difference far outside the gyro replicates' spread alone is significant, but not
+    # when the fit's own block changes are as large as the difference
+    from magfit.attitude.align import shape_test
+
+    w = np.diag([1.0, 1.2, 0.9])
+    gyro = 1.02 * w
+    reps = [gyro * (1 + 1e-4 * k) for k in range(-10, 10)]
+    alone = shape_test(gyro, reps, w)
+    assert alone["significant"] == 1.0
+    rng = np.random.default_rng(3)
+    changes = []
+    for _ in range(20):
+        c = rng.normal(scale=0.03, size=(3, 3))
+        changes.append(0.5 * (c + c.T))
+    paired = shape_test(gyro, reps, w, changes)
+    assert paired["significant"] == 0.0 and paired["f"] < alone["f"]
+
+
+def test_the_shape_test_is_paired_with_the_magnitude_fit_on_real_disturbed_data(data_dir):
+    # BROAD 34 (a magnet attached 3 cm away): leaving out 0.6 % of the samples moves the
+    # magnitude fit's shape by 1.5 %; against the gyro replicates alone the 1.9 % mismatch
+    # looked significant, with the fit's own block variation it is not
+    rec = magfit.read_csv(
+        data_dir / "broad/34_disturbed_attached_magnet_3cm.csv.gz", unit="uT"
+    ).time_slice((45.0, 70.0))
+    cal = magfit.fit(rec, "auto")
+    assert cal.diagnostics["auto"]["choice"]["robust"]  # refitted without 0.6 %
+    al = cal.diagnostics["alignment"]
+    assert cal.frame == "aligned" and al["source"] == "gyro"
+    assert al["shape_mismatch"] > 0.01  # above the 1 % rule: the test decided
+    assert al["shape_test"]["paired"] == 1.0 and al["shape_test"]["significant"] == 0.0

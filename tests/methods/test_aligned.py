@@ -142,19 +142,19 @@ def test_another_base_method_is_used_and_recorded():
 
 
 def test_gyro_bias_option_makes_a_biased_gyro_usable():
-    # a gyro with a bias of about 1°/s and a clock 30 ms late: the plain gyro form's
-    # ellipsoid disagrees with the magnitude fit and the rotation is refused; with
-    # gyro_bias the two are estimated first, and the rotation is the clean gyro's
+    # a gyro with a bias of about 7°/s and a clock 30 ms late: the plain gyro form (which
+    # estimates the time offset alone) is too uncertain and the rotation is refused; with
+    # gyro_bias both are estimated first, and the rotation is the clean gyro's
     from magfit.studies.simulate import simulate_scenario
 
     rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
-    bias = np.array([0.02, -0.01, 0.015])  # rad/s
+    bias = np.array([0.1, -0.05, 0.07])  # rad/s
     late = np.vstack([rec.gyr[3:], rec.gyr[-3:]]) + bias
     biased = magfit.Recording(mag=rec.mag, gyr=late, t=rec.t)
     clean = magfit.fit(magfit.Recording(mag=rec.mag, gyr=rec.gyr, t=rec.t), "aligned")
     plain = magfit.fit(biased, "aligned", source="gyro")
     fixed = magfit.fit(biased, "aligned", source="gyro", gyro_bias=True)
-    assert plain.frame == "spd" and "ellipsoid differs from the fit" in plain.message
+    assert plain.frame == "spd" and "rotation is not determined well enough" in plain.message
     assert clean.frame == fixed.frame == "aligned"
     info = fixed.diagnostics["alignment"]
     np.testing.assert_allclose(info["gyro_bias"], bias, atol=1e-3)

@@ -47,8 +47,8 @@ import numpy as np
 from magfit.attitude.static import GRAVITY, static_mask
 from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
-from magfit.core.linear import precondition
-from magfit.core.numeric import robust_sigma
+from magfit.core.linear import algebraic_ellipsoid, precondition
+from magfit.core.numeric import golden_minimum, robust_sigma
 from magfit.core.recording import as_mag_array
 from magfit.core.rotations import (
     conjugate,
@@ -69,6 +69,7 @@ __all__ = [
     "dot_product_alignment",
     "down_vectors",
     "estimate_gyro_bias_and_offset",
+    "estimate_time_offset",
     "gyro_alignment",
     "gyro_calibration",
     "static_mask",
@@ -421,6 +422,18 @@ def gyro_calibration(
     return _gyro_solutions(mag, gyr, t, (lag_s,), field_strength, gyro_bias, time_offset_s)[0][:3]
 
 
+def _gyro_inputs(mag, gyr, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``mag``, ``gyr`` and ``t`` as float arrays, checked for the gyro form."""
+    mag = as_mag_array(mag)
+    gyr = as_mag_array(gyr, "gyr")
+    t = np.asarray(t, dtype=float)
+    if len(gyr) != len(mag) or t.shape != (len(mag),):
+        raise InputError("`mag`, `gyr` and `t` must have the same number of rows")
+    if np.any(np.diff(t) <= 0):
+        raise InputError("`t` must be strictly increasing for the gyro form")
+    return mag, gyr, t
+
+
 def _gyro_solutions(
     mag,
     gyr,
@@ -437,13 +450,7 @@ def _gyro_solutions(
     lag with enough pairs, a function giving the block-jackknife matrices (else ``None``).
     ``exclude`` (bool, shape (N,)) drops the sample pairs with an excluded end.
     """
-    mag = as_mag_array(mag)
-    gyr = as_mag_array(gyr, "gyr")
-    t = np.asarray(t, dtype=float)
-    if len(gyr) != len(mag) or t.shape != (len(mag),):
-        raise InputError("`mag`, `gyr` and `t` must have the same number of rows")
-    if np.any(np.diff(t) <= 0):
-        raise InputError("`t` must be strictly increasing for the gyro form")
+    mag, gyr, t = _gyro_inputs(mag, gyr, t)
     for lag_s in lags:
         if not lag_s > 0:
             raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
@@ -464,7 +471,7 @@ def _gyro_solutions(
         replicates = None  # computed on demand: the jackknife costs 20 more solutions
         if number == 0 and len(k) >= SHAPE_TEST_BLOCKS * 5:
             replicates = functools.partial(
-                _jackknife_matrices, rows, len(k), mu, scale, mag, field_strength
+                _jackknife_matrices, rows, k, mu, scale, mag, field_strength
             )
         out.append((offset, matrix, len(k), replicates))
     return out
@@ -486,18 +493,47 @@ def _gyro_solution(
 
 
 def _jackknife_matrices(
-    rows: np.ndarray, n_pairs: int, mu, scale: float, mag: np.ndarray, field_strength: float
-) -> list[np.ndarray]:
+    rows: np.ndarray, k: np.ndarray, mu, scale: float, mag: np.ndarray, field_strength: float
+) -> tuple[list[np.ndarray], list[tuple[int, int]]]:
     """The gyro solution's matrix with each of :data:`SHAPE_TEST_BLOCKS` contiguous blocks
-    of sample pairs left out (from the blocks' normal matrices)."""
-    a = rows.reshape(n_pairs, 3, 12)
-    edges = np.linspace(0, n_pairs, SHAPE_TEST_BLOCKS + 1).astype(int)
-    grams = [np.einsum("nri,nrj->ij", a[lo:hi], a[lo:hi]) for lo, hi in itertools.pairwise(edges)]
+    of sample pairs left out (from the blocks' normal matrices), and each block's range of
+    first samples ``[k_lo, k_hi)`` (the pairs ``k`` are in time order)."""
+    a = rows.reshape(len(k), 3, 12)
+    edges = np.linspace(0, len(k), SHAPE_TEST_BLOCKS + 1).astype(int)
+    pairs = list(itertools.pairwise(edges))
+    grams = [np.einsum("nri,nrj->ij", a[lo:hi], a[lo:hi]) for lo, hi in pairs]
     total = sum(grams)
     out = []
     for gram in grams:
         _, vectors = np.linalg.eigh(total - gram)
         out.append(_gyro_solution(vectors[:, 0], mu, scale, mag, field_strength)[1])
+    return out, [(int(k[lo]), int(k[hi - 1]) + 1) for lo, hi in pairs]
+
+
+def _reference_changes(
+    mag: np.ndarray, blocks: list[tuple[int, int]], exclude: np.ndarray | None
+) -> list[np.ndarray] | None:
+    r"""The magnitude shape's change ``(M_b − M)/|M|``, ``M = WᵀW``, with each block left out.
+
+    ``W`` is the algebraic ellipsoid (:func:`~magfit.core.linear.algebraic_ellipsoid`) of
+    the samples outside ``exclude``: a stand-in for the fit's own sampling variation on the
+    same blocks as the gyro solution's (:func:`shape_test`). ``None`` when an ellipsoid
+    cannot be fitted.
+    """
+    keep = np.ones(len(mag), bool) if exclude is None else ~exclude
+    full = algebraic_ellipsoid(mag[keep])
+    if full is None:
+        return None
+    m = full[1].T @ full[1]
+    norm = float(np.linalg.norm(m))
+    out = []
+    for lo, hi in blocks:
+        rest = keep.copy()
+        rest[lo:hi] = False
+        fit = algebraic_ellipsoid(mag[rest])
+        if fit is None:
+            return None
+        out.append((fit[1].T @ fit[1] - m) / norm)
     return out
 
 
@@ -510,15 +546,22 @@ def jackknife_covariance(replicates) -> np.ndarray:
 
 
 def shape_test(
-    matrix: np.ndarray, replicates: list[np.ndarray], reference: np.ndarray
+    matrix: np.ndarray,
+    replicates: list[np.ndarray],
+    reference: np.ndarray,
+    reference_changes: list[np.ndarray] | None = None,
 ) -> dict[str, float]:
     r"""Whether the gyro solution's ellipsoid differs from ``reference`` beyond its noise.
 
     ``d`` = the six upper entries of ``(WᵀW − W_refᵀW_ref)/|W_refᵀW_ref|`` of the full-data
     solution; its covariance ``S`` is the block jackknife's over the ``B`` leave-one-block-out
     ``replicates`` (contiguous blocks of sample pairs, so correlated noise stays inside a
-    block). Hotelling's ``T² = dᵀS⁻¹d`` gives ``F = T² (B − 6)/(6 (B − 1))``, compared with
-    the ``1 − GUARD_ALPHA`` quantile of ``F(6, B − 6)``.
+    block). Both ellipsoids are estimates from the same samples: with
+    ``reference_changes`` (the magnitude shape's relative change with each block left out,
+    :func:`_reference_changes`) the replicates are of the difference, ``d_b`` less that
+    change, so that ``S`` holds both sampling variations and their correlation.
+    Hotelling's ``T² = dᵀS⁻¹d`` gives ``F = T² (B − 6)/(6 (B − 1))``, compared with the
+    ``1 − GUARD_ALPHA`` quantile of ``F(6, B − 6)``.
 
     Returns
     -------
@@ -536,7 +579,10 @@ def shape_test(
 
     d = entries(matrix)
     b, p = len(replicates), len(d)
-    cov = jackknife_covariance([entries(w) for w in replicates])
+    reps = [entries(w) for w in replicates]
+    if reference_changes is not None:
+        reps = [r - c[upper] for r, c in zip(reps, reference_changes, strict=True)]
+    cov = jackknife_covariance(reps)
     try:
         t2 = float(d @ np.linalg.solve(cov, d))
     except np.linalg.LinAlgError:
@@ -610,21 +656,115 @@ def _gyro_rows(u: np.ndarray, orient: np.ndarray, k: np.ndarray, j: np.ndarray) 
     return a.reshape(-1, 12)
 
 
+def _system_residual(
+    u: np.ndarray, gyr: np.ndarray, t: np.ndarray, k: np.ndarray, j: np.ndarray
+) -> Callable[[np.ndarray | None, float], float]:
+    r"""The gyro system's relative residual as a function of ``(bias, time_offset_s)``.
+
+    ``σ₁₂²/Σσᵢ²``: the smallest singular value squared of the homogeneous system of
+    :func:`_gyro_rows` on the pairs ``k, j`` over the total. With a bias or a timing
+    error the integrated rotations ``Φ_k`` do not carry ``W y_k`` into ``W y_{k+ℓ}``,
+    whatever ``W``, and the residual rises.
+    """
+
+    def cost(bias: np.ndarray | None, offset_s: float) -> float:
+        orient = _integrate(_corrected(gyr, t, bias, offset_s), t)
+        a = _gyro_rows(u, orient, k, j)
+        lam = np.linalg.eigvalsh(a.T @ a)  # σᵢ² of the system, ascending
+        return float(max(lam[0], 0.0) / np.sum(lam))
+
+    return cost
+
+
+def _residual_inputs(mag, gyr, t, lag_s, exclude=None):
+    """Pre-conditioned samples, rates, times and the sample pairs of :func:`_system_residual`."""
+    mag, gyr, t = _gyro_inputs(mag, gyr, t)
+    if not lag_s > 0:
+        raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
+    mu, scale = precondition(mag)
+    k, j = _pairs(t, lag_s)
+    if exclude is not None:
+        keep = ~(exclude[k] | exclude[j])
+        if keep.sum() >= 5:
+            k, j = k[keep], j[keep]
+    return (mag - mu) / scale, gyr, t, k, j
+
+
+#: Bound (s) of the gyro-to-magnetometer time offset that :func:`estimate_time_offset`
+#: and :func:`estimate_gyro_bias_and_offset` search.
+MAX_TIME_OFFSET_S = 0.1
+#: Resolution (s) of :func:`estimate_time_offset`: at 5 rad/s, 0.1 ms is 0.03° of turn.
+TIME_OFFSET_TOL_S = 1e-4
+
+
+def estimate_time_offset(
+    mag: np.ndarray,
+    gyr: np.ndarray,
+    t: np.ndarray,
+    *,
+    lag_s: float = 0.5,
+    max_offset_s: float = MAX_TIME_OFFSET_S,
+    exclude: np.ndarray | None = None,
+) -> tuple[float, dict]:
+    r"""Time offset (s) of the gyro rates against the magnetometer samples (§4.6.2).
+
+    The offset ``δ`` within ``±max_offset_s`` that minimises the relative residual of the
+    gyro system (:func:`_system_residual`), the rates read at ``t + δ``: golden-section
+    search (:func:`~magfit.core.numeric.golden_minimum`) to 0.1 ms, about twenty
+    integrations. A gyro whose
+    sample is the mean rate over the following interval, or a filtered one that lags,
+    is off by half a sample or more; uncorrected, that turns the gyro form's rotation by
+    ``|ω| δ`` on average, tenths of a degree on a hand-held tumble.
+
+    Parameters
+    ----------
+    mag, gyr : ndarray, shape (N, 3)
+        Raw magnetometer samples and body rates (rad/s).
+    t : ndarray, shape (N,)
+        Strictly increasing times, s.
+    lag_s : float
+        Lag of the sample pairs, s.
+    max_offset_s : float
+        Search bound, s.
+    exclude : ndarray of bool, shape (N,), optional
+        Samples whose pairs are left out (as in :func:`gyro_alignment`).
+
+    Returns
+    -------
+    time_offset_s : float
+    info : dict
+        ``residual_before`` and ``residual_after`` (the relative residual at 0 and at the
+        offset), ``evaluations``.
+    """
+    if not max_offset_s > 0:
+        raise InputError(f"`max_offset_s` must be positive, got {max_offset_s!r}")
+    cost = _system_residual(*_residual_inputs(mag, gyr, t, lag_s, exclude))
+    before = cost(None, 0.0)
+    offset, after, evaluations = golden_minimum(
+        lambda d: cost(None, d), -max_offset_s, max_offset_s, TIME_OFFSET_TOL_S
+    )
+    if not after < before:  # the search found nothing better than no offset
+        offset, after = 0.0, before
+    return offset, {
+        "residual_before": before,
+        "residual_after": after,
+        "evaluations": evaluations + 1,
+    }
+
+
 def estimate_gyro_bias_and_offset(
     mag: np.ndarray,
     gyr: np.ndarray,
     t: np.ndarray,
     *,
     lag_s: float = 0.5,
-    max_offset_s: float = 0.1,
+    max_offset_s: float = MAX_TIME_OFFSET_S,
 ) -> tuple[np.ndarray, float, dict]:
     r"""Gyro bias and time offset that make the gyro form consistent (§4.6.2).
 
-    Minimises the relative residual of the homogeneous gyro system,
-    ``σ₁₂²/Σσᵢ²`` (its smallest singular value squared over the total), jointly over the
-    bias (3, rad/s) and the time offset (s, within ``±max_offset_s``): with a bias or a
-    timing error the integrated rotations ``Φ_k`` do not carry ``W y_k`` into
-    ``W y_{k+ℓ}``, whatever ``W``. L-BFGS-B (numerical gradient) from zero.
+    Minimises the relative residual of the homogeneous gyro system
+    (:func:`_system_residual`) jointly over the bias (3, rad/s) and the time offset (s,
+    within ``±max_offset_s``). L-BFGS-B (numerical gradient) from zero.
 
     Returns
     -------
@@ -635,21 +775,12 @@ def estimate_gyro_bias_and_offset(
     """
     from scipy.optimize import minimize
 
-    mag = as_mag_array(mag)
-    gyr = as_mag_array(gyr, "gyr")
-    t = np.asarray(t, dtype=float)
+    u, gyr, t, k, j = _residual_inputs(mag, gyr, t, lag_s)
     rate = float(np.sqrt(np.mean(gyr * gyr))) or 1.0
-
-    mu, scale = precondition(mag)
-    u = (mag - mu) / scale
-    k, j = _pairs(t, lag_s)
+    system = _system_residual(u, gyr, t, k, j)
 
     def cost(p: np.ndarray) -> float:
-        off = float(np.clip(p[3], -1.0, 1.0)) * max_offset_s
-        orient = _integrate(_corrected(gyr, t, p[:3] * 0.05 * rate, off), t)
-        a = _gyro_rows(u, orient, k, j)
-        lam = np.linalg.eigvalsh(a.T @ a)  # σᵢ² of the system, ascending
-        return float(max(lam[0], 0.0) / np.sum(lam))
+        return system(p[:3] * 0.05 * rate, float(np.clip(p[3], -1.0, 1.0)) * max_offset_s)
 
     before = cost(np.zeros(4))
     res = minimize(
@@ -682,15 +813,19 @@ def gyro_alignment(
     *,
     lag_s: float = 0.5,
     estimate_bias: bool = False,
+    estimate_offset: bool = True,
     test_above: float = MAX_SHAPE_MISMATCH,
     exclude: np.ndarray | None = None,
     jackknife_rotation: bool = False,
 ) -> Alignment:
     r"""Rotation ``R`` with ``R W ≈ W_gyro`` (Procrustes) from :func:`gyro_calibration`.
 
-    With ``estimate_bias`` the gyro bias and time offset are first estimated jointly
-    (:func:`estimate_gyro_bias_and_offset`, a few seconds) and removed; ``extra`` then
-    holds ``gyro_bias``, ``time_offset_s`` and the system residual before and after.
+    The time offset of the rates is first estimated and removed
+    (:func:`estimate_time_offset`, ``estimate_offset``; tens of milliseconds). With
+    ``estimate_bias`` the gyro bias and the time offset are instead estimated jointly
+    (:func:`estimate_gyro_bias_and_offset`, a few seconds); ``extra`` then also holds
+    ``gyro_bias``. ``extra["time_offset_s"]`` is the offset removed, with the system
+    residual before and after.
 
     Parameters
     ----------
@@ -700,6 +835,11 @@ def gyro_alignment(
         As in :func:`gyro_calibration`.
     lag_s : float
         Lag in seconds.
+    estimate_bias : bool
+        Estimate and remove a gyro bias with the time offset (default ``False``).
+    estimate_offset : bool
+        Estimate and remove the time offset alone (default ``True``; ignored with
+        ``estimate_bias``).
     test_above : float
         Shape mismatch above which the jackknife test is made (default
         :data:`MAX_SHAPE_MISMATCH`, where :func:`gyro_shape_refusal` needs it; 0: always).
@@ -734,6 +874,9 @@ def gyro_alignment(
     if estimate_bias:
         bias, offset, info = estimate_gyro_bias_and_offset(mag, gyr, t, lag_s=lag_s)
         info = {**info, "gyro_bias": bias.tolist(), "time_offset_s": offset}
+    elif estimate_offset:
+        offset, info = estimate_time_offset(mag, gyr, t, lag_s=lag_s, exclude=exclude)
+        info = {**info, "time_offset_s": offset}
     solutions = _gyro_solutions(
         mag, gyr, t, (lag_s, 0.5 * lag_s), calibration.field_strength, bias, offset, exclude
     )
@@ -745,13 +888,15 @@ def gyro_alignment(
     mismatch = float(np.linalg.norm(w_g.T @ w_g - m_ref) / np.linalg.norm(m_ref))
     tested = mismatch > test_above
     if jackknife is not None and (tested or jackknife_rotation):
-        replicates = jackknife()
+        replicates, blocks = jackknife()
         # the rotation's block-jackknife std (contiguous blocks of sample pairs)
         turns = [matrix_rotvec(nearest_rotation(w @ w_ref_inv) @ rot.T) for w in replicates]
         jack = np.degrees(np.sqrt(np.diag(jackknife_covariance(turns))))
         info = {**info, "rotation_jackknife_std_deg": jack.tolist()}
         if tested:
-            info["shape_test"] = shape_test(w_g, replicates, w_ref)
+            changes = _reference_changes(as_mag_array(mag), blocks, exclude)
+            info["shape_test"] = shape_test(w_g, replicates, w_ref, changes)
+            info["shape_test"]["paired"] = float(changes is not None)
     return Alignment(
         rotation=rot,
         rotation_vector_deg=np.degrees(matrix_rotvec(rot)),
