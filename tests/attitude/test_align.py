@@ -662,3 +662,28 @@ def test_the_shape_test_is_paired_with_the_magnitude_fit_on_real_disturbed_data(
     assert cal.frame == "aligned" and al["source"] == "gyro"
     assert al["shape_mismatch"] > 0.01  # above the 1 % rule: the test decided
     assert al["shape_test"]["paired"] == 1.0 and al["shape_test"]["significant"] == 0.0
+
+
+def test_align_calibration_leaves_out_the_excluded_samples():
+    from magfit.attitude.align import align_calibration
+    from magfit.studies.simulate import simulate_scenario
+
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    cal = magfit.fit(rec, "quadric")
+    none = np.zeros(len(rec.mag), bool)
+    a = align_calibration(cal, rec.mag, gyr=rec.gyr, t=rec.t, source="gyro")
+    b = align_calibration(cal, rec.mag, gyr=rec.gyr, t=rec.t, source="gyro", exclude=none)
+    np.testing.assert_array_equal(a.soft_iron_matrix, b.soft_iron_matrix)
+    # a burst the fit left out: excluded, the rotation is that of the clean samples
+    y = rec.mag.copy()
+    y[600:660] += np.array([0.2, -0.1, 0.15]) * np.linalg.norm(y, axis=1).mean()
+    burst = np.zeros(len(y), bool)
+    burst[600:660] = True
+    kept = align_calibration(cal, y, gyr=rec.gyr, t=rec.t, source="gyro", exclude=burst)
+    used = gyro_alignment(cal, y, rec.gyr, rec.t)
+    assert kept.frame == "aligned"
+    turn = np.asarray(kept.diagnostics["alignment"]["rotation_vector_deg"])
+    clean = np.asarray(a.diagnostics["alignment"]["rotation_vector_deg"])
+    assert np.linalg.norm(turn - clean) < 0.5 * np.linalg.norm(used.rotation_vector_deg - clean)
+    with pytest.raises(InputError, match="`exclude`"):
+        align_calibration(cal, y, gyr=rec.gyr, t=rec.t, source="gyro", exclude=burst[:-1])

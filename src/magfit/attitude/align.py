@@ -1024,6 +1024,7 @@ def align_calibration(
     max_inclination_diff_deg: float = MAX_INCLINATION_DIFF_DEG,
     lag_s: float = 0.5,
     gyro_bias: bool = False,
+    exclude: np.ndarray | None = None,
 ) -> Calibration:
     r"""Rotate a calibration into the accelerometer/gyro frame when the data determine it.
 
@@ -1057,6 +1058,11 @@ def align_calibration(
         second per thousand samples). Hand-held recordings need it: an uncorrected bias
         makes the gyro solution's ellipsoid disagree with the magnitude fit, and the
         rotation is refused. Default ``False``.
+    exclude : ndarray of bool, shape (N,), optional
+        Samples the fit left out (outliers of a robust step): not static samples of the
+        dot product, and the gyro form drops the pairs that end on one (with those of
+        :func:`distrusted_samples`). The rates are still integrated over every sample:
+        a subset of the rows would integrate across its gaps.
 
     Returns
     -------
@@ -1093,9 +1099,15 @@ def align_calibration(
     if not calibration.success:
         return _keep(calibration, None, "base fit failed: nothing to align")
     mag = as_mag_array(mag)
+    if exclude is not None:
+        exclude = np.asarray(exclude)
+        if exclude.dtype != bool or exclude.shape != (len(mag),):
+            raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
     if source == "acc":
         acc = as_mag_array(acc, "acc")
         mask = static_mask(acc, gyr, t, gravity=gravity)
+        if exclude is not None:
+            mask &= ~exclude
         n_static = int(mask.sum())
         if n_static < max(gates["min_static"], 4):
             al = Alignment(
@@ -1115,7 +1127,7 @@ def align_calibration(
         al.extra["static_fraction"] = n_static / len(mag)
         al.reason = _refusal(al, inclination, gates)
         if al.reason and auto_source and gyr is not None and t is not None:
-            gyro = _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias)
+            gyro = _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias, exclude)
             if gyro is not None:
                 gyro.reason = _refusal(gyro, inclination, gates)
                 gyro.extra["acc_refused"] = al.reason
@@ -1124,7 +1136,7 @@ def align_calibration(
                 else:
                     al.reason = f"{al.reason}; gyro form: {gyro.reason}"
     else:
-        al = _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias)
+        al = _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias, exclude)
         if al is None:
             return _keep(calibration, None, "the gyro form could not be solved on these data")
         al.reason = _refusal(al, inclination, gates)
@@ -1165,7 +1177,12 @@ def distrusted_samples(calibration: Calibration, n: int) -> np.ndarray | None:
     return mask
 
 
-def _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias=False) -> Alignment | None:
+def _gyro_or_none(
+    calibration, mag, gyr, t, lag_s, gyro_bias=False, exclude=None
+) -> Alignment | None:
+    distrusted = distrusted_samples(calibration, len(mag))
+    if exclude is not None:
+        distrusted = exclude if distrusted is None else distrusted | exclude
     try:
         return gyro_alignment(
             calibration,
@@ -1174,7 +1191,7 @@ def _gyro_or_none(calibration, mag, gyr, t, lag_s, gyro_bias=False) -> Alignment
             t,
             lag_s=lag_s,
             estimate_bias=gyro_bias,
-            exclude=distrusted_samples(calibration, len(mag)),
+            exclude=distrusted,
         )
     except (InputError, np.linalg.LinAlgError):
         return None

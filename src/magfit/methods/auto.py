@@ -414,9 +414,14 @@ def _choose_full(
     if key == "plane-ellipse":
         reasons.append("2-D ellipse in the plane: out-of-plane terms not determined by these data")
         return cal
+    # samples the robust step left out are excluded, not cut: the gyro form integrates the
+    # rates over every sample, and a subset of the rows would integrate across its gaps
+    left_out = None
+    if len(rows) < len(mag):
+        left_out = np.ones(len(mag), bool)
+        left_out[rows] = False
     if align and problem.acc is not None and key != "identity":
-        sub = _sub(problem, rows)
-        aligned = sub.align_calibration(cal, source=source)
+        aligned = problem.align_calibration(cal, source=source, exclude=left_out)
         al = aligned.diagnostics.get("alignment", {})
         if aligned.frame == "aligned":
             _, e0, e1 = _aligned_helps(problem, cand.fit, rows, source, DEFAULT_FOLDS)
@@ -436,7 +441,7 @@ def _choose_full(
             reasons.append(f"alignment not applied: {al.get('reason', '')}")
             cal.diagnostics["alignment"] = al
     elif align and problem.acc is None and problem.gyr is not None and key != "identity":
-        aligned = problem.align_calibration(cal, source)
+        aligned = problem.align_calibration(cal, source, exclude=left_out)
         if aligned.frame == "aligned":
             choice["aligned"] = True
             cal = aligned

@@ -93,7 +93,7 @@ class FitProblem:
         self.stats()
         return self._stats[2]
 
-    def align_calibration(self, cal: Calibration, source: str, **gates: float) -> Calibration:
+    def align_calibration(self, cal: Calibration, source: str, **gates: Any) -> Calibration:
         r"""``cal`` aligned with this problem's attitude data.
 
         Parameters
@@ -102,9 +102,9 @@ class FitProblem:
             A successful fit of ``mag``.
         source : str
             Attitude source (``"auto"``, ``"acc"``, ``"gyr"``, …).
-        **gates : float
-            Gates and the gyro lag (``min_static``, ``lag_s`` (s), …) of
-            :func:`magfit.attitude.align.align_calibration`.
+        **gates
+            Gates, the gyro lag and the samples to leave out (``min_static``, ``lag_s``
+            (s), ``exclude``, …) of :func:`magfit.attitude.align.align_calibration`.
 
         Returns
         -------
