@@ -570,3 +570,32 @@ def test_a_gyro_aligned_frame_carries_the_gyro_rotations_jackknife_std():
     assert np.any(jack > np.asarray(lags.rotation_std_deg))  # so the two cases differ
     spd_lags = gyro_alignment(spd, data.mag, data.gyr, data.t).rotation_std_deg
     np.testing.assert_allclose(frame_error(spd, data, 1.0)["rotation_std_deg"], spd_lags)
+
+
+def test_the_frame_is_measured_outside_the_disturbance_events():
+    # an already calibrated tumble with a 60-sample burst: the gyro form through the burst
+    # measures a rotation that is not there; assess leaves the event's samples out
+    from magfit.analysis.diagnostics import frame_error
+    from magfit.methods.auto import identity_calibration
+    from magfit.studies.simulate import simulate_scenario
+
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    clean_cal = magfit.fit(rec, "aligned", source="gyro")
+    assert clean_cal.frame == "aligned"
+    y = clean_cal.apply(rec.mag)  # calibrated, in the gyro's frame: the identity is right
+    cal = identity_calibration(y, clean_cal.field_strength)
+    burst = np.zeros(len(y), bool)
+    burst[500:560] = True
+    z = y.copy()
+    z[burst] += np.array([0.2, -0.15, 0.1]) * clean_cal.field_strength
+    data = magfit.Recording(mag=z, gyr=rec.gyr, t=rec.t)
+    clean = frame_error(cal, magfit.Recording(mag=y, gyr=rec.gyr, t=rec.t), 1.0)
+    through = frame_error(cal, data, 1.0)
+    outside = frame_error(cal, data, 1.0, exclude=burst)
+    assert through["rotation_deg"] > 2 * clean["rotation_deg"] + 0.1
+    assert abs(outside["rotation_deg"] - clean["rotation_deg"]) < 0.05
+    q = assess(cal, data, inclination=1.0)
+    assert q.metrics["disturbance_events"]
+    assert abs(q.metrics["frame"]["rotation_deg"] - outside["rotation_deg"]) < 0.05
+    with pytest.raises(InputError, match="`exclude`"):
+        frame_error(cal, data, 1.0, exclude=burst[:-1])

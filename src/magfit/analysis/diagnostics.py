@@ -553,7 +553,9 @@ def _measured_frame(al: Any, inclination: float, source: str, jackknife: bool = 
     }
 
 
-def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict:
+def frame_error(
+    calibration: Calibration, data: Any, inclination: float, exclude: np.ndarray | None = None
+) -> dict:
     r"""Heading error from the rotation between the calibration's frame and the body frame.
 
     Magnitude data do not determine that rotation (docs/theory.md §2), so the terms of
@@ -571,6 +573,19 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
       rotation drawn from the prior :data:`FRAME_PRIOR_STD_DEG`, and ``determined`` is
       false (:func:`assess` then never says "good").
 
+    Samples that do not carry the Earth field are left out of the measurement: those in
+    ``exclude`` (the disturbance events of :func:`assess`) and, for the gyro form, those
+    the fit down-weighted (:func:`~magfit.attitude.align.distrusted_samples`).
+
+    Parameters
+    ----------
+    calibration : Calibration
+    data : array_like, shape (N, 3), or Recording
+    inclination : float
+        Radians.
+    exclude : ndarray of bool, shape (N,), optional
+        Samples to leave out.
+
     Returns
     -------
     dict
@@ -580,8 +595,14 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
     mag = as_mag_array(data.mag if isinstance(data, Recording) else data, "data")
     acc = getattr(data, "acc", None)
     gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
+    if exclude is not None:
+        exclude = np.asarray(exclude, dtype=bool)
+        if exclude.shape != (len(mag),):
+            raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
     if acc is not None and len(acc) == len(mag):
         keep = static_mask(acc, gyr, t)
+        if exclude is not None:
+            keep &= ~exclude
         if keep.sum() >= MIN_STATIC:
             idx = np.flatnonzero(keep)
             try:
@@ -595,14 +616,12 @@ def frame_error(calibration: Calibration, data: Any, inclination: float) -> dict
         # a calibration the gyro form aligned measures ≈ 0 against the same gyro form by
         # construction: what it leaves is the rotation's own sampling error, its jackknife
         by_gyro = bool(applied.get("applied")) and applied.get("source") == "gyro"
+        distrusted = distrusted_samples(calibration, len(mag))
+        if exclude is not None:
+            distrusted = exclude if distrusted is None else distrusted | exclude
         try:
             g = gyro_alignment(
-                calibration,
-                mag,
-                gyr,
-                t,
-                exclude=distrusted_samples(calibration, len(mag)),
-                jackknife_rotation=by_gyro,
+                calibration, mag, gyr, t, exclude=distrusted, jackknife_rotation=by_gyro
             )
         except (InputError, np.linalg.LinAlgError):
             g = None
@@ -1277,6 +1296,7 @@ def assess(
     events = [(float(times[a]), float(times[b - 1])) for a, b in runs]
     metrics["disturbance_events"] = [list(e) for e in events]
     pred_mag, pred_ref, pred_rows = mag, ref, None
+    mask = None
     if events:
         mask = event_mask(runs, z)
         test = event_exclusion(calibration, mag, mask, rho)
@@ -1326,7 +1346,7 @@ def assess(
         )
     except (InputError, np.linalg.LinAlgError) as exc:
         parts = {"total": math.inf, "error": str(exc)}
-    frame = frame_error(calibration, data, inc)
+    frame = frame_error(calibration, data, inc, exclude=mask)
     parts["frame"] = frame["frame"]
     parts["frame_source"] = frame["source"]
     parts["total"] = math.hypot(float(parts["total"]), frame["frame"])
