@@ -599,3 +599,44 @@ def test_the_frame_is_measured_outside_the_disturbance_events():
     assert abs(q.metrics["frame"]["rotation_deg"] - outside["rotation_deg"]) < 0.05
     with pytest.raises(InputError, match="`exclude`"):
         frame_error(cal, data, 1.0, exclude=burst[:-1])
+
+
+def test_the_model_term_counts_only_a_difference_beyond_the_references_spread():
+    # already calibrated near-planar turns: the identity is right, and the reference
+    # ellipsoid's out-of-plane terms are not determined; its heading difference to the
+    # identity is within its block-jackknife spread, so it is no model inadequacy
+    from scipy.spatial.transform import Rotation
+
+    from magfit.analysis.diagnostics import (
+        MODEL_TEST_Z,
+        _reference_jackknife_deg,
+        heading_difference_deg,
+        predict_heading_error,
+        reference_ellipsoid,
+    )
+    from magfit.core.calibration import Calibration
+    from magfit.methods.auto import identity_calibration
+
+    rng = np.random.default_rng(4)
+    n = 1500
+    rot = Rotation.from_euler("z", np.linspace(0, 6 * np.pi, n)[:, None]) * Rotation.from_euler(
+        "xy", rng.normal(scale=np.radians(3.0), size=(n, 2))
+    )
+    inc = np.radians(53.7)
+    y = rot.inv().apply(F_MG * np.array([np.cos(inc), 0, np.sin(inc)]))
+    y = y + rng.normal(scale=3.0, size=y.shape)
+    cal = identity_calibration(y, F_MG)
+    ref = reference_ellipsoid(y)
+    diff = heading_difference_deg(cal, Calibration(ref[0], ref[1], 1.0), inc)
+    spread = _reference_jackknife_deg(cal, y, inc)
+    assert diff > 0.5 and diff < MODEL_TEST_Z * spread
+    assert predict_heading_error(cal, y, inclination=inc)["model"] == 0.0
+    # a sphere on a tumble with soft iron: the difference is far beyond the spread
+    y = ellipsoid_data(2000, noise=2.0, seed=1)
+    sphere = magfit.fit(y, "sphere", field_strength=F_MG)
+    ref = reference_ellipsoid(y)
+    diff = heading_difference_deg(sphere, Calibration(ref[0], ref[1], 1.0), inc)
+    spread = _reference_jackknife_deg(sphere, y, inc)
+    assert diff > 10 * spread
+    model = predict_heading_error(sphere, y, inclination=inc)["model"]
+    assert 0.9 * diff < model <= diff

@@ -35,6 +35,7 @@ runs it and stores the numbers under ``diagnostics["quality"]``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from statistics import NormalDist
@@ -651,6 +652,38 @@ def frame_error(
     }
 
 
+#: One-sided 5 % normal quantile: the heading difference to the reference ellipsoid counts
+#: as model inadequacy only when it exceeds this many of its sampling std (a Hausman-type
+#: test of the simpler model against the richer one).
+MODEL_TEST_Z = 1.6448536269514722
+#: Contiguous blocks of the reference's jackknife (:func:`_reference_jackknife_deg`).
+REFERENCE_BLOCKS = 20
+
+
+def _reference_jackknife_deg(
+    calibration: Calibration, mag: np.ndarray, inclination: float
+) -> float:
+    r"""Block-jackknife std (degrees) of the heading difference to :func:`reference_ellipsoid`.
+
+    The reference refitted with each of :data:`REFERENCE_BLOCKS` contiguous blocks of
+    samples left out; on near-planar data its out-of-plane terms swing from block to
+    block, which the linearised covariance understates. ``0`` when a refit fails.
+    """
+    edges = np.linspace(0, len(mag), REFERENCE_BLOCKS + 1).astype(int)
+    reps = []
+    for lo, hi in itertools.pairwise(edges):
+        keep = np.ones(len(mag), bool)
+        keep[lo:hi] = False
+        ref = reference_ellipsoid(mag[keep])
+        if ref is None:
+            return 0.0
+        reps.append(
+            heading_difference_deg(calibration, Calibration(ref[0], ref[1], 1.0), inclination)
+        )
+    r = np.asarray(reps)
+    return float(math.sqrt((len(r) - 1) / len(r) * np.sum((r - r.mean()) ** 2)))
+
+
 def predict_heading_error(
     calibration: Calibration,
     mag: np.ndarray,
@@ -748,7 +781,9 @@ def predict_heading_error(
             ref_param = math.inf
         if math.isfinite(ref_param):
             diff = heading_difference_deg(calibration, ref_cal, inclination)
-            model = math.sqrt(max(0.0, diff * diff - ref_param * ref_param))
+            spread = max(ref_param, _reference_jackknife_deg(calibration, mag, inclination))
+            if diff > MODEL_TEST_Z * spread:
+                model = math.sqrt(max(0.0, diff * diff - spread * spread))
     total = math.sqrt(param**2 + floor**2 + model**2) if math.isfinite(param) else math.inf
     return {
         "total": total,
