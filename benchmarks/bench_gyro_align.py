@@ -1,8 +1,10 @@
-"""The gyro form on real hand-held recordings, with and without the joint gyro bias and
-time offset estimate (``magfit.attitude.align.estimate_gyro_bias_and_offset``). One JSON doc.
+"""The gyro form on real hand-held recordings: uncorrected, with the time offset estimate
+(``estimate_time_offset``, the default) and with the joint gyro bias and time offset
+estimate (``estimate_gyro_bias_and_offset``). One JSON doc.
 
 For each recording with a reference (``magfit.io.datasets.data_dir``): ``quadric`` on the
-calibration window, then the gyro-form rotation without and with the estimate; the
+calibration window, then the gyro-form rotation ``uncorrected``, ``offset`` (default) and
+``bias_and_offset``; the
 ellipsoid mismatch between the gyro solution and the magnitude fit (the alignment gate
 refuses > 1 %), the rotation, its consistency between lags, and the azimuth RMSE on the
 test recordings for the SPD frame and for each rotated calibration. Then the user's path,
@@ -63,10 +65,16 @@ def main() -> int:
             return [evaluate(c, r, world="enu", forward=forward).azimuth_rmse_deg for r in recs]
 
         row = {"spd_azimuth_rmse_deg": azimuth(cal)}
-        for name, estimate in (("plain", False), ("bias_and_offset", True)):
+        for name, estimate, offset in (
+            ("uncorrected", False, False),
+            ("offset", False, True),
+            ("bias_and_offset", True, True),
+        ):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                al = gyro_alignment(cal, rec.mag, rec.gyr, rec.t, estimate_bias=estimate)
+                al = gyro_alignment(
+                    cal, rec.mag, rec.gyr, rec.t, estimate_bias=estimate, estimate_offset=offset
+                )
             rotated = cal.replace(
                 soft_iron_matrix=al.rotation @ cal.soft_iron_matrix, frame="aligned"
             )
