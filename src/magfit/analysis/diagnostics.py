@@ -781,7 +781,9 @@ def predict_heading_error(
             ref_param = math.inf
         if math.isfinite(ref_param):
             diff = heading_difference_deg(calibration, ref_cal, inclination)
-            spread = max(ref_param, _reference_jackknife_deg(calibration, mag, inclination))
+            spread = ref_param
+            if diff > MODEL_TEST_Z * spread:  # else not significant whatever the jackknife
+                spread = max(spread, _reference_jackknife_deg(calibration, mag, inclination))
             if diff > MODEL_TEST_Z * spread:
                 model = math.sqrt(max(0.0, diff * diff - spread * spread))
     total = math.sqrt(param**2 + floor**2 + model**2) if math.isfinite(param) else math.inf
