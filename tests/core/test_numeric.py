@@ -232,11 +232,15 @@ def test_golden_minimum_finds_a_parabola_vertex_and_an_end():
     x, fx, n = numeric.golden_minimum(parabola, -1.0, 1.0, 1e-6)
     assert abs(x - 0.3) < 1e-6 and abs(fx - 1.0) < 1e-12
     assert n == len(calls)
-    # 2/0.618^k < 1e-6 after k = 31 shrinks: 2 + 31 interior points and the two ends
-    assert n == 2 + 31 + 2
-    # a minimum at the end of the bracket is returned as that end
+    # 2/0.618^k < 1e-6 after k = 31 shrinks: the 2 first interior points and 31 more
+    assert n == 2 + 31
+    # the parabolic step is exact on a parabola: a coarse bracket then suffices
+    calls.clear()
+    x, fx, n = numeric.golden_minimum(parabola, -1.0, 1.0, 0.1, parabolic=True)
+    assert abs(x - 0.3) < 1e-12 and n == len(calls) == 2 + 7 + 1
+    # a minimum at an end of the bracket is found within xtol of it
     x, fx, _ = numeric.golden_minimum(lambda v: v, 2.0, 5.0, 1e-3)
-    assert x == 2.0 and fx == 2.0
+    assert 2.0 <= x < 2.0 + 1e-3 and fx == x
     with pytest.raises(ValueError, match="lo < hi"):
         numeric.golden_minimum(parabola, 1.0, 1.0, 1e-3)
     with pytest.raises(ValueError, match="xtol"):

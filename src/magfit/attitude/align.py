@@ -693,8 +693,10 @@ def _residual_inputs(mag, gyr, t, lag_s, exclude=None):
 #: Bound (s) of the gyro-to-magnetometer time offset that :func:`estimate_time_offset`
 #: and :func:`estimate_gyro_bias_and_offset` search.
 MAX_TIME_OFFSET_S = 0.1
-#: Resolution (s) of :func:`estimate_time_offset`: at 5 rad/s, 0.1 ms is 0.03° of turn.
-TIME_OFFSET_TOL_S = 1e-4
+#: Bracket (s) at which :func:`estimate_time_offset`'s golden-section search stops; a
+#: parabolic step through the best three points then gives the offset (it agreed with a
+#: 0.1 ms bracket to 0.01 ms on the simulated and real recordings of the tests).
+TIME_OFFSET_TOL_S = 2e-3
 
 
 def estimate_time_offset(
@@ -710,8 +712,8 @@ def estimate_time_offset(
 
     The offset ``δ`` within ``±max_offset_s`` that minimises the relative residual of the
     gyro system (:func:`_system_residual`), the rates read at ``t + δ``: golden-section
-    search (:func:`~magfit.core.numeric.golden_minimum`) to 0.1 ms, about twenty
-    integrations. A gyro whose
+    search (:func:`~magfit.core.numeric.golden_minimum`) to a 2 ms bracket and a parabolic
+    step, about a dozen integrations. A gyro whose
     sample is the mean rate over the following interval, or a filtered one that lags,
     is off by half a sample or more; uncorrected, that turns the gyro form's rotation by
     ``|ω| δ`` on average, tenths of a degree on a hand-held tumble.
@@ -741,7 +743,7 @@ def estimate_time_offset(
     cost = _system_residual(*_residual_inputs(mag, gyr, t, lag_s, exclude))
     before = cost(None, 0.0)
     offset, after, evaluations = golden_minimum(
-        lambda d: cost(None, d), -max_offset_s, max_offset_s, TIME_OFFSET_TOL_S
+        lambda d: cost(None, d), -max_offset_s, max_offset_s, TIME_OFFSET_TOL_S, parabolic=True
     )
     if not after < before:  # the search found nothing better than no offset
         offset, after = 0.0, before

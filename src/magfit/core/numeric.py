@@ -232,14 +232,22 @@ _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
 def golden_minimum(
-    func: Callable[[float], float], lo: float, hi: float, xtol: float
+    func: Callable[[float], float],
+    lo: float,
+    hi: float,
+    xtol: float,
+    *,
+    parabolic: bool = False,
 ) -> tuple[float, float, int]:
     r"""Minimum of a unimodal ``func`` on ``[lo, hi]`` by golden-section search.
 
     Each step keeps the sub-interval that holds the smaller of two interior values and
     shrinks the bracket by ``(√5 − 1)/2``, until it is narrower than ``xtol``; about
-    ``log(xtol/(hi − lo))/log 0.618`` evaluations. (SciPy's bounded Brent search does the
-    same job; importing ``scipy.optimize`` costs a ``fit`` more time than the search.)
+    ``log(xtol/(hi − lo))/log 0.618`` evaluations. With ``parabolic``, one more
+    evaluation at the vertex of the parabola through the best point and its two
+    neighbours (exact for a quadratic ``func``, so a coarse ``xtol`` suffices for a smooth
+    one). (SciPy's bounded Brent search does the same job; importing ``scipy.optimize``
+    costs a ``fit`` more time than the search.)
 
     Parameters
     ----------
@@ -249,11 +257,14 @@ def golden_minimum(
         The bracket, ``lo < hi``.
     xtol : float
         Width (in ``x``) at which to stop, > 0.
+    parabolic : bool
+        Finish with one parabolic interpolation step.
 
     Returns
     -------
     x : float
-        Where the smallest value seen was, including the two ends.
+        Where the smallest value seen was (within ``xtol`` of an end when the minimum is
+        there: the ends themselves are not evaluated).
     fx : float
     evaluations : int
     """
@@ -274,6 +285,16 @@ def golden_minimum(
             d = a + _GOLDEN * (b - a)
             fd = func(d)
             seen.append((fd, d))
-    seen += [(func(float(lo)), float(lo)), (func(float(hi)), float(hi))]
+    if parabolic:
+        pts = sorted((x, f) for f, x in seen)
+        i = min(range(len(pts)), key=lambda k: pts[k][1])
+        if 0 < i < len(pts) - 1:
+            (x0, f0), (x1, f1), (x2, f2) = pts[i - 1 : i + 2]
+            num = (x1 - x0) ** 2 * (f1 - f2) - (x1 - x2) ** 2 * (f1 - f0)
+            den = (x1 - x0) * (f1 - f2) - (x1 - x2) * (f1 - f0)
+            if den != 0:
+                v = x1 - 0.5 * num / den
+                if x0 < v < x2:
+                    seen.append((func(v), v))
     fx, x = min(seen)
     return x, fx, len(seen)
