@@ -651,7 +651,7 @@ def test_the_shape_test_counts_the_fits_own_variation():
 
 def test_the_shape_test_is_paired_with_the_magnitude_fit_on_real_disturbed_data(data_dir):
     # BROAD 34 (a magnet attached 3 cm away): leaving out 0.6 % of the samples moves the
-    # magnitude fit's shape by 1.5 %; against the gyro replicates alone the 1.9 % mismatch
+    # magnitude fit's shape by 1.5 %; against the gyro replicates alone the 1.8 % mismatch
     # looked significant, with the fit's own block variation it is not
     rec = magfit.read_csv(
         data_dir / "broad/34_disturbed_attached_magnet_3cm.csv.gz", unit="uT"
