@@ -313,3 +313,20 @@ def test_the_tilt_aided_fit_is_not_pulled_by_a_disturbance_burst(seed):
     cal = magfit.fit(y, "auto", acc=acc, inclination=INC, field_strength=F_MG)
     assert cal.diagnostics["auto"]["choice"]["model"] == "tilt-aided"
     assert _max_tilted_heading_error(cal) < max(1.5, 2.0 * _max_tilted_heading_error(clean))
+
+
+def test_the_tilt_aided_fit_restarts_from_the_reflection_of_a_mirror_image():
+    # near-planar data hardly see a mirror image across a vertical plane, and a start on
+    # the mirror side converges to it (det W < 0); the fit then starts again from its
+    # reflection and ends where a start on the right side ends
+    y, acc = near_planar_data(tau_deg=3.0, n=900, seed=0)
+    inc = INC
+    plane = plane_ellipse_fit(y, F_MG)
+    flip = np.diag([1.0, -1.0, 1.0])
+    mirror = plane.replace(soft_iron_matrix=plane.soft_iron_matrix @ flip, success=False)
+    plain = tilt_aided_fit(y, acc, F_MG, inc, initial=plane)
+    again = tilt_aided_fit(y, acc, F_MG, inc, initial=mirror)
+    assert plain.success and not plain.diagnostics["restarted_from_reflection"]
+    assert again.success and again.diagnostics["restarted_from_reflection"]
+    np.testing.assert_allclose(again.soft_iron_matrix, plain.soft_iron_matrix, rtol=1e-5)
+    np.testing.assert_allclose(again.hard_iron_offset, plain.hard_iron_offset, atol=1e-3)

@@ -603,13 +603,28 @@ def tilt_aided_fit(
         hvec = m - v[:, None] * d
         return np.r_[v - kap, np.linalg.norm(hvec, axis=1) - math.sqrt(max(1 - kap * kap, 0.0))]
 
-    if f_scale is None:
-        sol = solve(resid, x0, method="lm", max_nfev=2000)
-    else:
-        sol = solve(resid, x0, method="trf", loss="soft_l1", f_scale=f_scale, max_nfev=2000)
+    def run(start: np.ndarray):
+        if f_scale is None:
+            return solve(resid, start, method="lm", max_nfev=2000)
+        return solve(resid, start, method="trf", loss="soft_l1", f_scale=f_scale, max_nfev=2000)
+
+    sol = run(x0)
+    reflected = False
+    if sol.converged and np.linalg.det(symmetric_matrix(sol.x[3:9], UPPER_PAIRS)) <= 0:
+        # Near-planar data hardly see a mirror image of the field across a vertical plane
+        # (the vertical part and the horizontal norm barely change), and no soft iron has
+        # det W < 0: start again from the mirror image of the solution, |λ| for λ of S
+        reflected = True
+        vals, vecs = np.linalg.eigh(symmetric_matrix(sol.x[3:9], UPPER_PAIRS))
+        x1 = sol.x.copy()
+        x1[3:9] = symmetric_values((vecs * np.abs(vals)) @ vecs.T, UPPER_PAIRS)
+        again = run(x1)
+        if again.converged:
+            sol = again
     o, w, kap = unpack(sol.x)
     matrix = w / scale * f
-    ok = sol.converged and np.linalg.det(matrix) > 0
+    positive = np.linalg.det(matrix) > 0
+    ok = sol.converged and positive
     kap_c = min(max(float(kap), -1.0), 1.0)
     return Calibration(
         hard_iron_offset=mu + scale * o,
@@ -617,9 +632,16 @@ def tilt_aided_fit(
         field_strength=f,
         frame="aligned",
         success=ok,
-        message="" if ok else f"tilt-aided fit did not converge: {sol.message}",
+        message=""
+        if ok
+        else (
+            f"tilt-aided fit did not converge: {sol.message}"
+            if not sol.converged
+            else "tilt-aided fit converged to a mirror image (det W < 0), also from its reflection"
+        ),
         diagnostics={
             "kappa": float(kap),
+            "restarted_from_reflection": reflected,
             "inclination_deg": math.degrees(math.asin(kap_c)),
             "inclination_estimated": free_kappa,
             **sol.diagnostics(),  # njev, iterations: None (finite-difference LM)
