@@ -687,3 +687,19 @@ def test_align_calibration_leaves_out_the_excluded_samples():
     assert np.linalg.norm(turn - clean) < 0.5 * np.linalg.norm(used.rotation_vector_deg - clean)
     with pytest.raises(InputError, match="`exclude`"):
         align_calibration(cal, y, gyr=rec.gyr, t=rec.t, source="gyro", exclude=burst[:-1])
+
+
+def test_the_bias_estimate_leaves_out_the_excluded_samples():
+    from magfit.attitude.align import estimate_gyro_bias_and_offset
+    from magfit.studies.simulate import simulate_scenario
+
+    rec = simulate_scenario("paper-cb", seed=1).recordings["calib"]
+    bias = np.array([0.02, -0.01, 0.015])
+    y = rec.mag.copy()
+    y[600:700] += np.array([0.2, -0.1, 0.15]) * np.linalg.norm(y, axis=1).mean()
+    burst = np.zeros(len(y), bool)
+    burst[600:700] = True
+    through, _, _ = estimate_gyro_bias_and_offset(y, rec.gyr + bias, rec.t)
+    outside, _, _ = estimate_gyro_bias_and_offset(y, rec.gyr + bias, rec.t, exclude=burst)
+    assert np.linalg.norm(outside - bias) < 0.5 * np.linalg.norm(through - bias)
+    np.testing.assert_allclose(outside, bias, atol=1e-3)

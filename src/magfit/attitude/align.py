@@ -761,12 +761,15 @@ def estimate_gyro_bias_and_offset(
     *,
     lag_s: float = 0.5,
     max_offset_s: float = MAX_TIME_OFFSET_S,
+    exclude: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, dict]:
     r"""Gyro bias and time offset that make the gyro form consistent (§4.6.2).
 
     Minimises the relative residual of the homogeneous gyro system
     (:func:`_system_residual`) jointly over the bias (3, rad/s) and the time offset (s,
-    within ``±max_offset_s``). L-BFGS-B (numerical gradient) from zero.
+    within ``±max_offset_s``). L-BFGS-B (numerical gradient) from zero. ``exclude``
+    (bool, shape (N,)) leaves out the pairs that end on an excluded sample, as in
+    :func:`estimate_time_offset`.
 
     Returns
     -------
@@ -777,7 +780,7 @@ def estimate_gyro_bias_and_offset(
     """
     from scipy.optimize import minimize
 
-    u, gyr, t, k, j = _residual_inputs(mag, gyr, t, lag_s)
+    u, gyr, t, k, j = _residual_inputs(mag, gyr, t, lag_s, exclude)
     rate = float(np.sqrt(np.mean(gyr * gyr))) or 1.0
     system = _system_residual(u, gyr, t, k, j)
 
@@ -848,8 +851,8 @@ def gyro_alignment(
     exclude : ndarray of bool, shape (N,), optional
         Samples the magnitude fit did not trust (a robust fit's down-weighted ones): the
         sample pairs that end on one are left out of the gyro system, so that it and the
-        fit it is compared with rest on the same samples (the bias estimate of
-        ``estimate_bias`` still uses every pair).
+        fit it is compared with rest on the same samples (in the time offset and bias
+        estimates too).
     jackknife_rotation : bool
         Compute the rotation's block-jackknife std whatever the mismatch (the shape test
         only above ``test_above``): the uncertainty of the rotation itself, where
@@ -874,7 +877,9 @@ def gyro_alignment(
             raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
     bias, offset, info = None, 0.0, {}
     if estimate_bias:
-        bias, offset, info = estimate_gyro_bias_and_offset(mag, gyr, t, lag_s=lag_s)
+        bias, offset, info = estimate_gyro_bias_and_offset(
+            mag, gyr, t, lag_s=lag_s, exclude=exclude
+        )
         info = {**info, "gyro_bias": bias.tolist(), "time_offset_s": offset}
     elif estimate_offset:
         offset, info = estimate_time_offset(mag, gyr, t, lag_s=lag_s, exclude=exclude)
