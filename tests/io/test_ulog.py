@@ -564,3 +564,18 @@ def test_real_px4_logs(data_dir):
     xyz = np.column_stack([raw.data[k] for k in "xyz"])[inside]
     back = np.column_stack([np.interp(ts[inside], rec.t, rec.mag[:, j]) for j in range(3)])
     assert inside.sum() >= 25 and np.max(np.abs(back - xyz)) < 0.03  # 0.48 G field
+
+
+def test_a_garbage_file_is_refused_without_leaving_its_handle_open(tmp_path):
+    # pyulog, given a name, leaves its file to the garbage collector when it raises: the
+    # ResourceWarning then lands in whatever code runs next (a batch row's warnings)
+    import gc
+
+    path = tmp_path / "garbage.ulg"
+    path.write_bytes(b"\x00not a ulog file at all" * 40)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(InputError, match="not a valid ULog file"):
+            read_ulog(path)
+        gc.collect()
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)]

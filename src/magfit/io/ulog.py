@@ -486,7 +486,10 @@ def _open(path: str | os.PathLike):
     if not p.is_file():
         raise InputError(f"ULog file not found: {p}")
     try:
-        ulog = ULog(str(p), message_name_filter_list=list(_TOPICS))
+        # opened here, so that it is closed when pyulog raises on a damaged file (given a
+        # name, pyulog leaves its handle to the garbage collector)
+        with open(p, "rb") as fh:
+            ulog = ULog(fh, message_name_filter_list=list(_TOPICS))
     except Exception as exc:  # pyulog raises ULogException, struct.error, ...
         raise InputError(f"{source}: not a valid ULog file ({message_text(exc)})") from None
     missing = truncated_bytes(p)
