@@ -39,12 +39,20 @@ def _env() -> dict:
     }
 
 
+def _default_sigint() -> None:
+    # Ctrl-C reaches a foreground process, whose SIGINT is the default. A test run started
+    # in the background by a non-interactive shell (`cmd &`) has SIGINT ignored, the child
+    # would inherit that, and Python installs no KeyboardInterrupt handler then.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _magfit(*args: str, **kwargs) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "magfit", "live", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env=_env(),
+        preexec_fn=_default_sigint,
         **kwargs,
     )
 
