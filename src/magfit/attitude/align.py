@@ -866,9 +866,13 @@ def gyro_alignment(
         ``extra["shape_mismatch"]`` the relative difference of ``WᵀW`` between the gyro
         solution and ``calibration``; with at least 5 sample pairs per block and a
         mismatch above ``test_above``, ``extra["shape_test"]`` its significance
-        (:func:`shape_test`) and ``extra["rotation_jackknife_std_deg"]`` the rotation's
+        (:func:`shape_test`, paired with the magnitude shape's change on the same blocks,
+        :func:`_reference_changes`; ``"paired"`` is 0 when no ellipsoid could be fitted to
+        pair with) and ``extra["rotation_jackknife_std_deg"]`` the rotation's
         block-jackknife std over
-        :data:`SHAPE_TEST_BLOCKS` contiguous blocks of sample pairs.
+        :data:`SHAPE_TEST_BLOCKS` contiguous blocks of sample pairs. ``time_offset_s``,
+        ``residual_before`` and ``residual_after`` are those of the offset (or bias and
+        offset) estimate.
     """
     w_ref = calibration.soft_iron_matrix
     if exclude is not None:

@@ -39,7 +39,8 @@ Tilt-aided fit
     As an ``auto`` candidate it is robust: ``soft_l1`` loss with the soft margin at
     ``HUBER_SCALES`` noise scales, then one refit without the rows beyond
     :data:`OUTLIER_SCALES` robust scales of either residual (a disturbance burst pulled the
-    least-squares fit by tens of degrees on near-planar data, docs/model-choice.md).
+    least-squares fit by tens of degrees on near-planar data, docs/model-choice.md). A
+    solution with ``det W < 0`` (a mirror image) is solved again from its reflection.
     The tilt variation of near-planar motion, measured by the accelerometer, determines the
     out-of-plane terms. Without a given inclination ``auto`` takes it from the full
     ellipsoid's median dip (:data:`TILT_INCLINATION_FROM_FULL`). Frame ``"aligned"``.
@@ -554,9 +555,12 @@ def tilt_aided_fit(
     -------
     Calibration
         Frame ``"aligned"`` (rotation to the accelerometer frame fitted).
-        ``diagnostics``: ``kappa``, ``inclination_deg``, ``inclination_estimated`` and the
-        solver keys of :meth:`magfit.methods.lsq.LsqResult.diagnostics` (``cost`` with the
-        field normalised to 1; ``njev`` and ``iterations`` are ``None``: MINPACK's
+        ``diagnostics``: ``kappa``, ``inclination_deg``, ``inclination_estimated``,
+        ``restarted_from_reflection`` (the first solution had ``det W < 0``, a mirror image
+        across a vertical plane that near-planar data hardly see, and the fit was solved
+        again from its reflection, ``|λ|`` for the eigenvalues of ``S``) and the solver keys
+        of :meth:`magfit.methods.lsq.LsqResult.diagnostics` (``cost`` with the field
+        normalised to 1; ``njev`` and ``iterations`` are ``None``: MINPACK's
         finite-difference LM does not count its Jacobians).
     """
     from scipy.spatial.transform import Rotation
