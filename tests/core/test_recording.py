@@ -196,3 +196,15 @@ def test_time_slice_errors_name_the_source():
     no_t = Recording(mag=np.zeros((3, 3)))
     with pytest.raises(InputError, match="data: a time range needs a `t` column"):
         no_t.time_slice("0:1")
+
+
+def test_as_row_mask_takes_one_boolean_per_sample():
+    from magfit.core.recording import as_row_mask
+
+    assert as_row_mask(None, 3) is None
+    mask = np.array([True, False, True])
+    assert as_row_mask(mask, 3) is not None and as_row_mask(mask, 3).tolist() == mask.tolist()
+    with pytest.raises(InputError, match="`exclude` must be a boolean array of 3 values"):
+        as_row_mask(np.array([1, 0, 1]), 3)
+    with pytest.raises(InputError, match="`skip` must be a boolean array of 4 values"):
+        as_row_mask(mask, 4, "skip")

@@ -68,7 +68,7 @@ from magfit.core.interference import remove_interference
 from magfit.core.linear import algebraic_ellipsoid, precondition, quadric_design, sphere_lstsq
 from magfit.core.numeric import PLANAR_EXACT, centre_and_scatter, robust_sigma
 from magfit.core.numeric import planarity_index as _planarity
-from magfit.core.recording import Recording, as_mag_array
+from magfit.core.recording import Recording, as_mag_array, as_row_mask
 from magfit.core.rotations import rotvec_matrix
 
 __all__ = [
@@ -596,10 +596,7 @@ def frame_error(
     mag = as_mag_array(data.mag if isinstance(data, Recording) else data, "data")
     acc = getattr(data, "acc", None)
     gyr, t = getattr(data, "gyr", None), getattr(data, "t", None)
-    if exclude is not None:
-        exclude = np.asarray(exclude, dtype=bool)
-        if exclude.shape != (len(mag),):
-            raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
+    exclude = as_row_mask(exclude, len(mag))
     if acc is not None and len(acc) == len(mag):
         keep = static_mask(acc, gyr, t)
         if exclude is not None:

@@ -49,7 +49,7 @@ from magfit.core.calibration import Calibration, spd_part
 from magfit.core.errors import InputError
 from magfit.core.linear import algebraic_ellipsoid, precondition
 from magfit.core.numeric import golden_minimum, robust_sigma
-from magfit.core.recording import as_mag_array
+from magfit.core.recording import as_mag_array, as_row_mask
 from magfit.core.rotations import (
     conjugate,
     cumulative_product,
@@ -875,10 +875,7 @@ def gyro_alignment(
         offset) estimate.
     """
     w_ref = calibration.soft_iron_matrix
-    if exclude is not None:
-        exclude = np.asarray(exclude)
-        if exclude.dtype != bool or exclude.shape != (len(mag),):
-            raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
+    exclude = as_row_mask(exclude, len(mag))
     bias, offset, info = None, 0.0, {}
     if estimate_bias:
         bias, offset, info = estimate_gyro_bias_and_offset(
@@ -1110,10 +1107,7 @@ def align_calibration(
     if not calibration.success:
         return _keep(calibration, None, "base fit failed: nothing to align")
     mag = as_mag_array(mag)
-    if exclude is not None:
-        exclude = np.asarray(exclude)
-        if exclude.dtype != bool or exclude.shape != (len(mag),):
-            raise InputError(f"`exclude` must be a boolean array of {len(mag)} values")
+    exclude = as_row_mask(exclude, len(mag))
     if source == "acc":
         acc = as_mag_array(acc, "acc")
         mask = static_mask(acc, gyr, t, gravity=gravity)

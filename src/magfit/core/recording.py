@@ -14,7 +14,7 @@ import numpy as np
 from magfit.core.errors import InputError, MagfitWarning
 from magfit.core.numeric import all_finite
 
-__all__ = ["Recording", "as_mag_array", "masked_rows", "parse_range"]
+__all__ = ["Recording", "as_mag_array", "as_row_mask", "masked_rows", "parse_range"]
 
 
 def masked_rows(value: object) -> np.ndarray | None:
@@ -23,6 +23,22 @@ def masked_rows(value: object) -> np.ndarray | None:
         return None
     mask = np.ma.getmaskarray(value)
     return mask.any(axis=-1) if mask.ndim > 1 else mask
+
+
+def as_row_mask(value: object, n: int, name: str = "exclude") -> np.ndarray | None:
+    """``value`` as a boolean array of shape (n,): one flag per sample; ``None`` stays ``None``.
+
+    Raises
+    ------
+    InputError
+        When it is not boolean or has another shape.
+    """
+    if value is None:
+        return None
+    mask = np.asarray(value)
+    if mask.dtype != bool or mask.shape != (n,):
+        raise InputError(f"`{name}` must be a boolean array of {n} values")
+    return mask
 
 
 def as_rows(value: object, name: str) -> np.ndarray:
