@@ -630,13 +630,24 @@ def _corrected(gyr: np.ndarray, t: np.ndarray, bias, offset_s: float) -> np.ndar
     return g
 
 
-def _pairs(t: np.ndarray, lag_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices ``k`` and ``j`` of the sample pairs ``t_j ≥ t_k + lag_s`` (first such ``j``)."""
+def _pairs(
+    t: np.ndarray, lag_s: float, exclude: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``k`` and ``j`` of the sample pairs ``t_j ≥ t_k + lag_s`` (first such ``j``),
+    without the pairs with an end in ``exclude`` (bool, shape (N,))."""
+    if not lag_s > 0:
+        raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
     j = np.searchsorted(t, t + lag_s)
     k = np.nonzero(j < len(t))[0]
     if len(k) < 5:
         raise InputError(f"the gyro form needs at least 5 sample pairs {lag_s} s apart")
-    return k, j[k]
+    k, j = k, j[k]
+    if exclude is not None:
+        keep = ~(exclude[k] | exclude[j])
+        if keep.sum() < 5:
+            raise InputError("fewer than 5 sample pairs outside the excluded samples")
+        k, j = k[keep], j[keep]
+    return k, j
 
 
 def _gyro_rows(u: np.ndarray, orient: np.ndarray, k: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -679,14 +690,8 @@ def _system_residual(
 def _residual_inputs(mag, gyr, t, lag_s, exclude=None):
     """Pre-conditioned samples, rates, times and the sample pairs of :func:`_system_residual`."""
     mag, gyr, t = _gyro_inputs(mag, gyr, t)
-    if not lag_s > 0:
-        raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
     mu, scale = precondition(mag)
-    k, j = _pairs(t, lag_s)
-    if exclude is not None:
-        keep = ~(exclude[k] | exclude[j])
-        if keep.sum() >= 5:
-            k, j = k[keep], j[keep]
+    k, j = _pairs(t, lag_s, exclude)
     return (mag - mu) / scale, gyr, t, k, j
 
 
@@ -1161,13 +1166,22 @@ def align_calibration(
 PER_SAMPLE_WEIGHTS = ("robust-quadric",)
 
 
-def distrusted_samples(calibration: Calibration, n: int) -> np.ndarray | None:
-    r"""The samples a robust fit down-weighted (bool, shape (n,)), when it lists them all.
+def distrusted_samples(
+    calibration: Calibration, n: int, exclude: np.ndarray | None = None
+) -> np.ndarray | None:
+    r"""The samples a robust fit down-weighted (bool, shape (n,)), with those of ``exclude``.
 
-    Only for a model (:attr:`Calibration.model`) in :data:`PER_SAMPLE_WEIGHTS` fitted on
-    these ``n`` samples (``n_samples`` 0, as inside a method, or ``n``); ``None``
-    otherwise.
+    The fit's own list counts only for a model (:attr:`Calibration.model`) in
+    :data:`PER_SAMPLE_WEIGHTS` fitted on these ``n`` samples (``n_samples`` 0, as inside a
+    method, or ``n``) that lists them all. ``None`` when neither gives a sample.
     """
+    own = _downweighted(calibration, n)
+    if exclude is None:
+        return own
+    return exclude if own is None else own | exclude
+
+
+def _downweighted(calibration: Calibration, n: int) -> np.ndarray | None:
     d = calibration.diagnostics
     if calibration.model not in PER_SAMPLE_WEIGHTS or calibration.n_samples not in (0, n):
         return None
