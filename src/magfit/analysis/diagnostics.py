@@ -614,9 +614,7 @@ def frame_error(
         # a calibration the gyro form aligned measures ≈ 0 against the same gyro form by
         # construction: what it leaves is the rotation's own sampling error, its jackknife
         by_gyro = bool(applied.get("applied")) and applied.get("source") == "gyro"
-        distrusted = distrusted_samples(calibration, len(mag))
-        if exclude is not None:
-            distrusted = exclude if distrusted is None else distrusted | exclude
+        distrusted = distrusted_samples(calibration, len(mag), exclude)
         try:
             g = gyro_alignment(
                 calibration, mag, gyr, t, exclude=distrusted, jackknife_rotation=by_gyro

@@ -451,20 +451,12 @@ def _gyro_solutions(
     ``exclude`` (bool, shape (N,)) drops the sample pairs with an excluded end.
     """
     mag, gyr, t = _gyro_inputs(mag, gyr, t)
-    for lag_s in lags:
-        if not lag_s > 0:
-            raise InputError(f"`lag_s` must be positive, got {lag_s!r}")
     orient = _integrate(_corrected(gyr, t, gyro_bias, time_offset_s), t)
     mu, scale = precondition(mag)
     u = (mag - mu) / scale
     out = []
     for number, lag_s in enumerate(lags):
-        k, j = _pairs(t, lag_s)
-        if exclude is not None:
-            keep = ~(exclude[k] | exclude[j])
-            if keep.sum() < 5:
-                raise InputError("fewer than 5 sample pairs outside the excluded samples")
-            k, j = k[keep], j[keep]
+        k, j = _pairs(t, lag_s, exclude)
         rows = _gyro_rows(u, orient, k, j)
         _, _, vt = np.linalg.svd(rows, full_matrices=False)
         offset, matrix = _gyro_solution(vt[-1], mu, scale, mag, field_strength)
@@ -1199,9 +1191,6 @@ def _downweighted(calibration: Calibration, n: int) -> np.ndarray | None:
 def _gyro_or_none(
     calibration, mag, gyr, t, lag_s, gyro_bias=False, exclude=None
 ) -> Alignment | None:
-    distrusted = distrusted_samples(calibration, len(mag))
-    if exclude is not None:
-        distrusted = exclude if distrusted is None else distrusted | exclude
     try:
         return gyro_alignment(
             calibration,
@@ -1210,7 +1199,7 @@ def _gyro_or_none(
             t,
             lag_s=lag_s,
             estimate_bias=gyro_bias,
-            exclude=distrusted,
+            exclude=distrusted_samples(calibration, len(mag), exclude),
         )
     except (InputError, np.linalg.LinAlgError):
         return None
