@@ -59,6 +59,7 @@ from magfit.attitude.align import (
     dot_product_alignment,
     down_vectors,
     gyro_alignment,
+    jackknife_covariance,
 )
 from magfit.attitude.static import static_mask
 from magfit.core.calibration import Calibration, _jsonable, spd_part
@@ -647,10 +648,11 @@ def frame_error(
     }
 
 
-#: One-sided 5 % normal quantile: the heading difference to the reference ellipsoid counts
-#: as model inadequacy only when it exceeds this many of its sampling std (a Hausman-type
-#: test of the simpler model against the richer one).
-MODEL_TEST_Z = 1.6448536269514722
+#: Level of the model term's test: the heading difference to the reference ellipsoid counts
+#: as model inadequacy only when it exceeds :data:`MODEL_TEST_Z` of its sampling std (a
+#: one-sided Hausman-type test of the simpler model against the richer one).
+MODEL_TEST_ALPHA = 0.05
+MODEL_TEST_Z = NormalDist().inv_cdf(1.0 - MODEL_TEST_ALPHA)
 #: Contiguous blocks of the reference's jackknife (:func:`_reference_jackknife_deg`).
 REFERENCE_BLOCKS = 20
 
@@ -675,8 +677,7 @@ def _reference_jackknife_deg(
         reps.append(
             heading_difference_deg(calibration, Calibration(ref[0], ref[1], 1.0), inclination)
         )
-    r = np.asarray(reps)
-    return float(math.sqrt((len(r) - 1) / len(r) * np.sum((r - r.mean()) ** 2)))
+    return float(math.sqrt(jackknife_covariance(np.asarray(reps)[:, None])[0, 0]))
 
 
 def predict_heading_error(
