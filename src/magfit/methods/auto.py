@@ -613,13 +613,12 @@ def tilt_aided_fit(
         return solve(resid, start, method="trf", loss="soft_l1", f_scale=f_scale, max_nfev=2000)
 
     sol = run(x0)
-    reflected = False
-    if sol.converged and np.linalg.det(symmetric_matrix(sol.x[3:9], UPPER_PAIRS)) <= 0:
+    vals, vecs = np.linalg.eigh(symmetric_matrix(sol.x[3:9], UPPER_PAIRS))
+    reflected = bool(sol.converged and np.prod(vals) <= 0)
+    if reflected:
         # Near-planar data hardly see a mirror image of the field across a vertical plane
         # (the vertical part and the horizontal norm barely change), and no soft iron has
         # det W < 0: start again from the mirror image of the solution, |λ| for λ of S
-        reflected = True
-        vals, vecs = np.linalg.eigh(symmetric_matrix(sol.x[3:9], UPPER_PAIRS))
         x1 = sol.x.copy()
         x1[3:9] = symmetric_values((vecs * np.abs(vals)) @ vecs.T, UPPER_PAIRS)
         again = run(x1)
@@ -627,8 +626,7 @@ def tilt_aided_fit(
             sol = again
     o, w, kap = unpack(sol.x)
     matrix = w / scale * f
-    positive = np.linalg.det(matrix) > 0
-    ok = sol.converged and positive
+    ok = sol.converged and np.linalg.det(matrix) > 0
     kap_c = min(max(float(kap), -1.0), 1.0)
     return Calibration(
         hard_iron_offset=mu + scale * o,
