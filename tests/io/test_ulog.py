@@ -573,9 +573,13 @@ def test_a_garbage_file_is_refused_without_leaving_its_handle_open(tmp_path):
 
     path = tmp_path / "garbage.ulg"
     path.write_bytes(b"\x00not a ulog file at all" * 40)
+    gc.collect()  # what earlier tests left to the collector is not this test's business
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with pytest.raises(InputError, match="not a valid ULog file"):
             read_ulog(path)
         gc.collect()
-    assert not [w for w in caught if issubclass(w.category, ResourceWarning)]
+    leaked = [
+        w for w in caught if issubclass(w.category, ResourceWarning) and path.name in str(w.message)
+    ]
+    assert not leaked
