@@ -11,6 +11,8 @@ to int16 milligauss as ArduPilot logs them.
 
 from __future__ import annotations
 
+from contextlib import closing
+
 import numpy as np
 import pytest
 
@@ -28,10 +30,10 @@ def test_pymavlink_reads_the_written_log_back(tmp_path):
 
     path = tmp_path / "log.bin"
     _raws, t_us = write_dataflash(path, n=20)
-    reader = dfreader.DFReader_binary(str(path), zero_time_base=True)
     mags = []
-    while (msg := reader.recv_match(type=["MAG"])) is not None:
-        mags.append((msg.TimeUS, msg.I, msg.MagX, msg.OfsX))
+    with closing(dfreader.DFReader_binary(str(path), zero_time_base=True)) as reader:
+        while (msg := reader.recv_match(type=["MAG"])) is not None:
+            mags.append((msg.TimeUS, msg.I, msg.MagX, msg.OfsX))
     assert len(mags) == 40
     assert mags[0][0] == t_us[0] and mags[0][1] == 0 and mags[0][3] == -120
 

@@ -8,6 +8,7 @@ type-128 ``FMT`` message (``BBnNZ``, 89 bytes) defines each other type first.
 from __future__ import annotations
 
 import struct
+from contextlib import closing
 
 import numpy as np
 import pytest
@@ -237,25 +238,25 @@ def test_oracle_pymavlink_reads_the_same_values(tmp_path):
     for name, kinds in logs.items():
         path = tmp_path / name
         scan = scan_dataflash(path, ["PARM", "MAG", "IMU", "BAT", "CTUN", "RCOU", "NUMS", "SCAL"])
-        reader = dfreader.DFReader_binary(str(path), zero_time_base=True)
-        seen: dict[str, int] = {}
-        while (msg := reader.recv_match()) is not None:
-            kind = msg.get_type()
-            if kind not in scan.messages:
-                continue
-            row = seen.get(kind, 0)
-            seen[kind] = row + 1
-            for col, values in scan.messages[kind].items():
-                expected = getattr(msg, col)
-                got = values[row]
-                if isinstance(expected, str):
-                    assert got == expected, (kind, col, row)
-                elif isinstance(expected, int):
-                    assert int(got) == expected, (kind, col, row)
-                elif isinstance(expected, float):
-                    assert float(got) == expected, (kind, col, row)
-                else:  # "a": array.array of int16
-                    assert got.tolist() == list(expected), (kind, col, row)
+        with closing(dfreader.DFReader_binary(str(path), zero_time_base=True)) as reader:
+            seen: dict[str, int] = {}
+            while (msg := reader.recv_match()) is not None:
+                kind = msg.get_type()
+                if kind not in scan.messages:
+                    continue
+                row = seen.get(kind, 0)
+                seen[kind] = row + 1
+                for col, values in scan.messages[kind].items():
+                    expected = getattr(msg, col)
+                    got = values[row]
+                    if isinstance(expected, str):
+                        assert got == expected, (kind, col, row)
+                    elif isinstance(expected, int):
+                        assert int(got) == expected, (kind, col, row)
+                    elif isinstance(expected, float):
+                        assert float(got) == expected, (kind, col, row)
+                    else:  # "a": array.array of int16
+                        assert got.tolist() == list(expected), (kind, col, row)
         assert set(seen) == kinds
         assert seen == {k: len(next(iter(v.values()))) for k, v in scan.messages.items()}
         assert {k: v for k, v in scan.counts.items() if k in seen} == seen
