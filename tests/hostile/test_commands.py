@@ -100,22 +100,26 @@ def test_quiet_on_sigpipe():
         stderr=subprocess.PIPE,
     )
     proc.stdout.close()
-    err = proc.stderr.read().decode()
+    with proc.stderr:
+        err = proc.stderr.read().decode()
     assert proc.wait() == 141 and err == ""
 
 
 def test_ctrl_c_stops_quickly_without_partial_file(tmp_path):
     out = tmp_path / "repro.json"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "magfit", "reproduce", "--runs", "40", "--json"],
-        stdout=open(out, "wb"),
-        stderr=subprocess.PIPE,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    time.sleep(4)
-    start = time.perf_counter()
-    proc.send_signal(signal.SIGINT)
-    proc.wait(30)
+    with (
+        open(out, "wb") as sink,
+        subprocess.Popen(
+            [sys.executable, "-m", "magfit", "reproduce", "--runs", "40", "--json"],
+            stdout=sink,
+            stderr=subprocess.PIPE,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        ) as proc,
+    ):
+        time.sleep(4)
+        start = time.perf_counter()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
     assert time.perf_counter() - start < 5  # target 2 s; slack for a loaded CI machine
     assert proc.returncode == 130
     assert out.read_bytes() == b""

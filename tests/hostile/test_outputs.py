@@ -122,12 +122,13 @@ def test_dash_output_is_stdout(tmp_path, cal_file, monkeypatch):
 
 
 def test_dash_input_is_stdin(log_csv, tmp_path):
-    res = subprocess.run(
-        [sys.executable, "-m", "magfit", "fit", "-", "--json"],
-        stdin=open(log_csv, "rb"),
-        capture_output=True,
-        text=True,
-    )
+    with open(log_csv, "rb") as stdin:
+        res = subprocess.run(
+            [sys.executable, "-m", "magfit", "fit", "-", "--json"],
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+        )
     assert res.returncode == 0, res.stderr
     assert Calibration.from_json_text(res.stdout).n_samples == 300
 
@@ -158,10 +159,11 @@ def test_interrupted_write_leaves_no_partial_file(tmp_path, monkeypatch):
 
 
 def test_dash_calibration_is_stdin(cal_file):
-    res = subprocess.run(
-        [sys.executable, "-m", "magfit", "export", "-", "--format", "matlab"],
-        stdin=open(cal_file, "rb"),
-        capture_output=True,
-        text=True,
-    )
+    with open(cal_file, "rb") as stdin:
+        res = subprocess.run(
+            [sys.executable, "-m", "magfit", "export", "-", "--format", "matlab"],
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+        )
     assert res.returncode == 0 and "expmfs = " in res.stdout, res.stderr

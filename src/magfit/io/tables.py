@@ -387,11 +387,12 @@ def read_csv(
 
     Examples
     --------
-    >>> import magfit, tempfile, os
-    >>> path = os.path.join(tempfile.mkdtemp(), "log.csv")
-    >>> _ = open(path, "w").write("t,mx,my,mz\n0,1,2,3\n0.1,4,5,nan\n")
-    >>> import warnings; warnings.simplefilter("ignore")
-    >>> rec = magfit.read_csv(path, unit="uT")
+    >>> import magfit, pathlib, tempfile, warnings
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "log.csv"
+    >>> _ = path.write_text("t,mx,my,mz\n0,1,2,3\n0.1,4,5,nan\n")
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("ignore")  # the row with a nan is dropped, with a warning
+    ...     rec = magfit.read_csv(path, unit="uT")
     >>> rec.mag.shape, rec.unit
     ((1, 3), 'uT')
     """
