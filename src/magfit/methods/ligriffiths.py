@@ -36,14 +36,14 @@ import numpy as np
 
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
-from magfit.core.linear import QuadricDesign, quadric_to_ellipsoid
+from magfit.core.linear import QuadricDesign, chunked_gram, design_r_factor, quadric_to_ellipsoid
 from magfit.methods.lsq import Normalised, normalise
 from magfit.methods.nxp import GRAM_CONDITION_LIMIT
 from magfit.methods.options import Option
 from magfit.methods.problem import FitProblem
 from magfit.methods.registry import register
 
-__all__ = ["constraint_matrix", "fit_li_griffiths", "li_griffiths_vector"]
+__all__ = ["constraint_matrix", "fit_li_griffiths", "li_griffiths_solve", "li_griffiths_vector"]
 
 
 #: The reordered design ``[2x, 2y, 2z, 1 | x², y², z², 2yz, 2xz, 2xy]`` of eq. (LG): the
@@ -97,11 +97,27 @@ def li_griffiths_vector(s_tilde: np.ndarray, v2_map: np.ndarray, k: float) -> np
     return np.r_[best, v2_map @ best]
 
 
-def _schur(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Schur complement, ``v2`` map and design condition (Gram path, else stacked QR)."""
+def _schur(
+    u: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Schur complement, ``v2`` map and design condition (Gram path, else stacked QR) of the
+    design of ``u`` (N, 3), its rows scaled by ``√weights`` (N,) when given."""
     import scipy.linalg
 
-    gram = DESIGN.gram(u)
+    if weights is None:
+        x, build_t, build = u, DESIGN.rows_t, DESIGN.rows
+    else:
+        x = np.c_[u, np.sqrt(weights)]
+
+        def build_t(xt: np.ndarray, out: np.ndarray) -> np.ndarray:
+            DESIGN.rows_t(xt[:3], out)
+            out *= xt[3]
+            return out
+
+        def build(chunk: np.ndarray) -> np.ndarray:
+            return DESIGN.rows(chunk[:, :3]) * chunk[:, 3:4]
+
+    gram = chunked_gram(x, build_t, DESIGN.size)
     lam = np.linalg.eigvalsh(gram)
     cond = float(np.sqrt(lam[-1] / lam[1])) if lam[1] > 0 else math.inf
     if cond < GRAM_CONDITION_LIMIT:
@@ -109,7 +125,7 @@ def _schur(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         v2_map = -np.linalg.solve(s22, s21)
         s_tilde = s11 + s21.T @ v2_map
     else:
-        r = DESIGN.r_factor(u)
+        r = design_r_factor(x, build)
         if r.shape[0] < 10:
             r = np.vstack((r, np.zeros((10 - r.shape[0], 10))))
         r22, r21, r11 = r[:4, :4], r[:4, 4:], r[4:10, 4:]
@@ -170,11 +186,50 @@ def fit_li_griffiths(problem: FitProblem, *, k: float, k_search: bool, k_max: fl
     if not (math.isfinite(k_max) and k_max >= k):
         raise InputError(f"option 'k_max' must be a number >= k, got {k_max!r}")
     norm = normalise(problem, references=False)
-    s_tilde, v2_map, cond = _schur(norm.u)
+    offset_u, w_u, message, diagnostics = li_griffiths_solve(
+        norm.u, k=k, k_search=k_search, k_max=k_max
+    )
+    if message:
+        return _failure(norm, offset_u, diagnostics, message)
+    return norm.calibration(offset_u, w_u, diagnostics=diagnostics)
+
+
+def li_griffiths_solve(
+    u: np.ndarray,
+    *,
+    k: float = 4.0,
+    k_search: bool = True,
+    k_max: float = 16.0,
+    weights: np.ndarray | None = None,
+) -> tuple[np.ndarray | None, np.ndarray | None, str, dict]:
+    r"""The (weighted) Li–Griffiths ellipsoid of pre-conditioned samples.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 3)
+        Pre-conditioned samples (unit-scale, §2.2).
+    k, k_search, k_max
+        As :func:`fit_li_griffiths` (not validated here).
+    weights : ndarray, shape (N,), optional
+        Non-negative weights of the squared algebraic residuals ``Σ w_k (D_k v)²``
+        (default 1); a zero weight leaves the sample out.
+
+    Returns
+    -------
+    offset : ndarray (3,) or None
+    matrix : ndarray (3, 3) or None
+        ``W`` mapping the ellipsoid onto the unit sphere, in the units of ``u``.
+    message : str
+        Empty on success, else why there is no ellipsoid.
+    diagnostics : dict
+        ``condition_number``, ``k``, ``k_searched``, ``shape_index``, ``lambda_over_q``
+        (the last three once an eigenvector was found), ``note`` when ``k`` was raised.
+    """
+    s_tilde, v2_map, cond = _schur(u, weights)
     diagnostics: dict = {"condition_number": cond, "iterations": 0, "k_searched": False}
     v = li_griffiths_vector(s_tilde, v2_map, k)
     if v is None:
-        return _failure(norm, None, diagnostics, "no eigenvector satisfies the constraint")
+        return None, None, "no eigenvector satisfies the constraint", diagnostics
     k_used = k
     result = _convert(v)
     if k_search:
@@ -206,12 +261,12 @@ def fit_li_griffiths(problem: FitProblem, *, k: float, k_search: bool, k_max: fl
     diagnostics["shape_index"] = float((4.0 * j_v - i_v * i_v) / (i_v * i_v)) if i_v else 0.0
     diagnostics["lambda_over_q"] = np.asarray(ratios).tolist()
     if message:
-        return _failure(norm, offset_u, diagnostics, message)
+        return offset_u, None, message, diagnostics
     if diagnostics["k_searched"]:
         diagnostics["note"] = (
             f"the 4J - I^2 > 0 constraint excluded the data's ellipsoid; k raised to {k_used:.4g}"
         )
-    return norm.calibration(offset_u, w_u, diagnostics=diagnostics)
+    return offset_u, w_u, "", diagnostics
 
 
 def _failure(
