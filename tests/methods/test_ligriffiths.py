@@ -140,3 +140,26 @@ def test_no_admissible_eigenvector_gives_none():
 
     c1 = constraint_matrix(4.0)
     assert li_griffiths_vector(-c1, np.zeros((4, 6)), 4.0) is None
+
+
+@pytest.mark.parametrize("offset", [0.0, 20.0])
+def test_weights_leave_out_and_repeat_samples(offset):
+    # weight 0 leaves a sample out, weight 2 counts it twice, a common factor changes
+    # nothing: on the Gram path and, with the samples far from the origin (condition
+    # > 1e5), on the stacked-QR path
+    from magfit.methods.ligriffiths import li_griffiths_solve
+
+    rng = np.random.default_rng(3)
+    u = ellipsoid_data(400, T=T_SYM, noise=3.0, seed=2) / F_MG
+    u = u - u.mean(axis=0) + offset
+    w = rng.integers(0, 3, len(u)).astype(float)
+    weighted = li_griffiths_solve(u, weights=w)
+    repeated = li_griffiths_solve(np.repeat(u, w.astype(int), axis=0))
+    scaled = li_griffiths_solve(u, weights=7.0 * w)
+    assert weighted[2] == "" and (weighted[3]["condition_number"] > 1e5) == bool(offset)
+    for other in (repeated, scaled):
+        np.testing.assert_allclose(weighted[0], other[0], rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(weighted[1], other[1], rtol=1e-9, atol=1e-10)
+    plain = li_griffiths_solve(u)
+    ones = li_griffiths_solve(u, weights=np.ones(len(u)))
+    np.testing.assert_allclose(plain[1], ones[1], rtol=1e-10, atol=1e-12)

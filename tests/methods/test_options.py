@@ -73,7 +73,8 @@ def test_defaults_are_valid_and_written_once(spec):
 
 
 def test_unknown_option_lists_the_valid_names():
-    with pytest.raises(InputError, match="valid options: loss, max_iter, tol, tuning"):
+    valid = "constraint, loss, max_iter, tol, tuning, weight_threshold"
+    with pytest.raises(InputError, match=rf"valid options: {valid}$"):
         magfit.fit(SAME, "robust-quadric", bogus=1)
 
 

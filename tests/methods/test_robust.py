@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import magfit
-from helpers import F_MG, O_GEN, T_GEN, T_SYM, disturbed_data, ellipsoid_data
+from helpers import F_MG, O_GEN, T_GEN, T_SYM, disturbed_data, ellipsoid_data, hyperboloid_data
 from magfit.core.errors import InputError
 from magfit.methods.robust import irls, weight_function
 
@@ -145,3 +145,35 @@ def test_real_recording_full_sphere(data_dir):
     norm = np.linalg.norm(cal.apply(rec.mag), axis=1)
     assert norm.std() / norm.mean() < 0.01
     assert cal.diagnostics["n_downweighted"] < 0.01 * len(norm)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ellipsoid_constraint_where_the_quadric_is_a_hyperboloid(seed):
+    y = hyperboloid_data(seed=seed)
+    assert not magfit.fit(y, "robust-quadric").success  # the premise
+    cal = magfit.fit(y, "robust-quadric", constraint="ellipsoid")
+    assert cal.success, cal.message
+    assert cal.diagnostics["constraint"] == "ellipsoid"
+    assert np.all(np.linalg.eigvalsh(cal.soft_iron_matrix) > 0)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_ellipsoid_constraint_still_rejects_disturbed_samples(seed):
+    y, bad, dev = disturbed_data(seed)
+    plain = magfit.fit(y, "li-griffiths", field_strength=F_MG)
+    cal = magfit.fit(y, "robust-quadric", field_strength=F_MG, constraint="ellipsoid")
+    free = magfit.fit(y, "robust-quadric", field_strength=F_MG)
+    assert cal.success and cal.diagnostics["converged"], cal.message
+    err = np.linalg.norm(cal.hard_iron_offset - O_GEN)
+    assert err < np.linalg.norm(plain.hard_iron_offset - O_GEN) / 10
+    reported = set(cal.diagnostics["downweighted_indices"])
+    assert reported <= set(bad.tolist())
+    assert {int(i) for i in bad if dev[i] > 0.05 * F_MG} <= reported
+    # the data's ellipsoid is inside the constraint: both forms find it
+    assert np.linalg.norm(cal.hard_iron_offset - free.hard_iron_offset) < 0.2  # mG, σ = 1
+    assert free.diagnostics["constraint"] == "none"
+
+
+def test_unknown_constraint_is_refused():
+    with pytest.raises(InputError, match="constraint"):
+        magfit.fit(ellipsoid_data(200), "robust-quadric", constraint="sphere")

@@ -14,6 +14,9 @@ Model
     default) or Huber's ``w = min(1, c/|z|)`` (``c = 1.345``). Tukey starts with three
     Huber iterations (a redescending loss needs a good start). The iteration stops at a
     fixed point: the weights change by less than ``tol`` (or after ``max_iter``).
+    With ``constraint="ellipsoid"`` each step is the weighted Li–Griffiths fit instead
+    (docs/theory.md §4.3, ``Σ w_k (D_k v)²`` under ``4J − I² = 1``), so the result is always
+    an ellipsoid; the default ``"none"`` fails when the weighted quadric is not one.
 Purpose
     Magnetically disturbed samples (a passing magnet, a motor current) lie off the
     ellipsoid; an unweighted algebraic fit bends towards them, the robust fit rejects them.
@@ -45,13 +48,21 @@ import numpy as np
 from magfit.core.calibration import Calibration
 from magfit.core.errors import InputError
 from magfit.core.linear import lstsq_rows, quadric_parts, quadric_to_ellipsoid
+from magfit.methods.ligriffiths import li_griffiths_solve
 from magfit.methods.lsq import normalise, robust_diagnostics, robust_weights
 from magfit.methods.options import Option, max_iter
 from magfit.methods.problem import FitProblem
 from magfit.methods.quadric import quadric_rows
 from magfit.methods.registry import register
 
-__all__ = ["ROBUST_LOSSES", "IrlsResult", "fit_robust_quadric", "irls", "weight_function"]
+__all__ = [
+    "CONSTRAINTS",
+    "ROBUST_LOSSES",
+    "IrlsResult",
+    "fit_robust_quadric",
+    "irls",
+    "weight_function",
+]
 
 ROBUST_LOSSES = {"tukey": 4.685, "huber": 1.345}
 
@@ -197,8 +208,20 @@ def _distances(u: np.ndarray, offset: np.ndarray, matrix: np.ndarray) -> np.ndar
     return (norm - 1.0) / np.linalg.norm(hat @ matrix, axis=1)
 
 
+#: Values of the ``constraint`` option: each reweighting step solves the unconstrained
+#: quadric (``"none"``) or the Li–Griffiths ellipsoid of the same weights (``"ellipsoid"``).
+CONSTRAINTS = ("none", "ellipsoid")
+
 OPTIONS = (
     Option("loss", "tukey", str, "weight function", choices=("tukey", "huber")),
+    Option(
+        "constraint",
+        "none",
+        str,
+        "none: the weighted quadric (fails on a hyperboloid); ellipsoid: the weighted "
+        "Li-Griffiths fit, never a hyperboloid",
+        choices=CONSTRAINTS,
+    ),
     Option(
         "tuning",
         0.0,
@@ -240,6 +263,7 @@ def fit_robust_quadric(
     problem: FitProblem,
     *,
     loss: str,
+    constraint: str,
     tuning: float,
     max_iter: int,
     tol: float,
@@ -253,6 +277,12 @@ def fit_robust_quadric(
         Validated samples (N ≥ 9).
     loss : {"tukey", "huber"}
         Weight function (default Tukey's biweight).
+    constraint : {"none", "ellipsoid"}
+        ``"none"`` (default): each step is the weighted quadric, and the fit fails when it
+        is not an ellipsoid. ``"ellipsoid"``: each step is the weighted Li–Griffiths fit
+        (:func:`magfit.methods.ligriffiths.li_griffiths_solve`, ``k = 4`` with its
+        search), which is always an ellipsoid — what ``auto`` uses when the unconstrained
+        robust fit is not one.
     tuning : float
         Tuning constant ``c``; 0 = default of the loss (4.685 / 1.345).
     max_iter : int
@@ -278,13 +308,21 @@ def fit_robust_quadric(
         raise InputError(f"option 'tol' must be positive, got {tol!r}")
     if not (0 < weight_threshold <= 1):
         raise InputError(f"option 'weight_threshold' must be in (0, 1], got {weight_threshold!r}")
+    if constraint not in CONSTRAINTS:
+        raise InputError(
+            f"option 'constraint' must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}"
+        )
     norm = normalise(problem, references=False)
     u = norm.u
     cache: dict = {}
     phi = quadric_rows(u)
 
     def fit_w(w: np.ndarray):
-        res = _weighted_quadric(u, phi, w)
+        if constraint == "ellipsoid":
+            offset, matrix, message, info = li_griffiths_solve(u, weights=w)
+            res = (offset, matrix, message, info["condition_number"])
+        else:
+            res = _weighted_quadric(u, phi, w)
         cache["cond"] = res[3]
         return res
 
@@ -308,6 +346,7 @@ def fit_robust_quadric(
         "converged": out.converged,
         "scale": out.scale * norm.scale,
         "loss": loss,
+        "constraint": constraint,
         **robust_diagnostics(out.weights, weight_threshold),
         "condition_number": cache.get("cond", math.nan),
     }
