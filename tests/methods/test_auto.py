@@ -20,6 +20,7 @@ from helpers import (
     near_planar_data,
 )
 from magfit.methods.auto import plane_ellipse_fit, tilt_aided_fit
+from magfit.studies.generalisation import heading_rmse, random_scenario
 
 INC = math.radians(53.7)
 
@@ -263,6 +264,9 @@ def test_data_that_determine_no_model_fail_with_the_reason(kind):
     assert not cal.success
     assert words in cal.message
     assert cal.diagnostics["auto"]["choice"]["model"] == "none"
+    if kind == "hyperboloid":  # no constrained stand-in where all the data are no ellipsoid
+        scores = {c["name"]: c for c in cal.diagnostics["auto"]["candidates"]}
+        assert scores["robust-quadric"]["cv_score"] is None
     # the reason is said once, not again among auto's notes
     reasons = [part.strip() for part in cal.message.replace("auto:", ";").split(";")]
     assert len(reasons) == len(set(reasons)), cal.message
@@ -330,3 +334,30 @@ def test_the_tilt_aided_fit_restarts_from_the_reflection_of_a_mirror_image():
     assert again.success and again.diagnostics["restarted_from_reflection"]
     np.testing.assert_allclose(again.soft_iron_matrix, plain.soft_iron_matrix, rtol=1e-5)
     np.testing.assert_allclose(again.hard_iron_offset, plain.hard_iron_offset, atol=1e-3)
+
+
+def test_a_robust_fit_is_scored_where_a_training_fold_tips_its_quadric_over():
+    # the benchmark generator's seed 3, scenario 26: a cap with 4.8 % of the samples
+    # disturbed. Its robust quadric is an ellipsoid, but one training fold's is a
+    # hyperboloid, so the candidate was not scored and the unweighted quadric was chosen.
+    # The reweighted Li-Griffiths form now stands in on that fold.
+    gen, test = np.random.SeedSequence([3, 26]).spawn(2)
+    rec, sensor, params = random_scenario(np.random.default_rng(gen), 26)
+    assert params["coverage"] == "cap" and params["disturbed_percent"] > 4
+    field = {
+        "field_strength": sensor.field_strength,
+        "inclination": math.radians(sensor.inclination_deg),
+    }
+    edges = np.linspace(0, len(rec), 6).astype(int)
+    fold = np.r_[0 : edges[4], edges[5] : len(rec)]
+    assert not magfit.fit(rec.mag[fold], "robust-quadric", **field).success  # the premise
+    cal = magfit.fit(rec, "auto", **field)
+    scores = {c["name"]: c for c in cal.diagnostics["auto"]["candidates"]}
+    assert scores["robust-quadric"]["cv_score"] is not None
+    assert cal.diagnostics["auto"]["choice"]["model"] == "robust-quadric"
+    quadric = magfit.fit(rec, "quadric", **field)
+
+    def err(c):
+        return heading_rmse(c, sensor, np.random.default_rng(test))
+
+    assert err(cal) < 0.5 * err(quadric)

@@ -4,7 +4,9 @@ Model choice [proposed] (docs/model-choice.md)
     1. **Candidates.** ``identity`` ("no change": the raw data as they are, for data that
        are already calibrated), ``sphere`` (4), ``nxp7`` (diagonal, 7), ``ellipsoid``
        (``quadric``, or ``li-griffiths`` when the quadric is not an ellipsoid; 9) and
-       ``robust-quadric`` (9). On near-planar data (planarity index ``κ_p`` below
+       ``robust-quadric`` (9; on a training fold whose robust quadric is not an ellipsoid,
+       its ``constraint="ellipsoid"`` form, when the robust quadric of all the samples is
+       one). On near-planar data (planarity index ``κ_p`` below
        :data:`~magfit.methods.problem.PLANAR_WARN`) also the **2-D ellipse** in the plane of
        the data (:func:`plane_ellipse_fit`) and, with an accelerometer, the **tilt-aided
        fit** (:func:`tilt_aided_fit`, below); exactly planar data get only these two.
@@ -60,7 +62,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -111,11 +114,13 @@ def _sub(problem: FitProblem, rows: np.ndarray | None) -> FitProblem:
     )
 
 
-def _run(problem: FitProblem, key: str, rows: np.ndarray | None = None) -> Calibration:
+def _run(
+    problem: FitProblem, key: str, rows: np.ndarray | None = None, **options: Any
+) -> Calibration:
     spec, preset = resolve(key)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MagfitWarning)
-        return call(spec, _sub(problem, rows), check_options(spec, preset))
+        return call(spec, _sub(problem, rows), check_options(spec, {**preset, **options}))
 
 
 def identity_calibration(mag: np.ndarray, field_strength: float = 1.0) -> Calibration:
@@ -152,6 +157,32 @@ def _ellipsoid(problem: FitProblem, rows: np.ndarray | None) -> Calibration:
     return cal
 
 
+def _robust_ellipsoid(problem: FitProblem) -> Callable[[np.ndarray], Calibration]:
+    """The ``robust-quadric`` candidate's fit of some rows.
+
+    On a training fold whose robust quadric is no ellipsoid (a cap that the left-out block
+    tips over to a hyperboloid) its reweighted Li–Griffiths form stands in, as
+    ``li-griffiths`` does for the ``ellipsoid`` candidate — but only when the robust
+    quadric of all the samples is an ellipsoid: the data must determine the model, not
+    the constraint.
+    """
+    whole: dict = {}
+
+    def fit_rows(rows: np.ndarray) -> Calibration:
+        cal = _run(problem, "robust-quadric", rows)
+        if len(rows) == len(problem.mag):
+            whole["ok"] = cal.success
+        if cal.success or len(rows) == len(problem.mag):
+            return cal
+        if "ok" not in whole:
+            whole["ok"] = _run(problem, "robust-quadric").success
+        if whole["ok"]:
+            cal = _run(problem, "robust-quadric", rows, constraint="ellipsoid")
+        return cal
+
+    return fit_rows
+
+
 def _candidates(problem: FitProblem) -> list[Candidate]:
     """The full-model candidates, fewest parameters first (module docstring)."""
     f = problem.field_strength
@@ -161,7 +192,7 @@ def _candidates(problem: FitProblem) -> list[Candidate]:
         Candidate("sphere", lambda r: _run(problem, "sphere", r), 4),
         Candidate("nxp7", lambda r: _run(problem, "nxp7", r), 7),
         Candidate("ellipsoid", lambda r: _ellipsoid(problem, r), 9),
-        Candidate("robust-quadric", lambda r: _run(problem, "robust-quadric", r), 9),
+        Candidate("robust-quadric", _robust_ellipsoid(problem), 9),
     ]
 
 
