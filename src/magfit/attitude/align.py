@@ -633,7 +633,7 @@ def _pairs(
     k = np.nonzero(j < len(t))[0]
     if len(k) < 5:
         raise InputError(f"the gyro form needs at least 5 sample pairs {lag_s} s apart")
-    k, j = k, j[k]
+    j = j[k]
     if exclude is not None:
         keep = ~(exclude[k] | exclude[j])
         if keep.sum() < 5:
