@@ -315,7 +315,7 @@ def fit_robust_quadric(
     norm = normalise(problem, references=False)
     u = norm.u
     cache: dict = {}
-    phi = quadric_rows(u)
+    phi = quadric_rows(u) if constraint == "none" else None
 
     def fit_w(w: np.ndarray):
         if constraint == "ellipsoid":
