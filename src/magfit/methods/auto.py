@@ -172,7 +172,8 @@ def _robust_ellipsoid(problem: FitProblem) -> Callable[[np.ndarray], Calibration
         cal = _run(problem, "robust-quadric", rows)
         if len(rows) == len(problem.mag):
             whole["ok"] = cal.success
-        if cal.success or len(rows) == len(problem.mag):
+            return cal
+        if cal.success:
             return cal
         if "ok" not in whole:
             whole["ok"] = _run(problem, "robust-quadric").success
