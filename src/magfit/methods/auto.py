@@ -659,6 +659,11 @@ def tilt_aided_fit(
     o, w, kap = unpack(sol.x)
     matrix = w / scale * f
     ok = sol.converged and np.linalg.det(matrix) > 0
+    message = ""
+    if not sol.converged:
+        message = f"tilt-aided fit did not converge: {sol.message}"
+    elif not ok:
+        message = "tilt-aided fit converged to a mirror image (det W < 0), also from its reflection"
     kap_c = min(max(float(kap), -1.0), 1.0)
     return Calibration(
         hard_iron_offset=mu + scale * o,
@@ -666,13 +671,7 @@ def tilt_aided_fit(
         field_strength=f,
         frame="aligned",
         success=ok,
-        message=""
-        if ok
-        else (
-            f"tilt-aided fit did not converge: {sol.message}"
-            if not sol.converged
-            else "tilt-aided fit converged to a mirror image (det W < 0), also from its reflection"
-        ),
+        message=message,
         diagnostics={
             "kappa": float(kap),
             "restarted_from_reflection": reflected,
